@@ -1,0 +1,1 @@
+"""adjust: self-calibrating bundle adjustment (issue 5)."""

@@ -1,0 +1,1 @@
+"""detect: images -> image observations of coded targets (issue 4)."""

@@ -1,0 +1,1 @@
+"""scenes: the world and its ground truth (slope, targets, cameras, lens models, stations, control cases)."""

@@ -1,0 +1,1 @@
+"""Presets shipped as package data: paper.toml, quick.toml."""
