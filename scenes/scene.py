@@ -1,0 +1,608 @@
+"""The scene model: typed, immutable objects loaded from TOML, and the geometry they imply.
+
+A scene is a sloped plane (the facade) carrying coded targets, a camera (sensor + lens
+model), stations on an arc around the foot of the slope, named control-point cases, lighting
+and render settings. :func:`load_scene` reads a preset name or a TOML path; every invalid
+value is refused with ``file: field: what is wrong`` (:class:`~scenes.loader.SceneError`).
+
+Geometry (docs/conventions.md): object space X along the base line AB, Y up, Z toward the
+cameras; the slope contains the X axis and rises at ``slope_deg`` leaning away from the
+cameras, so slope coordinates ``(x_m, s_m)`` (s: slant distance up the slope) map to
+``(x, s sin t, -s cos t)``. A station at azimuth a (measured at O from +X toward +Z),
+horizontal distance d and height h stands at ``(d cos a, h, d sin a)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from . import frames
+from .loader import SceneError, Table
+
+__all__ = [
+    "Slope", "Target", "Targets", "Imaging", "Camera", "Station", "ControlCase", "Lighting",
+    "RenderSettings", "Scene", "ExteriorOrientation", "load_scene", "parse_scene",
+    "preset_names", "preset_path", "station_orientation", "convergence_angle_deg",
+    "CONTROL_RULES", "SceneError",
+]
+
+CONTROL_RULES = ("perimeter", "top_bottom", "diagonal", "corners", "ids")
+TEXTURES = ("concrete", "uniform")
+
+
+@dataclass(frozen=True)
+class Slope:
+    """The sloped plane. Slope coordinates: x_m along AB (centred on O), s_m up the slope."""
+
+    width_m: float
+    slant_height_m: float
+    slope_deg: float
+    albedo: float = 0.35
+    texture: str = "concrete"
+    texture_contrast: float = 0.25
+    texture_scale_m: float = 0.5
+    texture_seed: int = 0
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Unit normal (3,) of the slope's face, pointing toward the cameras (and up)."""
+        t = math.radians(self.slope_deg)
+        return np.array([0.0, math.cos(t), math.sin(t)])
+
+    @property
+    def up_slope(self) -> np.ndarray:
+        """Unit vector (3,) along the slope's fall line, upward: ``(0, sin t, -cos t)``."""
+        t = math.radians(self.slope_deg)
+        return np.array([0.0, math.sin(t), -math.cos(t)])
+
+    def world_from_slope(self, x_m, s_m) -> np.ndarray:
+        """Slope coordinates (...) -> object coordinates (..., 3) in m."""
+        x_m, s_m = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(s_m, float))
+        t = math.radians(self.slope_deg)
+        return np.stack([x_m, s_m * math.sin(t), -s_m * math.cos(t)], axis=-1)
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Object coordinates (3,) of the slope's centre (x = 0, s = slant_height / 2)."""
+        return self.world_from_slope(0.0, 0.5 * self.slant_height_m)
+
+    def contains(self, x_m, s_m) -> np.ndarray:
+        """Whether slope coordinates lie on the slope (boolean array)."""
+        x_m, s_m = np.asarray(x_m), np.asarray(s_m)
+        return (np.abs(x_m) <= 0.5 * self.width_m) & (s_m >= 0) & (s_m <= self.slant_height_m)
+
+
+@dataclass(frozen=True)
+class Target:
+    """One coded target: id (= code-book index of its code), its code, slope coordinates."""
+
+    id: int
+    code: int
+    x_m: float
+    s_m: float
+    grid: tuple[int, int] | None = None  # (column, row) for grid layouts, row 0 at the bottom
+
+
+@dataclass(frozen=True)
+class Targets:
+    """The coded targets on the slope. ``dot_radius_m``: radius r of the centre dot."""
+
+    family: str
+    dot_radius_m: float
+    items: tuple[Target, ...]
+    grid_shape: tuple[int, int] | None = None  # (columns, rows)
+
+    @property
+    def ids(self) -> np.ndarray:
+        return np.array([t.id for t in self.items], dtype=int)
+
+    def by_id(self, target_id: int) -> Target:
+        for t in self.items:
+            if t.id == target_id:
+                return t
+        raise KeyError(target_id)
+
+
+@dataclass(frozen=True)
+class Imaging:
+    """Image formation from linear radiance (render stage)."""
+
+    noise: bool = True
+    full_well_e: float = 20000.0
+    read_noise_e: float = 3.0
+    bit_depth: int = 14
+    white_fraction: float = 0.8  # share of full well for a white surface facing the sun
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Sensor format + lens model. ``lens`` is a registered model of :mod:`scenes.lens`."""
+
+    name: str
+    width_px: int
+    height_px: int
+    pixel_pitch_mm: float
+    lens: object
+    nominal_focal_mm: float
+    f_number: float = 0.0  # 0: pinhole (no defocus)
+    focus_distance_m: float = 0.0
+    imaging: Imaging = field(default_factory=Imaging)
+
+    @property
+    def sensor(self):
+        from .lens import Sensor
+
+        return Sensor(width_px=self.width_px, height_px=self.height_px,
+                      pixel_pitch_mm=self.pixel_pitch_mm)
+
+    @property
+    def focal_px(self) -> float:
+        return self.nominal_focal_mm / self.pixel_pitch_mm
+
+
+@dataclass(frozen=True)
+class Station:
+    """A camera station: azimuth (deg, at O from +X toward +Z), horizontal distance, height."""
+
+    name: str
+    azimuth_deg: float
+    distance_m: float
+    height_m: float
+    aim: tuple[float, float, float] | None = None  # object coordinates; None: slope centre
+
+    @property
+    def position(self) -> np.ndarray:
+        a = math.radians(self.azimuth_deg)
+        return np.array([self.distance_m * math.cos(a), self.height_m, self.distance_m * math.sin(a)])
+
+
+@dataclass(frozen=True)
+class ControlCase:
+    """A named set of control targets with the survey's a-priori sigma per axis (m)."""
+
+    name: str
+    description: str
+    rule: str
+    target_ids: tuple[int, ...]
+    sigma_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Sun (direction by azimuth like the stations and elevation) and a uniform sky."""
+
+    sun_azimuth_deg: float = 70.0
+    sun_elevation_deg: float = 40.0
+    sun_irradiance: float = 3.0
+    sky_radiance: float = 0.3
+
+    @property
+    def sun_direction(self) -> np.ndarray:
+        """Unit vector (3,) from the scene toward the sun."""
+        a, e = math.radians(self.sun_azimuth_deg), math.radians(self.sun_elevation_deg)
+        return np.array([math.cos(e) * math.cos(a), math.sin(e), math.cos(e) * math.sin(a)])
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    spp: int = 64
+    max_depth: int = 3
+    seed: int = 1  # Mitsuba sampler seed
+    noise_seed: int = 2  # sensor noise
+    survey_seed: int = 3  # survey noise on the control coordinates
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    description: str
+    slope: Slope
+    targets: Targets
+    camera: Camera
+    stations: tuple[Station, ...]
+    control_cases: tuple[ControlCase, ...]
+    lighting: Lighting
+    render: RenderSettings
+    source: str = ""  # file it was loaded from
+
+    def station(self, name: str) -> Station:
+        for s in self.stations:
+            if s.name == name:
+                return s
+        raise KeyError(f"unknown station {name!r}; the scene has {', '.join(self.station_names)}")
+
+    @property
+    def station_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.stations)
+
+    def control_case(self, name: str) -> ControlCase:
+        for c in self.control_cases:
+            if c.name == name:
+                return c
+        raise KeyError(f"unknown control case {name!r}; the scene has "
+                       f"{', '.join(c.name for c in self.control_cases)}")
+
+    def target_points(self) -> np.ndarray:
+        """Object coordinates (N, 3) m of every target's reference point (dot centre)."""
+        t = self.targets.items
+        return self.slope.world_from_slope([e.x_m for e in t], [e.s_m for e in t])
+
+    def target_normals(self) -> np.ndarray:
+        """Unit normals (N, 3) of the targets (all lie on the slope)."""
+        return np.tile(self.slope.normal, (len(self.targets.items), 1))
+
+    def orientation(self, station: str | Station) -> "ExteriorOrientation":
+        st = self.station(station) if isinstance(station, str) else station
+        return station_orientation(st, self.slope)
+
+    def replace(self, **changes) -> "Scene":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class ExteriorOrientation:
+    """Projection centre X0 (m) and world-from-camera rotation (omega, phi, kappa in rad)."""
+
+    X0: np.ndarray
+    omega: float
+    phi: float
+    kappa: float
+
+    @property
+    def R_wc(self) -> np.ndarray:
+        return frames.rotation_from_opk(self.omega, self.phi, self.kappa)
+
+    @property
+    def optical_axis(self) -> np.ndarray:
+        """Unit viewing direction (3,) in object space (= -z_cam)."""
+        return -self.R_wc[:, 2]
+
+    @property
+    def angles_deg(self) -> tuple[float, float, float]:
+        return tuple(math.degrees(a) for a in (self.omega, self.phi, self.kappa))
+
+
+def station_orientation(station: Station, slope: Slope) -> ExteriorOrientation:
+    """Exterior orientation of a station aimed at its aim point with the image x horizontal."""
+    X0 = station.position
+    aim = np.asarray(station.aim, float) if station.aim is not None else slope.centre
+    R = frames.look_at_rotation(X0, aim)
+    omega, phi, kappa = frames.opk_from_rotation(R)
+    return ExteriorOrientation(X0=X0, omega=float(omega), phi=float(phi), kappa=float(kappa))
+
+
+def convergence_angle_deg(a: ExteriorOrientation, b: ExteriorOrientation) -> float:
+    """The actual angle (deg) between the optical axes of two exterior orientations."""
+    c = float(np.clip(np.dot(a.optical_axis, b.optical_axis), -1.0, 1.0))
+    return math.degrees(math.acos(c))
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def preset_names() -> tuple[str, ...]:
+    files = resources.files("scenes.presets")
+    return tuple(sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml")))
+
+
+def preset_path(name: str) -> Path:
+    p = resources.files("scenes.presets") / f"{name}.toml"
+    if not p.is_file():
+        raise SceneError(name, "", f"unknown preset; choose one of {', '.join(preset_names())} "
+                                   "or give the path of a .toml file")
+    return Path(str(p))
+
+
+def load_scene(scene: str | os.PathLike) -> Scene:
+    """Load a scene from a preset name (``paper``, ``quick``) or a TOML file path."""
+    text_path = Path(scene)
+    if isinstance(scene, str) and not scene.endswith(".toml") and os.sep not in scene \
+            and not text_path.exists():
+        text_path = preset_path(scene)
+    try:
+        raw = text_path.read_bytes()
+    except FileNotFoundError:
+        raise SceneError(str(scene), "", "no such file") from None
+    except IsADirectoryError:
+        raise SceneError(str(scene), "", "is a folder, not a scene file") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise SceneError(str(scene), "", "not a UTF-8 text file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(str(scene), "", f"not valid TOML: {e}") from None
+    return parse_scene(data, file=str(scene))
+
+
+def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
+    """Build a :class:`Scene` from a TOML document (dict). Raises SceneError."""
+    top = Table(data, file=file, path="")
+    sc = top.table("scene")
+    name = sc.string("name")
+    description = sc.string("description", "")
+    sc.done()
+    slope = _parse_slope(top.table("slope"))
+    targets = _parse_targets(top.table("targets"), slope)
+    camera = _parse_camera(top.table("camera"))
+    stations = _parse_stations(top, slope)
+    cases = _parse_control(top.table("control"), targets)
+    lighting = _parse_lighting(top.table("lighting", {}), slope)
+    render = _parse_render(top.table("render", {}))
+    top.done()
+    return Scene(name=name, description=description, slope=slope, targets=targets,
+                 camera=camera, stations=stations, control_cases=cases, lighting=lighting,
+                 render=render, source=file)
+
+
+def _parse_slope(t: Table) -> Slope:
+    s = Slope(
+        width_m=t.number("width_m", min=0, min_open=True),
+        slant_height_m=t.number("slant_height_m", min=0, min_open=True),
+        slope_deg=t.number("slope_deg", min=5, max=90),
+        albedo=t.number("albedo", 0.35, min=0.01, max=1),
+        texture=t.string("texture", "concrete", choices=TEXTURES),
+        texture_contrast=t.number("texture_contrast", 0.25, min=0, max=1),
+        texture_scale_m=t.number("texture_scale_m", 0.5, min=0, min_open=True),
+        texture_seed=t.integer("texture_seed", 0, min=0),
+    )
+    t.done()
+    return s
+
+
+def _family(t: Table, key: str):
+    from .codebook import RING_FAMILIES
+
+    name = t.string(key, "ring12", choices=tuple(RING_FAMILIES))
+    return name, RING_FAMILIES[name]
+
+
+def _parse_targets(t: Table, slope: Slope) -> Targets:
+    family_name, family = _family(t, "family")
+    dot_radius_m = t.number("dot_radius_m", min=0, min_open=True)
+    first_id = t.integer("first_id", 1, min=1)
+    n_codes = len(family.codes)
+    items: list[Target] = []
+    grid_shape = None
+    if t.has("grid") and t.has("points"):
+        raise t.error("points", "give either targets.grid or [[targets.points]], not both")
+    if t.has("grid"):
+        g = t.table("grid")
+        cols, rows = g.integer("columns", min=2), g.integer("rows", min=2)
+        mx = g.number("margin_x_m", min=0)
+        ms = g.number("margin_s_m", min=0)
+        g.done()
+        if 2 * mx >= slope.width_m:
+            raise g.error("margin_x_m", f"leaves no room on a slope {slope.width_m:g} m wide")
+        if 2 * ms >= slope.slant_height_m:
+            raise g.error("margin_s_m", f"leaves no room on a slope {slope.slant_height_m:g} m high")
+        xs = np.linspace(-0.5 * slope.width_m + mx, 0.5 * slope.width_m - mx, cols)
+        ss = np.linspace(ms, slope.slant_height_m - ms, rows)
+        if first_id - 1 + cols * rows > n_codes:
+            raise g.error("columns", f"{cols * rows} targets from id {first_id} exceed the "
+                                     f"{n_codes} codes of family {family_name}")
+        k = first_id
+        for j in range(rows):
+            for i in range(cols):
+                items.append(Target(id=k, code=family.code_for_id(k), x_m=float(xs[i]),
+                                    s_m=float(ss[j]), grid=(i, j)))
+                k += 1
+        grid_shape = (cols, rows)
+    elif t.has("points"):
+        seen = set()
+        for p in t.tables("points"):
+            tid = p.integer("id", min=1, max=n_codes)
+            if tid in seen:
+                raise p.error("id", f"target id {tid} appears twice")
+            seen.add(tid)
+            x, s = p.number("x_m"), p.number("s_m")
+            if not slope.contains(x, s):
+                raise p.error("x_m", f"({x:g}, {s:g}) lies outside the slope")
+            items.append(Target(id=tid, code=family.code_for_id(tid), x_m=x, s_m=s))
+            p.done()
+    else:
+        raise t.error("grid", "missing; give targets.grid or [[targets.points]]")
+    t.done()
+    return Targets(family=family_name, dot_radius_m=dot_radius_m, items=tuple(items),
+                   grid_shape=grid_shape)
+
+
+def _parse_camera(t: Table) -> Camera:
+    from .lens import LENS_MODELS, lens_from_dict
+
+    name = t.string("name", "camera")
+    width = t.integer("width_px", min=16)
+    height = t.integer("height_px", min=16)
+    pitch = t.number("pixel_pitch_mm", min=0, min_open=True, max=0.1)
+    model = t.string("lens", choices=tuple(LENS_MODELS))
+    nominal = t.number("nominal_focal_mm", min=0, min_open=True)
+    f_number = t.number("f_number", 0.0, min=0)
+    focus = t.number("focus_distance_m", 0.0, min=0)
+    if f_number > 0 and focus <= 0:
+        raise t.error("focus_distance_m", "must be > 0 when f_number > 0 (thin-lens defocus)")
+    params = t.table("params")
+    values = {k: params.raw(k) for k in params.keys()}
+    try:
+        lens = lens_from_dict(model, values)
+    except (ValueError, TypeError) as e:
+        raise SceneError(t.file, params.path, str(e)) from None
+    im_t = t.table("imaging", {})
+    imaging = Imaging(
+        noise=im_t.boolean("noise", True),
+        full_well_e=im_t.number("full_well_e", 20000.0, min=1),
+        read_noise_e=im_t.number("read_noise_e", 3.0, min=0),
+        bit_depth=im_t.integer("bit_depth", 14, min=8, max=16),
+        white_fraction=im_t.number("white_fraction", 0.8, min=0.01, max=1),
+    )
+    im_t.done()
+    t.done()
+    return Camera(name=name, width_px=width, height_px=height, pixel_pitch_mm=pitch, lens=lens,
+                  nominal_focal_mm=nominal, f_number=f_number, focus_distance_m=focus,
+                  imaging=imaging)
+
+
+def _parse_stations(top: Table, slope: Slope) -> tuple[Station, ...]:
+    out: list[Station] = []
+    for t in top.tables("stations"):
+        name = t.string("name")
+        if not name or not all(c.isalnum() or c in "-_." for c in name):
+            raise t.error("name", f"{name!r}: use letters, digits, '-', '_' or '.' (it names files)")
+        if any(s.name == name for s in out):
+            raise t.error("name", f"station {name!r} appears twice")
+        st = Station(
+            name=name,
+            azimuth_deg=t.number("azimuth_deg", min=0, max=180),
+            distance_m=t.number("distance_m", min=0, min_open=True),
+            height_m=t.number("height_m"),
+            aim=t.numbers("aim", None, length=3),
+        )
+        # a camera behind (or inside) the slope plane cannot see its face
+        if float(np.dot(st.position, slope.normal)) <= 0.0:
+            raise t.error("distance_m", "the station stands behind or inside the slope; move it "
+                                        "in front (larger distance, lower height or other azimuth)")
+        aim = np.asarray(st.aim) if st.aim is not None else slope.centre
+        if np.linalg.norm(np.cross(aim - st.position, [0.0, 1.0, 0.0])) < 1e-9:
+            raise t.error("aim", "the view direction is vertical; the image x axis is undefined")
+        t.done()
+        out.append(st)
+    return tuple(out)
+
+
+def _select_grid(targets: Targets, rule: str, count: int, t: Table) -> tuple[int, ...]:
+    if targets.grid_shape is None:
+        raise t.error("rule", f"rule {rule!r} needs a grid layout (targets.grid); use rule = \"ids\"")
+    cols, rows = targets.grid_shape
+    by_cell = {tg.grid: tg.id for tg in targets.items}
+
+    def spread(cells, n):
+        if n > len(cells):
+            raise t.error("count", f"{n} exceeds the {len(cells)} candidate targets of rule {rule!r}")
+        idx = np.round(np.linspace(0, len(cells) - 1, n)).astype(int) if n > 1 else [0]
+        return [cells[i] for i in idx]
+
+    if rule == "perimeter":
+        # the four corners, then the rest spread evenly over the edges in proportion to
+        # their lengths (each edge's points evenly spaced between its corners)
+        if count < 4:
+            raise t.error("count", "must be >= 4 for rule 'perimeter' (the four corners first)")
+        xs = sorted({tg.x_m for tg in targets.items})
+        ss = sorted({tg.s_m for tg in targets.items})
+        w, h = xs[-1] - xs[0], ss[-1] - ss[0]
+        edges = [  # (length, cells along the edge without its corners)
+            (w, [(i, 0) for i in range(1, cols - 1)]),
+            (h, [(cols - 1, j) for j in range(1, rows - 1)]),
+            (w, [(i, rows - 1) for i in range(cols - 2, 0, -1)]),
+            (h, [(0, j) for j in range(rows - 2, 0, -1)]),
+        ]
+        extra = count - 4
+        if extra > sum(len(c) for _, c in edges):
+            raise t.error("count", f"{count} exceeds the {4 + sum(len(c) for _, c in edges)} "
+                                   "targets on the perimeter")
+        share = [0, 0, 0, 0]
+        if extra >= 4 and all(c for _, c in edges):  # around the boundary: every edge first
+            share = [1, 1, 1, 1]
+            extra -= 4
+        for _ in range(extra):  # greedy: the edge with the longest gap gets the next point
+            k = max((e for e in range(4) if share[e] < len(edges[e][1])),
+                    key=lambda e: (edges[e][0] / (share[e] + 1), -e))
+            share[k] += 1
+        cells = [(0, 0), (cols - 1, 0), (cols - 1, rows - 1), (0, rows - 1)]
+        for (_, ec), n in zip(edges, share):
+            if n:
+                pos = np.linspace(0, len(ec) + 1, n + 2)[1:-1]
+                cells += [ec[int(round(p)) - 1] for p in pos]
+    elif rule == "top_bottom":
+        if count % 2:
+            raise t.error("count", "must be even for rule 'top_bottom' (half top, half bottom)")
+        cells = spread([(i, 0) for i in range(cols)], count // 2) + \
+            spread([(i, rows - 1) for i in range(cols)], count // 2)
+    elif rule == "diagonal":
+        n = max(cols, rows)
+        diag = []
+        for k in range(n):
+            c = (round(k * (cols - 1) / (n - 1)), round(k * (rows - 1) / (n - 1)))
+            if c not in diag:
+                diag.append(c)
+        cells = spread(diag, count)
+    elif rule == "corners":
+        if count % 4:
+            raise t.error("count", "must be a multiple of 4 for rule 'corners'")
+        per = count // 4
+        if per > 3:
+            raise t.error("count", "at most 12 for rule 'corners' (a corner and its two neighbours)")
+        cells = []
+        for ci, cj, di, dj in ((0, 0, 1, 1), (cols - 1, 0, -1, 1), (cols - 1, rows - 1, -1, -1),
+                               (0, rows - 1, 1, -1)):
+            cells += [(ci, cj), (ci + di, cj), (ci, cj + dj)][:per]
+    else:  # pragma: no cover - guarded by choices
+        raise AssertionError(rule)
+    ids = tuple(by_cell[c] for c in cells)
+    if len(set(ids)) != len(ids):
+        raise t.error("count", f"rule {rule!r} with count {count} selects a target twice")
+    return ids
+
+
+def _parse_control(t: Table, targets: Targets) -> tuple[ControlCase, ...]:
+    out = []
+    known = set(int(i) for i in targets.ids)
+    for name in t.keys():
+        c = t.table(name)
+        rule = c.string("rule", choices=CONTROL_RULES)
+        description = c.string("description", "")
+        sigma = c.numbers("sigma_m", length=3)
+        if any(s < 0 for s in sigma):
+            raise c.error("sigma_m", "standard deviations must be >= 0")
+        if rule == "ids":
+            ids = c.integers("target_ids")
+            bad = [i for i in ids if i not in known]
+            if bad:
+                raise c.error("target_ids", f"target {bad[0]} is not in the scene")
+            if len(set(ids)) != len(ids):
+                raise c.error("target_ids", "a target appears twice")
+        else:
+            ids = _select_grid(targets, rule, c.integer("count", min=1), c)
+        c.done()
+        if len(ids) < 3:
+            raise c.error("target_ids" if rule == "ids" else "count",
+                          "at least 3 control points are needed for a datum")
+        out.append(ControlCase(name=name, description=description, rule=rule,
+                               target_ids=tuple(int(i) for i in ids), sigma_m=sigma))
+    if not out:
+        raise SceneError(t.file, t.path, "no control case; add at least one [control.NAME]")
+    t.done()
+    return tuple(out)
+
+
+def _parse_lighting(t: Table, slope: Slope) -> Lighting:
+    lt = Lighting(
+        sun_azimuth_deg=t.number("sun_azimuth_deg", 70.0, min=0, max=360),
+        sun_elevation_deg=t.number("sun_elevation_deg", 40.0, min=0, max=90),
+        sun_irradiance=t.number("sun_irradiance", 3.0, min=0),
+        sky_radiance=t.number("sky_radiance", 0.3, min=0),
+    )
+    if lt.sun_irradiance > 0 and float(np.dot(lt.sun_direction, slope.normal)) <= 0.05:
+        raise t.error("sun_elevation_deg", "the sun is behind (or grazing) the slope's face; "
+                                           "the targets would lie in shadow")
+    if lt.sun_irradiance == 0 and lt.sky_radiance == 0:
+        raise t.error("sky_radiance", "no light at all: set sun_irradiance or sky_radiance > 0")
+    t.done()
+    return lt
+
+
+def _parse_render(t: Table) -> RenderSettings:
+    r = RenderSettings(
+        spp=t.integer("spp", 64, min=1),
+        max_depth=t.integer("max_depth", 3, min=1),
+        seed=t.integer("seed", 1, min=0),
+        noise_seed=t.integer("noise_seed", 2, min=0),
+        survey_seed=t.integer("survey_seed", 3, min=0),
+    )
+    t.done()
+    return r
