@@ -8,7 +8,6 @@ biases, which the testbed reports separately (:func:`dot_ellipse`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
