@@ -44,14 +44,15 @@ def _major_of(path: str) -> int | None:
     return int(m.group(1) or m.group(2))
 
 
-def find_libllvm(search_dirs=_SEARCH_DIRS, *, min_major: int = MIN_LLVM_MAJOR):
+def find_libllvm(search_dirs=None, *, min_major: int = MIN_LLVM_MAJOR):
     """Return ``(path, major)`` of the newest libLLVM with major >= ``min_major``, or None.
 
-    Also looks in ``/usr/lib/llvm-*/lib``. Candidates are files whose names carry the major
+    ``search_dirs=None`` searches the usual system folders and ``/usr/lib/llvm-*/lib``. Candidates are files whose names carry the major
     version (``libLLVM-19.so``, ``libLLVM.so.19.1``, ``libLLVM-19.so.1``).
     """
     candidates = []
-    dirs = list(search_dirs) + sorted(glob.glob("/usr/lib/llvm-*/lib"))
+    dirs = (list(_SEARCH_DIRS) + sorted(glob.glob("/usr/lib/llvm-*/lib"))
+            if search_dirs is None else list(search_dirs))
     for d in dirs:
         for path in glob.glob(os.path.join(d, "libLLVM*")):
             major = _major_of(path)
@@ -65,21 +66,21 @@ def find_libllvm(search_dirs=_SEARCH_DIRS, *, min_major: int = MIN_LLVM_MAJOR):
     return path, major
 
 
-def configure(environ=os.environ) -> str | None:
+def configure(environ=os.environ, *, search_dirs=None) -> str | None:
     """Set ``DRJIT_LIBLLVM_PATH`` to the newest libLLVM >= 17 unless it is set; return the path.
 
     Returns None (and sets nothing) when there is no suitable library. Never raises.
     """
     if environ.get("DRJIT_LIBLLVM_PATH"):
         return environ["DRJIT_LIBLLVM_PATH"]
-    found = find_libllvm()
+    found = find_libllvm(search_dirs)
     if found is None:
         return None
     environ["DRJIT_LIBLLVM_PATH"] = found[0]
     return found[0]
 
 
-def require(environ=os.environ) -> str:
+def require(environ=os.environ, *, search_dirs=None) -> str:
     """Like :func:`configure`, but raise :class:`LLVMNotFound` (with the fix) when none exists."""
     user = environ.get("DRJIT_LIBLLVM_PATH")
     if user:
@@ -95,7 +96,7 @@ def require(environ=os.environ) -> str:
                 f"{MIN_LLVM_MAJOR}: {FIX}"
             )
         return user
-    path = configure(environ)
+    path = configure(environ, search_dirs=search_dirs)
     if path is None:
         raise LLVMNotFound(
             f"no libLLVM >= {MIN_LLVM_MAJOR} found (drjit aborts with older ones); fix: {FIX}"

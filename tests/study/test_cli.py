@@ -1,0 +1,49 @@
+"""The thin CLI: one-line errors with non-zero exit codes, and the demo's real figures."""
+
+import subprocess
+import sys
+
+from study.cli import main
+from study.summary import station_pairs, summarize_scene
+from scenes.scene import load_scene
+
+
+def test_unknown_preset_is_one_line_and_exit_2(capsys):
+    assert main(["scene", "no-such-preset"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("facadebench: no-such-preset: unknown preset") and "\n" not in err
+
+
+def test_bad_scene_file_names_file_and_field(tmp_path, capsys):
+    bad = tmp_path / "s.toml"
+    bad.write_text('[scene]\nname = "x"\ncolour = "red"\n')
+    assert main(["scene", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"facadebench: {bad}: scene.colour: unknown key; check its spelling against docs/formats.md"
+
+
+def test_console_script_runs_without_traceback(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "study.cli", "scene", str(tmp_path / "x.toml")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "no such file" in r.stderr
+
+
+def test_paper_pairs_are_the_papers_25():
+    scene = load_scene("paper")
+    pairs = station_pairs(scene, min_partners=3)
+    assert len(pairs) == 25
+    per_fixed = {}
+    for a, _ in pairs:
+        per_fixed[a] = per_fixed.get(a, 0) + 1
+    assert per_fixed == {"ST1": 7, "ST2": 6, "ST3": 5, "ST4": 4, "ST5": 3}
+    s = summarize_scene(scene, min_partners=3)
+    angles = {(a, b): ang for a, b, ang in s.pairs}
+    # the actual convergence angle grows with the azimuth difference, and stays below it
+    # (elevated cameras aimed at a recessed centre)
+    assert 8.0 < angles[("ST1", "ST2")] < 10.0 and 60.0 < angles[("ST1", "ST8")] < 70.0
+
+
+def test_demo_runs(capsys):
+    assert main(["demo"]) == 0
+    out = capsys.readouterr().out
+    assert "25 station pairs" in out and "not built yet" in out
