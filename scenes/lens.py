@@ -381,6 +381,14 @@ class _LensModel:
             col, row = self._pinhole_components(x * m, y * m, z * m, sensor=sensor)
         return _stack2(col, row)
 
+    def for_sensor(self, old: Sensor, new: Sensor):
+        """The same lens on a resampled sensor of the same physical size (``new`` pixels).
+
+        Models in mm (brown) are unchanged; models in pixels (opencv) are rescaled so that
+        every ray keeps its image position in mm.
+        """
+        return self
+
     def residual(self, pixel_measured, p_cam, *, sensor: Sensor) -> np.ndarray:
         """Observation equation (..., 2) in pixels, zero at the truth (see the model's docstring)."""
         return self.residual_jacobians(pixel_measured, p_cam, sensor=sensor)[0]
@@ -734,6 +742,14 @@ class OpenCVLens(_LensModel):
     k4: float = 0.0
     k5: float = 0.0
     k6: float = 0.0
+
+    def for_sensor(self, old: Sensor, new: Sensor):
+        """The same lens on a resampled sensor of the same physical size: f and c in new pixels."""
+        sx = new.width_px / old.width_px
+        sy = new.height_px / old.height_px
+        return dataclasses.replace(
+            self, fx_px=self.fx_px * sx, fy_px=self.fy_px * sy,
+            cx_px=(self.cx_px + 0.5) * sx - 0.5, cy_px=(self.cy_px + 0.5) * sy - 0.5)
 
     def distort(self, a, b):
         """Distorted normalised coordinates ``(a_d, b_d)`` of ideal ``(a, b)`` (OpenCV frame)."""

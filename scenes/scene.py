@@ -147,6 +147,22 @@ class Camera:
     def focal_px(self) -> float:
         return self.nominal_focal_mm / self.pixel_pitch_mm
 
+    def scaled(self, resolution_scale: float) -> "Camera":
+        """The same camera with ``resolution_scale`` times the pixels across the same sensor.
+
+        Width and height are rounded to whole pixels; the pitch follows the width, so the
+        sensor keeps its physical width (and its height to within half a pixel).
+        """
+        if resolution_scale <= 0:
+            raise ValueError(f"resolution_scale must be > 0, got {resolution_scale}")
+        if resolution_scale == 1.0:
+            return self
+        w = max(16, int(round(self.width_px * resolution_scale)))
+        h = max(16, int(round(self.height_px * resolution_scale)))
+        pitch = self.pixel_pitch_mm * self.width_px / w
+        new = dataclasses.replace(self, width_px=w, height_px=h, pixel_pitch_mm=pitch)
+        return dataclasses.replace(new, lens=self.lens.for_sensor(self.sensor, new.sensor))
+
 
 @dataclass(frozen=True)
 class Station:

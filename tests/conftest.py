@@ -18,3 +18,12 @@ def mitsuba_llvm():
 
     mi.set_variant("llvm_ad_rgb")
     return mi
+
+
+# Property tests draw from a fixed seed sequence in CI so that a run is reproducible; locally
+# `--hypothesis-profile=explore` draws fresh examples.
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
+settings.register_profile("explore", deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

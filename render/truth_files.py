@@ -1,0 +1,224 @@
+"""The ground-truth files of an image set (docs/formats.md, "Image sets").
+
+Everything here is computed from the scene alone (no rendering): the targets, the cameras
+with their interior and exterior orientation, the exact image points, the surveyor's control
+coordinates (truth plus seeded survey noise), the nominal camera a user knows before
+calibration, and the truth as a COLMAP text model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from scenes import frames
+from scenes.io import atomic_write_csv, atomic_write_json, atomic_write_text
+from scenes.lens import BrownLens, OpenCVLens
+from scenes.scene import Scene
+from scenes.truth import image_points
+
+__all__ = ["CAMERA_ID", "write_truth", "survey_control_points", "nominal_camera",
+           "colmap_camera", "ColmapCamera"]
+
+CAMERA_ID = "cam0"
+
+
+def _targets_rows(scene: Scene):
+    X = scene.target_points()
+    n = scene.target_normals()
+    for t, x, nn in zip(scene.targets.items, X, n):
+        yield [t.id, t.code, *map(float, x), *map(float, nn), float(scene.targets.dot_radius_m)]
+
+
+def cameras_document(scene: Scene, stations) -> dict:
+    cam = scene.camera
+    doc = {
+        "cameras": {
+            CAMERA_ID: {
+                "name": cam.name,
+                "model": cam.lens.name,
+                "width_px": cam.width_px,
+                "height_px": cam.height_px,
+                "pixel_pitch_mm": cam.pixel_pitch_mm,
+                "nominal_focal_mm": cam.nominal_focal_mm,
+                "params": cam.lens.to_dict(),
+                "param_order": list(cam.lens.param_names),
+            }
+        },
+        "images": {},
+    }
+    for st in stations:
+        eo = scene.orientation(st)
+        o, p, k = eo.angles_deg
+        doc["images"][st] = {
+            "camera": CAMERA_ID,
+            "file": f"images/{st}.png",
+            "X0_m": [float(v) for v in eo.X0],
+            "omega_deg": o,
+            "phi_deg": p,
+            "kappa_deg": k,
+            "R_world_from_camera": eo.R_wc.tolist(),
+        }
+    return doc
+
+
+def _image_point_rows(scene: Scene, stations):
+    W, H = scene.camera.width_px, scene.camera.height_px
+    for st in stations:
+        ip = image_points(scene, st)
+        for i in range(len(ip.target_id)):
+            c, r = ip.col_px[i], ip.row_px[i]
+            if not (np.isfinite(c) and 0 <= c <= W and 0 <= r <= H):
+                continue  # behind the camera or outside the image
+            yield [st, int(ip.target_id[i]), float(c), float(r), int(bool(ip.visible[i])),
+                   float(ip.incidence_deg[i]), float(ip.dot_radius_px[i]),
+                   float(ip.dot_minor_px[i]), float(ip.range_m[i])]
+
+
+def survey_control_points(scene: Scene, *, rng: np.random.Generator) -> list[list]:
+    """Rows ``target_id, x, y, z, sx, sy, sz`` (m): every control target of any case, its truth
+    plus Gaussian survey noise of the case's σ (the smallest σ where cases share a target)."""
+    sigma: dict[int, np.ndarray] = {}
+    for case in scene.control_cases:
+        for tid in case.target_ids:
+            s = np.asarray(case.sigma_m, float)
+            sigma[tid] = np.minimum(sigma[tid], s) if tid in sigma else s
+    X = {int(t.id): x for t, x in zip(scene.targets.items, scene.target_points())}
+    rows = []
+    for tid in sorted(sigma):
+        s = sigma[tid]
+        noisy = X[tid] + rng.normal(size=3) * s
+        rows.append([tid, *map(float, noisy), *map(float, s)])
+    return rows
+
+
+def nominal_camera(scene: Scene) -> dict:
+    """What a user knows before calibration: nominal focal length, pixel pitch, no distortion."""
+    cam = scene.camera
+    lens = BrownLens(c_mm=cam.nominal_focal_mm)
+    return {
+        "model": lens.name,
+        "width_px": cam.width_px,
+        "height_px": cam.height_px,
+        "pixel_pitch_mm": cam.pixel_pitch_mm,
+        "params": lens.to_dict(),
+        "note": "nominal values: the focal length printed on the lens, principal point at the "
+                "image centre, no distortion",
+    }
+
+
+@dataclass(frozen=True)
+class ColmapCamera:
+    """A COLMAP FULL_OPENCV camera (COLMAP pixel convention) and how well it matches the lens."""
+
+    params: tuple[float, ...]  # fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6
+    max_error_px: float  # 0 for an opencv lens (exact); the fit's maximum over the image else
+    exact: bool
+
+
+def colmap_camera(scene: Scene) -> ColmapCamera:
+    """The scene's camera as COLMAP FULL_OPENCV.
+
+    An ``opencv`` lens is exact (COLMAP's principal point is ours: OpenCV's + 0.5). A
+    ``brown`` correction model has no COLMAP equivalent: a FULL_OPENCV model is fitted to it
+    by least squares over a 61 x 41 grid reaching the corners, and its maximum error over a
+    dense grid is reported (a few hundredths of a pixel for the presets' strong distortion).
+    """
+    from scipy.optimize import least_squares
+
+    cam = scene.camera
+    S = cam.sensor
+    lens = cam.lens
+    if isinstance(lens, OpenCVLens):
+        v = lens.to_vector().copy()
+        v[2:4] += 0.5
+        return ColmapCamera(params=tuple(map(float, v)), max_error_px=0.0, exact=True)
+    g = np.stack(np.meshgrid(np.linspace(0, S.width_px, 61), np.linspace(0, S.height_px, 41)),
+                 -1).reshape(-1, 2)
+    d = lens.unproject(g, sensor=S)
+    f = lens.c_mm / S.pixel_pitch_mm
+    x0 = np.array([f, f, S.width_px / 2 - 0.5 + lens.xp_mm / S.pixel_pitch_mm,
+                   S.height_px / 2 - 0.5 - lens.yp_mm / S.pixel_pitch_mm] + [0.0] * 8)
+
+    def res(v):
+        return (OpenCVLens.from_vector(v).project(d, sensor=S, on_failure="nan") - g).ravel()
+
+    fit = least_squares(res, x0, x_scale="jac", method="lm", xtol=1e-15, ftol=1e-15,
+                        gtol=1e-15, max_nfev=5000)
+    fitted = OpenCVLens.from_vector(fit.x)
+    dense = np.stack(np.meshgrid(np.linspace(0, S.width_px, 241),
+                                 np.linspace(0, S.height_px, 161)), -1).reshape(-1, 2)
+    err = np.linalg.norm(fitted.project(lens.unproject(dense, sensor=S), sensor=S) - dense, axis=-1)
+    v = fit.x.copy()
+    v[2:4] += 0.5
+    return ColmapCamera(params=tuple(map(float, v)), max_error_px=float(np.max(err)), exact=False)
+
+
+def write_colmap(scene: Scene, stations, folder: Path) -> ColmapCamera:
+    """``cameras.txt``, ``images.txt``, ``points3D.txt`` of the truth (COLMAP text format)."""
+    folder = Path(folder)
+    cc = colmap_camera(scene)
+    cam = scene.camera
+    note = ("exact" if cc.exact else
+            f"FULL_OPENCV fitted to the {cam.lens.name} lens, max error {cc.max_error_px:.4f} px")
+    atomic_write_text(folder / "cameras.txt", "\n".join([
+        "# Camera list with one line of data per camera:",
+        "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
+        f"# facadebench truth: {note}",
+        "1 FULL_OPENCV %d %d %s" % (cam.width_px, cam.height_px,
+                                    " ".join(repr(p) for p in cc.params)),
+    ]) + "\n")
+    X = scene.target_points()
+    ids = [int(i) for i in scene.targets.ids]
+    tracks: dict[int, list[tuple[int, int]]] = {i: [] for i in ids}
+    lines = ["# Image list with two lines of data per image:",
+             "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+             "#   POINTS2D[] as (X, Y, POINT3D_ID)"]
+    for k, st in enumerate(stations, start=1):
+        eo = scene.orientation(st)
+        R_cw, t = frames.colmap_pose_from_photo(X0=eo.X0, R_wc=eo.R_wc)
+        q = frames.quaternion_from_rotation(R_cw)
+        lines.append(f"{k} " + " ".join(repr(float(v)) for v in (*q, *t)) + f" 1 {st}.png")
+        ip = image_points(scene, st)
+        pts = []
+        for j, tid in enumerate(ip.target_id):
+            if ip.visible[j]:
+                tracks[int(tid)].append((k, len(pts)))
+                pts.append(f"{float(ip.col_px[j])!r} {float(ip.row_px[j])!r} {int(tid)}")
+        lines.append(" ".join(pts))
+    atomic_write_text(folder / "images.txt", "\n".join(lines) + "\n")
+    plines = ["# 3D point list with one line of data per point:",
+              "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"]
+    for tid, x in zip(ids, X):
+        tr = " ".join(f"{a} {b}" for a, b in tracks[tid])
+        plines.append(f"{tid} {float(x[0])!r} {float(x[1])!r} {float(x[2])!r} 255 255 255 0 {tr}".rstrip())
+    atomic_write_text(folder / "points3D.txt", "\n".join(plines) + "\n")
+    return cc
+
+
+def write_truth(scene: Scene, stations, out_dir) -> dict:
+    """Write the truth, survey, nominal camera and COLMAP files of an image set.
+
+    ``stations``: names of the stations in the set. Returns facts for the manifest.
+    """
+    out = Path(out_dir)
+    atomic_write_csv(out / "truth" / "targets.csv",
+                     ["target_id", "code", "x_m", "y_m", "z_m", "nx", "ny", "nz", "dot_radius_m"],
+                     _targets_rows(scene))
+    atomic_write_json(out / "truth" / "cameras.json", cameras_document(scene, stations))
+    atomic_write_csv(out / "truth" / "image_points.csv",
+                     ["image", "target_id", "col_px", "row_px", "visible", "incidence_deg",
+                      "dot_radius_px", "dot_minor_px", "range_m"],
+                     _image_point_rows(scene, stations))
+    rng = np.random.default_rng(scene.render.survey_seed)
+    atomic_write_csv(out / "survey" / "control_points.csv",
+                     ["target_id", "x_m", "y_m", "z_m", "sigma_x_m", "sigma_y_m", "sigma_z_m"],
+                     survey_control_points(scene, rng=rng))
+    atomic_write_json(out / "camera_nominal.json", nominal_camera(scene))
+    cc = write_colmap(scene, stations, out / "colmap")
+    return {"colmap_camera_exact": cc.exact, "colmap_camera_max_error_px": cc.max_error_px,
+            "survey_seed": scene.render.survey_seed}
+
+

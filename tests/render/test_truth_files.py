@@ -1,0 +1,124 @@
+"""The truth files of an image set, read back independently (csv, json, pycolmap)."""
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from render.truth_files import colmap_camera, write_truth
+from scenes.lens import OpenCVLens
+from scenes.scene import load_scene
+from scenes.truth import image_points
+
+
+def _read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _opencv_scene(scene):
+    """The quick scene with an OpenCV lens of similar strength (about 30 px in the corners)."""
+    cam = scene.camera
+    f = cam.lens.c_mm / cam.pixel_pitch_mm
+    lens = OpenCVLens(fx_px=f, fy_px=f * 1.0002, cx_px=cam.width_px / 2 - 0.5 + 2.1,
+                      cy_px=cam.height_px / 2 - 0.5 - 1.3, k1=-0.12, k2=0.05, p1=2e-4, p2=-3e-4)
+    return scene.replace(camera=dataclasses.replace(cam, lens=lens))
+
+
+@pytest.fixture(scope="module")
+def quick():
+    return load_scene("quick")
+
+
+def test_truth_files_contract(quick, tmp_path):
+    write_truth(quick, quick.station_names, tmp_path)
+    targets = _read_csv(tmp_path / "truth" / "targets.csv")
+    assert list(targets[0]) == ["target_id", "code", "x_m", "y_m", "z_m", "nx", "ny", "nz", "dot_radius_m"]
+    X = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in targets])
+    np.testing.assert_array_equal(X, quick.target_points())  # repr floats: exact round trip
+    cams = json.loads((tmp_path / "truth" / "cameras.json").read_text())
+    c = cams["cameras"]["cam0"]
+    assert c["model"] == "brown" and c["width_px"] == 1200 and c["pixel_pitch_mm"] == 0.0196
+    img = cams["images"]["ST3"]
+    eo = quick.orientation("ST3")
+    np.testing.assert_allclose(img["R_world_from_camera"], eo.R_wc, atol=0)
+    assert img["file"] == "images/ST3.png" and img["omega_deg"] == pytest.approx(eo.angles_deg[0])
+    pts = _read_csv(tmp_path / "truth" / "image_points.csv")
+    assert list(pts[0])[:7] == ["image", "target_id", "col_px", "row_px", "visible", "incidence_deg", "dot_radius_px"]
+    assert len(pts) == 3 * 20  # every target in front of every camera and inside its image
+    nominal = json.loads((tmp_path / "camera_nominal.json").read_text())
+    assert nominal["params"]["c_mm"] == quick.camera.nominal_focal_mm
+    assert all(v == 0 for k, v in nominal["params"].items() if k != "c_mm")
+
+
+def test_survey_noise_matches_its_sigma(quick, tmp_path):
+    write_truth(quick, quick.station_names, tmp_path)
+    rows = _read_csv(tmp_path / "survey" / "control_points.csv")
+    control = set().union(*(c.target_ids for c in quick.control_cases))
+    assert {int(r["target_id"]) for r in rows} == control
+    truth = {int(t.id): x for t, x in zip(quick.targets.items, quick.target_points())}
+    z = np.array([[(float(r[a + "_m"]) - truth[int(r["target_id"])][i]) / float(r[f"sigma_{a}_m"])
+                   for i, a in enumerate("xyz")] for r in rows])
+    # 3 x |control| standardised normal deviates: none beyond 4.5 sigma (p ~ 1e-4 for ~50
+    # draws), and not all tiny either (the noise is really applied): RMS between 0.4 and 1.8
+    assert np.abs(z).max() < 4.5
+    assert 0.4 < np.sqrt(np.mean(z**2)) < 1.8
+    # seeded: the same file again
+    write_truth(quick, quick.station_names, tmp_path / "again")
+    assert (tmp_path / "again" / "survey" / "control_points.csv").read_bytes() == \
+        (tmp_path / "survey" / "control_points.csv").read_bytes()
+
+
+def _reproject_colmap(folder):
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(folder))
+    out = {}
+    cam = rec.cameras[1]
+    for im in rec.images.values():
+        pose = im.cam_from_world()
+        for p2 in im.points2D:
+            X = rec.points3D[p2.point3D_id].xyz
+            q = cam.img_from_cam(np.asarray(pose * X)[None, :])[0]
+            out[(im.name[:-4], p2.point3D_id)] = (np.asarray(q), np.asarray(p2.xy))
+    return out
+
+
+@pytest.mark.parametrize("model", ["opencv", "brown"])
+def test_colmap_export_reprojects_onto_the_truth(quick, tmp_path, model):
+    scene = _opencv_scene(quick) if model == "opencv" else quick
+    facts = write_truth(scene, scene.station_names, tmp_path)
+    reproj = _reproject_colmap(tmp_path / "colmap")
+    truth = {}
+    for st in scene.station_names:
+        ip = image_points(scene, st)
+        for tid, c, r, v in zip(ip.target_id, ip.col_px, ip.row_px, ip.visible):
+            if v:
+                truth[(st, int(tid))] = np.array([c, r])
+    assert set(reproj) == set(truth)
+    err = np.array([np.linalg.norm(q - truth[k]) for k, (q, _) in reproj.items()])
+    stored = np.array([np.linalg.norm(xy - truth[k]) for k, (_, xy) in reproj.items()])
+    assert stored.max() < 1e-9  # the observations are the truth, written with repr
+    if model == "opencv":
+        assert facts["colmap_camera_exact"] and err.max() < 1e-3  # the same model: exact
+    else:
+        # brown has no COLMAP equivalent: a fitted FULL_OPENCV, as good as its recorded fit
+        assert not facts["colmap_camera_exact"]
+        assert err.max() <= facts["colmap_camera_max_error_px"] + 1e-6
+        assert facts["colmap_camera_max_error_px"] < 0.05
+
+
+def test_resolution_scale_keeps_rays(quick):
+    cam = quick.camera
+    half = cam.scaled(0.5)
+    assert (half.width_px, half.height_px) == (600, 400)
+    assert half.pixel_pitch_mm == pytest.approx(2 * cam.pixel_pitch_mm)
+    for c in (cam, _opencv_scene(quick).camera):
+        h = c.scaled(0.5)
+        q = np.array([[10.0, 20.0], [600.0, 400.0], [1199.0, 799.0]])
+        # the same ray lands on the same place in mm: pixel coordinates scale by 0.5
+        d = c.lens.unproject(q, sensor=c.sensor)
+        np.testing.assert_allclose(h.lens.project(d, sensor=h.sensor), q * 0.5, atol=1e-9)
+    assert colmap_camera(quick).max_error_px < 0.05
