@@ -31,7 +31,7 @@ __all__ = [
     "Slope", "Target", "Targets", "Imaging", "Camera", "Station", "ControlCase", "Lighting",
     "RenderSettings", "Scene", "ExteriorOrientation", "load_scene", "parse_scene",
     "preset_names", "preset_path", "station_orientation", "convergence_angle_deg",
-    "CONTROL_RULES", "SceneError",
+    "CONTROL_RULES", "SceneError", "scene_to_dict", "scene_to_toml",
 ]
 
 CONTROL_RULES = ("perimeter", "top_bottom", "diagonal", "corners", "ids")
@@ -99,6 +99,8 @@ class Targets:
     dot_radius_m: float
     items: tuple[Target, ...]
     grid_shape: tuple[int, int] | None = None  # (columns, rows)
+    grid_margins_m: tuple[float, float] | None = None  # (margin_x_m, margin_s_m)
+    first_id: int = 1
 
     @property
     def ids(self) -> np.ndarray:
@@ -189,6 +191,7 @@ class ControlCase:
     rule: str
     target_ids: tuple[int, ...]
     sigma_m: tuple[float, float, float]
+    count: int | None = None  # the rule's count (None for rule "ids")
 
 
 @dataclass(frozen=True)
@@ -301,6 +304,57 @@ def convergence_angle_deg(a: ExteriorOrientation, b: ExteriorOrientation) -> flo
     return math.degrees(math.acos(c))
 
 
+# ----------------------------------------------------------------------------- writing
+
+
+def scene_to_dict(scene: Scene) -> dict:
+    """The TOML document (dict) of a scene: ``parse_scene(scene_to_dict(s)) == s``."""
+    sl, tg, cam = scene.slope, scene.targets, scene.camera
+    targets: dict = {"family": tg.family, "dot_radius_m": tg.dot_radius_m, "first_id": tg.first_id}
+    if tg.grid_shape is not None:
+        targets["grid"] = {"columns": tg.grid_shape[0], "rows": tg.grid_shape[1],
+                           "margin_x_m": tg.grid_margins_m[0], "margin_s_m": tg.grid_margins_m[1]}
+    else:
+        targets["points"] = [{"id": t.id, "x_m": t.x_m, "s_m": t.s_m} for t in tg.items]
+    camera = {"name": cam.name, "width_px": cam.width_px, "height_px": cam.height_px,
+              "pixel_pitch_mm": cam.pixel_pitch_mm, "nominal_focal_mm": cam.nominal_focal_mm,
+              "lens": cam.lens.name, "f_number": cam.f_number,
+              "focus_distance_m": cam.focus_distance_m, "params": cam.lens.to_dict(),
+              "imaging": dataclasses.asdict(cam.imaging)}
+    stations = []
+    for st in scene.stations:
+        d = {"name": st.name, "azimuth_deg": st.azimuth_deg, "distance_m": st.distance_m,
+             "height_m": st.height_m}
+        if st.aim is not None:
+            d["aim"] = list(st.aim)
+        stations.append(d)
+    control = {}
+    for c in scene.control_cases:
+        d = {"description": c.description, "rule": c.rule, "sigma_m": list(c.sigma_m)}
+        if c.rule == "ids":
+            d["target_ids"] = list(c.target_ids)
+        else:
+            d["count"] = c.count
+        control[c.name] = d
+    return {
+        "scene": {"name": scene.name, "description": scene.description},
+        "slope": dataclasses.asdict(sl),
+        "targets": targets,
+        "camera": camera,
+        "stations": stations,
+        "control": control,
+        "lighting": dataclasses.asdict(scene.lighting),
+        "render": dataclasses.asdict(scene.render),
+    }
+
+
+def scene_to_toml(scene: Scene) -> str:
+    """The scene as TOML text (:func:`scene_to_dict`)."""
+    import tomli_w
+
+    return tomli_w.dumps(scene_to_dict(scene))
+
+
 # ----------------------------------------------------------------------------- loading
 
 
@@ -387,6 +441,7 @@ def _parse_targets(t: Table, slope: Slope) -> Targets:
     n_codes = len(family.codes)
     items: list[Target] = []
     grid_shape = None
+    margins = None
     if t.has("grid") and t.has("points"):
         raise t.error("points", "give either targets.grid or [[targets.points]], not both")
     if t.has("grid"):
@@ -411,6 +466,7 @@ def _parse_targets(t: Table, slope: Slope) -> Targets:
                                     s_m=float(ss[j]), grid=(i, j)))
                 k += 1
         grid_shape = (cols, rows)
+        margins = (mx, ms)
     elif t.has("points"):
         seen = set()
         for p in t.tables("points"):
@@ -427,7 +483,7 @@ def _parse_targets(t: Table, slope: Slope) -> Targets:
         raise t.error("grid", "missing; give targets.grid or [[targets.points]]")
     t.done()
     return Targets(family=family_name, dot_radius_m=dot_radius_m, items=tuple(items),
-                   grid_shape=grid_shape)
+                   grid_shape=grid_shape, grid_margins_m=margins, first_id=first_id)
 
 
 def _parse_camera(t: Table) -> Camera:
@@ -575,6 +631,7 @@ def _parse_control(t: Table, targets: Targets) -> tuple[ControlCase, ...]:
         sigma = c.numbers("sigma_m", length=3)
         if any(s < 0 for s in sigma):
             raise c.error("sigma_m", "standard deviations must be >= 0")
+        count = None
         if rule == "ids":
             ids = c.integers("target_ids")
             bad = [i for i in ids if i not in known]
@@ -583,13 +640,15 @@ def _parse_control(t: Table, targets: Targets) -> tuple[ControlCase, ...]:
             if len(set(ids)) != len(ids):
                 raise c.error("target_ids", "a target appears twice")
         else:
-            ids = _select_grid(targets, rule, c.integer("count", min=1), c)
+            count = c.integer("count", min=1)
+            ids = _select_grid(targets, rule, count, c)
         c.done()
         if len(ids) < 3:
             raise c.error("target_ids" if rule == "ids" else "count",
                           "at least 3 control points are needed for a datum")
         out.append(ControlCase(name=name, description=description, rule=rule,
-                               target_ids=tuple(int(i) for i in ids), sigma_m=sigma))
+                               target_ids=tuple(int(i) for i in ids), sigma_m=sigma,
+                               count=count))
     if not out:
         raise SceneError(t.file, t.path, "no control case; add at least one [control.NAME]")
     t.done()

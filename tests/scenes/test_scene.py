@@ -254,3 +254,14 @@ def test_file_level_errors(tmp_path):
     binary.write_bytes(b"\xff\xfe\x00")
     with pytest.raises(SceneError, match="not a UTF-8"):
         load_scene(str(binary))
+
+
+def test_scene_toml_round_trip(tmp_path):
+    from scenes.scene import scene_to_toml
+
+    for name in preset_names():
+        scene = load_scene(name)
+        path = tmp_path / f"{name}.toml"
+        path.write_text(scene_to_toml(scene))
+        again = load_scene(str(path))
+        assert again.replace(source=scene.source) == scene
