@@ -9,8 +9,8 @@ calls :func:`scenes.llvm.configure` / :func:`scenes.llvm.require` *before* it im
 import it (or call :func:`select_variant`) before anything else imports drjit or mitsuba.
 
 ``select_variant(requested)`` only chooses (and checks) a name; :func:`set_variant` also calls
-``mi.set_variant`` and registers this package's plugins (the lens sensor, the target texture)
-for that variant.
+``mi.set_variant`` and registers this package's plugins (the lens sensor; the target texture
+class) for that variant. ``FACADEBENCH_VARIANT`` in the environment acts as a request.
 """
 
 from __future__ import annotations
@@ -20,13 +20,18 @@ import sys
 
 from scenes import llvm
 
-__all__ = ["VariantError", "SUPPORTED_VARIANTS", "cuda_available", "select_variant", "set_variant"]
+__all__ = ["SUPPORTED_VARIANTS", "VariantError", "cuda_available", "select_variant", "set_variant"]
 
 #: Variants this renderer accepts (the image formation needs RGB or mono radiance).
 SUPPORTED_VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "cuda_ad_mono", "llvm_ad_mono")
 
 #: Environment variable that forces a variant (same rules as ``requested``).
 ENV_VARIANT = "FACADEBENCH_VARIANT"
+
+
+# Importing this module points DRJIT_LIBLLVM_PATH at a usable libLLVM (if any) before anything
+# can import drjit; it never imports drjit itself and never raises here.
+llvm.configure()
 
 
 class VariantError(RuntimeError):
@@ -47,7 +52,7 @@ def cuda_available() -> bool:
     try:
         dr = _import_drjit()
         return bool(dr.has_backend(dr.JitBackend.CUDA))
-    except Exception:  # pragma: no cover - depends on the machine
+    except Exception:  # noqa: BLE001  # pragma: no cover - any failure: no CUDA here
         return False
 
 
@@ -106,8 +111,8 @@ _registered: set[str] = set()
 def set_variant(requested: str | None = None) -> str:
     """:func:`select_variant`, then ``mi.set_variant`` and register the plugins. Returns the name.
 
-    Registers (once per variant) the sensor ``facadebench_lens`` (:mod:`render.sensor`) and the
-    texture ``facadebench_targets`` (:mod:`render.build`).
+    Registers (once per variant) the sensor plugin ``facadebench_lens`` (:mod:`render.sensor`)
+    and defines the target texture class of :mod:`render.build` for that variant.
     """
     name = select_variant(requested)
     import mitsuba as mi

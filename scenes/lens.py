@@ -744,12 +744,16 @@ class OpenCVLens(_LensModel):
     k6: float = 0.0
 
     def for_sensor(self, old: Sensor, new: Sensor):
-        """The same lens on a resampled sensor of the same physical size: f and c in new pixels."""
-        sx = new.width_px / old.width_px
-        sy = new.height_px / old.height_px
+        """The same lens on a resampled sensor: f and c in the new pixels.
+
+        The new pixels are square with ``new.pixel_pitch_mm``; the sensor centre stays where
+        it was, so every ray keeps its photo coordinates in mm.
+        """
+        k = old.pixel_pitch_mm / new.pixel_pitch_mm
         return dataclasses.replace(
-            self, fx_px=self.fx_px * sx, fy_px=self.fy_px * sy,
-            cx_px=(self.cx_px + 0.5) * sx - 0.5, cy_px=(self.cy_px + 0.5) * sy - 0.5)
+            self, fx_px=self.fx_px * k, fy_px=self.fy_px * k,
+            cx_px=(self.cx_px + 0.5 - 0.5 * old.width_px) * k + 0.5 * new.width_px - 0.5,
+            cy_px=(self.cy_px + 0.5 - 0.5 * old.height_px) * k + 0.5 * new.height_px - 0.5)
 
     def distort(self, a, b):
         """Distorted normalised coordinates ``(a_d, b_d)`` of ideal ``(a, b)`` (OpenCV frame)."""

@@ -12,6 +12,19 @@ import sys
 from scenes.loader import SceneError
 from scenes.llvm import LLVMNotFound
 
+
+def _expected_errors():
+    """Exception classes whose message is a one-line answer for the user (no traceback)."""
+    errors = [SceneError, LLVMNotFound, CLIError]
+    try:
+        from render.imageset import RenderError
+        from render.variant import VariantError
+
+        errors += [RenderError, VariantError]
+    except ImportError:  # pragma: no cover - a broken install shows its own error
+        pass
+    return tuple(errors)
+
 __all__ = ["main", "build_parser"]
 
 
@@ -56,6 +69,22 @@ def cmd_scene(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    from rich.console import Console
+
+    from render.imageset import render_image_set
+    from scenes.scene import load_scene
+
+    scene = load_scene(args.scene)
+    stations = [s for s in args.stations.split(",") if s] if args.stations else None
+    res = render_image_set(scene, args.output, stations=stations, spp=args.spp, seed=args.seed,
+                           resolution_scale=args.scale, variant=args.variant,
+                           progress=not args.quiet)
+    msg = f"{res.folder}: {len(res.rendered)} rendered, {len(res.skipped)} already there ({res.variant})"
+    Console(stderr=True).print(msg) if not args.quiet else None
+    return 0
+
+
 def cmd_demo(args) -> int:
     from rich.console import Console
 
@@ -81,6 +110,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a fixed station needs this many partners >= 10 deg further to the side "
                         "(the paper: 3)")
     s.set_defaults(func=cmd_scene)
+    r = sub.add_parser("render", help="render a scene into an image set folder (images + exact truth)")
+    r.add_argument("scene", help="preset name (paper, quick) or path of a scene .toml")
+    r.add_argument("-o", "--output", required=True, help="image set folder (created; a rerun resumes)")
+    r.add_argument("--stations", help="comma-separated station names (default: all)")
+    r.add_argument("--scale", type=float, default=1.0,
+                   help="resolution scale of the sensor (0.25: a quarter of the pixels across)")
+    r.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
+    r.add_argument("--seed", type=int, help="sampler seed (default: the scene's)")
+    r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb with a GPU, else llvm_ad_rgb)")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_render)
     d = sub.add_parser("demo", help="the main job on the embedded default (what `make demo` runs)")
     d.set_defaults(func=cmd_demo)
     return p
@@ -90,7 +130,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (SceneError, LLVMNotFound, CLIError) as e:
+    except _expected_errors() as e:
         print(f"facadebench: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

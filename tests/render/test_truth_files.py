@@ -121,4 +121,10 @@ def test_resolution_scale_keeps_rays(quick):
         # the same ray lands on the same place in mm: pixel coordinates scale by 0.5
         d = c.lens.unproject(q, sensor=c.sensor)
         np.testing.assert_allclose(h.lens.project(d, sensor=h.sensor), q * 0.5, atol=1e-9)
+        # also where the height rounds: 1200 x 800 at 0.3337 -> 400 x 267, photo mm kept
+        o = c.scaled(0.3337)
+        assert (o.width_px, o.height_px) == (400, 267)
+        mm = c.sensor.photo_from_pixel(q)
+        got = o.sensor.photo_from_pixel(o.lens.project(d, sensor=o.sensor))
+        np.testing.assert_allclose(got, mm, atol=1e-9)
     assert colmap_camera(quick).max_error_px < 0.05

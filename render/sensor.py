@@ -1,0 +1,247 @@
+"""The lens camera: a Python ``mi.Sensor`` that maps each film sample through the lens model.
+
+Plugin name ``facadebench_lens`` (registered per variant by :func:`render.variant.set_variant`).
+Distortion is exact at ray level: every sample's full-film pixel position goes through
+``lens.unproject_components`` (:mod:`scenes.lens`, the same arithmetic the adjustment and the
+ground truth use), no pinhole image is resampled.
+
+Per sample (see ``docs/conventions.md``):
+
+1. ``position_sample`` is in [0, 1]^2 of the film's *crop window*; the full-film pixel is
+   ``col = ps.x * crop_w + crop_offset_x``, ``row = ps.y * crop_h + crop_offset_y`` (pixel
+   centres at ``i + 0.5``, origin at the top-left corner, row down).
+2. ``lens.unproject_components(col, row, sensor=...)`` gives the ray direction ``(dx, dy, -1)``
+   in the photogrammetric camera frame (x right, y up, z back; the camera looks along -z).
+3. World: ``d_world = R_wc d``, origin ``X0`` (``x_cam = R_wc^T (X - X0)``).
+
+Optional thin-lens defocus (``f_number > 0``): aperture radius ``A = focal_mm / (2 N)``; the
+aperture disc (in the camera's xy plane through X0) is sampled with ``aperture_sample``
+(concentric map); every ray of a pixel passes through the point of its chief ray at depth
+``focus_distance_m`` along the optical axis, so a point in the focus plane images exactly where
+the pinhole model puts it, and the blur of other points is centred on their chief ray.
+
+Properties (all set by :func:`sensor_dict`):
+
+=====================  ==========================================================================
+``lens_model``         ``"brown"`` or ``"opencv"`` (:data:`scenes.lens.LENS_MODELS`)
+``lens_<param>``       every parameter of that model, e.g. ``lens_c_mm``, ``lens_k1``
+``pixel_pitch_mm``     pixel pitch of the film (the film's size is the sensor's size in pixels)
+``to_world``           Mitsuba camera-to-world transform (x left, y up, z forward):
+                       ``[R_wc diag(-1, 1, -1) | X0]``
+``f_number``           0: pinhole (default)
+``focus_distance_m``   focus distance along the optical axis (needed when f_number > 0)
+``focal_mm``           focal length for the aperture radius (default: the lens's own)
+``iterations``         Newton steps of iterative lens inverses (default: the lens module's)
+=====================  ==========================================================================
+
+Every number that depends on the lens or the pose is a ``dr.opaque`` value: a new lens or a
+new station reuses the compiled kernel (the sensor format is a literal; a new image size is a
+new kernel anyway). Ray differentials are not computed (``has_differentials = False``):
+Mitsuba 3's textures do not filter by footprint, and the path integrator only scales them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenes import frames
+from scenes.lens import LENS_MODELS, Sensor, lens_from_dict
+
+from . import variant as _variant  # noqa: F401  (configures libLLVM before drjit is imported)
+
+__all__ = ["PLUGIN", "lens_focal_mm", "mitsuba_to_world", "register", "sensor_dict"]
+
+PLUGIN = "facadebench_lens"
+
+_classes: dict[str, type] = {}
+
+
+def lens_focal_mm(lens, sensor: Sensor) -> float:
+    """Focal length of a lens in mm (Brown: c; OpenCV: mean of fx, fy times the pitch)."""
+    if lens.name == "brown":
+        return float(lens.c_mm)
+    return 0.5 * (float(lens.fx_px) + float(lens.fy_px)) * sensor.pixel_pitch_mm
+
+
+def mitsuba_to_world(X0, R_wc) -> np.ndarray:
+    """4x4 camera-to-world matrix in Mitsuba's camera frame (x left, y up, z forward)."""
+    M = np.eye(4)
+    M[:3, :3] = np.asarray(R_wc, float) @ frames.MITSUBA_FROM_PHOTO  # photo_from_mitsuba = same
+    M[:3, 3] = np.asarray(X0, float)
+    return M
+
+
+def sensor_dict(lens, sensor: Sensor, *, X0, R_wc, spp: int, seed: int = 0,
+                sampler: str = "ldsampler", f_number: float = 0.0,
+                focus_distance_m: float = 0.0, focal_mm: float | None = None,
+                crop: tuple[int, int, int, int] | None = None,
+                iterations: int | None = None) -> dict:
+    """A ``mi.load_dict`` entry for the lens sensor with its film and sampler.
+
+    ``lens``: a :mod:`scenes.lens` model with plain numbers; ``sensor``: its format (the film
+    is ``width_px`` x ``height_px``); ``X0`` (3,) m and ``R_wc`` (3, 3): exterior orientation
+    (photogrammetric convention). ``crop``: ``(offset_x, offset_y, width, height)`` in pixels
+    of a crop window, or None for the full film. The film is ``hdrfilm`` with a **box**
+    reconstruction filter, pixel format ``rgb`` (``luminance`` in a mono variant), float32; the sampler is ``sampler`` with
+    ``spp`` samples per pixel and ``seed``.
+    """
+    if f_number < 0:
+        raise ValueError("f_number must be >= 0")
+    if f_number > 0 and not focus_distance_m > 0:
+        raise ValueError("focus_distance_m must be > 0 when f_number > 0 (thin-lens defocus)")
+    import mitsuba as mi
+
+    mono = "_mono" in (mi.variant() or "")
+    film = {
+        "type": "hdrfilm",
+        "width": int(sensor.width_px),
+        "height": int(sensor.height_px),
+        "pixel_format": "luminance" if mono else "rgb",
+        "component_format": "float32",
+        "rfilter": {"type": "box"},
+        "sample_border": False,
+    }
+    if crop is not None:
+        ox, oy, cw, ch = (int(c) for c in crop)
+        if not (0 <= ox and 0 <= oy and cw > 0 and ch > 0 and ox + cw <= sensor.width_px
+                and oy + ch <= sensor.height_px):
+            raise ValueError(f"crop window {crop} does not fit the {sensor.width_px} x "
+                             f"{sensor.height_px} film")
+        film.update(crop_offset_x=ox, crop_offset_y=oy, crop_width=cw, crop_height=ch)
+    d = {
+        "type": PLUGIN,
+        "lens_model": lens.name,
+        "pixel_pitch_mm": float(sensor.pixel_pitch_mm),
+        "to_world": mi.ScalarTransform4d(mitsuba_to_world(X0, R_wc)),
+        "f_number": float(f_number),
+        "focus_distance_m": float(focus_distance_m),
+        "focal_mm": float(lens_focal_mm(lens, sensor) if focal_mm is None else focal_mm),
+        "film": film,
+        "sampler": {"type": sampler, "sample_count": int(spp), "seed": int(seed)},
+    }
+    if iterations is not None:
+        d["iterations"] = int(iterations)
+    for name, value in lens.to_dict().items():
+        d[f"lens_{name}"] = float(value)
+    return d
+
+
+def _define_class():
+    import drjit as dr
+    import mitsuba as mi
+
+    def opaque(v):
+        return dr.opaque(mi.Float, float(v))
+
+    class LensSensor(mi.Sensor):
+        """Python sensor: film sample -> pixel -> lens model -> world ray (module docstring)."""
+
+        def __init__(self, props):
+            mi.Sensor.__init__(self, props)
+            model = props.get("lens_model", "brown")
+            if model not in LENS_MODELS:
+                raise ValueError(f"{PLUGIN}: unknown lens_model {model!r}; known: "
+                                 f"{sorted(LENS_MODELS)}")
+            cls = LENS_MODELS[model]
+            missing = [n for n in cls.param_names if f"lens_{n}" not in props]
+            if missing:
+                raise ValueError(f"{PLUGIN}: lens model {model!r} needs properties "
+                                 + ", ".join(f"lens_{n}" for n in missing))
+            self.lens_plain = lens_from_dict(model, {n: float(props.get(f"lens_{n}"))
+                                                     for n in cls.param_names})
+            self.lens = self.lens_plain.map_params(opaque)
+            size = self.film().size()
+            self.format = Sensor(width_px=int(size[0]), height_px=int(size[1]),
+                                 pixel_pitch_mm=float(props.get("pixel_pitch_mm")))
+            it = props.get("iterations", -1)
+            self.iterations = None if int(it) < 0 else int(it)
+
+            M = np.array(props.get("to_world", mi.ScalarTransform4f()).matrix, dtype=float)
+            R = M[:3, :3] @ frames.MITSUBA_FROM_PHOTO  # R_wc (photo frame)
+            self.X0_plain = M[:3, 3].copy()
+            self.R_plain = R
+            self.R = [[opaque(R[i, j]) for j in range(3)] for i in range(3)]
+            self.X0 = [opaque(M[i, 3]) for i in range(3)]
+
+            self.f_number = float(props.get("f_number", 0.0))
+            self.focus_m = float(props.get("focus_distance_m", 0.0))
+            focal_mm = float(props.get("focal_mm", lens_focal_mm(self.lens_plain, self.format)))
+            self.thin_lens = self.f_number > 0
+            if self.thin_lens:
+                if not self.focus_m > 0:
+                    raise ValueError(f"{PLUGIN}: focus_distance_m must be > 0 when f_number > 0")
+                self.aperture_m = focal_mm / (2.0 * self.f_number) * 1e-3
+                self.aperture_o = opaque(self.aperture_m)
+                self.focus_o = opaque(self.focus_m)
+            else:
+                self.aperture_m = 0.0
+            self.m_needs_sample_3 = self.thin_lens
+
+        # -- helpers -----------------------------------------------------------------------
+
+        def _rotate(self, x, y, z):
+            R = self.R
+            return mi.Vector3f(R[0][0] * x + R[0][1] * y + R[0][2] * z,
+                               R[1][0] * x + R[1][1] * y + R[1][2] * z,
+                               R[2][0] * x + R[2][1] * y + R[2][2] * z)
+
+        def pixel_from_sample(self, position_sample):
+            """Full-film pixel ``(col, row)`` of a position sample in [0,1]^2 of the crop."""
+            film = self.film()
+            cs, co = film.crop_size(), film.crop_offset()
+            col = position_sample.x * float(cs[0]) + float(co[0])
+            row = position_sample.y * float(cs[1]) + float(co[1])
+            return col, row
+
+        # -- the Sensor interface ----------------------------------------------------------
+
+        def sample_ray(self, time, sample1, sample2, sample3, active=True):
+            wavelengths, weight = self.sample_wavelengths(
+                dr.zeros(mi.SurfaceInteraction3f), sample1, active)
+            col, row = self.pixel_from_sample(sample2)
+            dx, dy, dz = self.lens.unproject_components(col, row, sensor=self.format,
+                                                        iterations=self.iterations)
+            if self.thin_lens:
+                a = mi.warp.square_to_uniform_disk_concentric(sample3) * self.aperture_o
+                # point of the chief ray at depth F along the optical axis (dz = -1)
+                f = self.focus_o / (-dz)
+                px, py, pz = dx * f, dy * f, dz * f
+                origin = mi.Point3f(self.X0[0], self.X0[1], self.X0[2]) + self._rotate(
+                    a.x, a.y, a.x * 0.0)
+                d = self._rotate(px - a.x, py - a.y, pz)
+            else:
+                origin = mi.Point3f(self.X0[0], self.X0[1], self.X0[2])
+                d = self._rotate(dx, dy, dz)
+            ray = mi.Ray3f(origin, dr.normalize(d), time, wavelengths)
+            return ray, weight
+
+        def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
+            ray, weight = self.sample_ray(time, sample1, sample2, sample3, active)
+            rd = mi.RayDifferential3f(ray)
+            rd.has_differentials = False
+            return rd, weight
+
+        def bbox(self):
+            p = mi.ScalarPoint3f(*[float(v) for v in self.X0_plain])
+            return mi.ScalarBoundingBox3f(p)
+
+        def to_string(self):
+            return (f"LensSensor[lens={self.lens_plain!r}, format={self.format!r}, "
+                    f"X0={self.X0_plain.tolist()}, f_number={self.f_number}, "
+                    f"focus_distance_m={self.focus_m}]")
+
+    return LensSensor
+
+
+def register() -> type:
+    """Register ``facadebench_lens`` for the current variant (idempotent); returns the class."""
+    import mitsuba as mi
+
+    v = mi.variant()
+    if v is None or v.startswith("scalar_"):
+        raise RuntimeError(f"{PLUGIN}: set a JIT variant first (render.variant.set_variant)")
+    if v not in _classes:
+        cls = _define_class()
+        mi.register_sensor(PLUGIN, lambda props: cls(props))
+        _classes[v] = cls
+    return _classes[v]
