@@ -31,7 +31,8 @@ Properties (all set by :func:`sensor_dict`):
 ``f_number``           0: pinhole (default)
 ``focus_distance_m``   focus distance along the optical axis (needed when f_number > 0)
 ``focal_mm``           focal length for the aperture radius (default: the lens's own)
-``iterations``         Newton steps of iterative lens inverses (default: the lens module's)
+``iterations``         Newton steps of iterative lens inverses (default: the fewest that reach
+                       1e-5 px over the image, ``lens.traced_iterations``)
 =====================  ==========================================================================
 
 Every number that depends on the lens or the pose is a ``dr.opaque`` value: a new lens or a
@@ -119,8 +120,9 @@ def sensor_dict(lens, sensor: Sensor, *, X0, R_wc, spp: int, seed: int = 0,
         "film": film,
         "sampler": {"type": sampler, "sample_count": int(spp), "seed": int(seed)},
     }
-    if iterations is not None:
-        d["iterations"] = int(iterations)
+    if iterations is None:  # the fewest Newton steps that reach 1e-5 px over this image
+        iterations = lens.traced_iterations(sensor=sensor)
+    d["iterations"] = int(iterations)
     for name, value in lens.to_dict().items():
         d[f"lens_{name}"] = float(value)
     return d

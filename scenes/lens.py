@@ -381,6 +381,27 @@ class _LensModel:
             col, row = self._pinhole_components(x * m, y * m, z * m, sensor=sensor)
         return _stack2(col, row)
 
+    def traced_iterations(self, *, sensor: Sensor, tol_px: float = 1e-5, max_iterations: int = 16) -> int:
+        """Fewest fixed Newton steps of :meth:`unproject_components` that reach ``tol_px`` over
+        the whole image (a 61 x 41 grid, corners included), checked in float64 against the
+        converged inverse. 0 for a closed-form unproject. The renderer traces this many.
+
+        Raises :class:`LensInverseError` when even ``max_iterations`` do not suffice.
+        """
+        if not getattr(self, "_iterative_unproject", False):
+            return 0
+        g = np.stack(np.meshgrid(np.linspace(0, sensor.width_px, 61),
+                                 np.linspace(0, sensor.height_px, 41)), -1).reshape(-1, 2)
+        ref = self.unproject(g, sensor=sensor)
+        for n in range(1, max_iterations + 1):
+            d = np.stack(np.broadcast_arrays(*self.unproject_components(
+                g[:, 0], g[:, 1], sensor=sensor, iterations=n)), axis=-1)
+            err = np.max(np.abs(self.project(d, sensor=sensor, on_failure="nan") - g))
+            if err < tol_px:
+                return n
+        raise LensInverseError(f"{self.name} unproject: {max_iterations} Newton steps do not reach "
+                               f"{tol_px:g} px over the image")
+
     def for_sensor(self, old: Sensor, new: Sensor):
         """The same lens on a resampled sensor of the same physical size (``new`` pixels).
 
@@ -729,6 +750,7 @@ class OpenCVLens(_LensModel):
         }
     )
     _positive: ClassVar[tuple[str, ...]] = ("fx_px", "fy_px")
+    _iterative_unproject: ClassVar[bool] = True
 
     fx_px: float
     fy_px: float

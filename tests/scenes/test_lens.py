@@ -508,3 +508,26 @@ def test_unproject_components_on_drjit_matches_numpy(model, mitsuba_llvm):
         axis=-1,
     )
     np.testing.assert_allclose(ref8, ref, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", sorted(LENS_MODELS))
+def test_traced_iterations_are_enough_and_fewest(model):
+    lens = STRONG[model]
+    n = lens.traced_iterations(sensor=SENSOR)
+    if model == "brown":
+        assert n == 0  # closed-form unproject: nothing to iterate
+        return
+    q = np.random.default_rng(3).uniform([0, 0], [SENSOR.width_px, SENSOR.height_px], size=(2000, 2))
+    q = np.concatenate([q, SENSOR.corner_pixels()])
+
+    def worst(k):
+        d = np.stack(np.broadcast_arrays(*lens.unproject_components(q[:, 0], q[:, 1], sensor=SENSOR, iterations=k)), -1)
+        return np.max(np.abs(lens.project(d, sensor=SENSOR) - q))
+
+    # n steps reach 1e-5 px (far below float32's 5e-4 px resolution at 6000 px) on points
+    # the grid did not contain; n - 1 steps do not reach it on the grid
+    assert worst(n) < 1e-5
+    g = np.stack(np.meshgrid(np.linspace(0, SENSOR.width_px, 61), np.linspace(0, SENSOR.height_px, 41)), -1).reshape(-1, 2)
+    if n > 1:
+        d = np.stack(np.broadcast_arrays(*lens.unproject_components(g[:, 0], g[:, 1], sensor=SENSOR, iterations=n - 1)), -1)
+        assert np.max(np.abs(lens.project(d, sensor=SENSOR) - g)) >= 1e-5

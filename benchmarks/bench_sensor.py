@@ -1,6 +1,6 @@
 """Speed of the lens sensor against Mitsuba's built-in ``perspective`` camera.
 
-``python -m render.bench [--scene paper] [--width 1024] [--spp 16] [--repeat 3]``
+``.venv/bin/python benchmarks/bench_sensor.py [--scene paper] [--width 1024] [--spp 16] [--repeat 3]``
 
 Renders one station of a scene with the same film, sampler, integrator and scene content
 through (a) the built-in ``perspective`` sensor (same pose, same horizontal field of view, no
@@ -37,8 +37,8 @@ def run(scene_name="paper", width=1024, spp=16, repeat=3, station=None, variant=
     from scenes.lens import OpenCVLens
     from scenes.scene import load_scene
 
-    from . import build
-    from . import sensor as lens_sensor
+    from render import build
+    from render import sensor as lens_sensor
 
     var = build.ensure_variant(variant)
     import mitsuba as mi
@@ -46,7 +46,8 @@ def run(scene_name="paper", width=1024, spp=16, repeat=3, station=None, variant=
     scene = load_scene(scene_name)
     st = scene.stations[0] if station is None else scene.station(station)
     scale = width / scene.camera.width_px
-    lens, fmt = build.camera_at_scale(scene.camera, scale)
+    cam_s = scene.camera.scaled(scale)
+    lens, fmt = cam_s.lens, cam_s.sensor
     eo = scene.orientation(st)
     base = build.mitsuba_scene_dict(scene, st, spp=spp, resolution_scale=scale, variant=var)
     f_px = lens_sensor.lens_focal_mm(lens, fmt) / fmt.pixel_pitch_mm
