@@ -1,0 +1,289 @@
+"""Compare results with the truth of an image set, through gauge-invariant quantities.
+
+* :func:`evaluate_points`: estimated object coordinates (ours or another tool's) against
+  ``truth/targets.csv`` at the check points: errors per axis and in 3-D (RMSE, max), and,
+  where σ are given, the normalised estimation error squared (NEES) per point and its mean
+  (3 for a consistent 3-D estimate). A result in a free datum is first aligned to the truth by
+  a 7-parameter similarity transform over *all* common points (then only the shape is judged).
+* :func:`evaluate_observations`: image observations from any detector against
+  ``truth/image_points.csv``: detection rate, wrong identities, centre error RMS and bias.
+
+Readers: :func:`read_points_csv` (``target_id,x_m,y_m,z_m[,sx_m,sy_m,sz_m][,role]``),
+:func:`read_colmap_points` (a COLMAP ``points3D.txt`` whose POINT3D_ID is the target id),
+:func:`read_truth_targets`, :func:`read_truth_image_points`. Each raises
+:class:`EvaluateError` with a one-line message naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["EvaluateError", "PointSet", "PointEvaluation", "ObservationEvaluation",
+           "read_points_csv", "read_colmap_points", "read_truth_targets",
+           "read_truth_image_points", "similarity_transform", "evaluate_points",
+           "evaluate_observations"]
+
+
+class EvaluateError(Exception):
+    """An expected failure of evaluation (missing truth, malformed or mismatched file)."""
+
+
+@dataclass(frozen=True)
+class PointSet:
+    """Object points: ids (N,), coordinates (N, 3) m, optional σ (N, 3) m and roles (N,)."""
+
+    ids: np.ndarray
+    xyz_m: np.ndarray
+    sigma_m: np.ndarray | None = None
+    cov_m2: np.ndarray | None = None  # (N, 3, 3) where the file gives the correlations
+    roles: np.ndarray | None = None
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class PointEvaluation:
+    n_check: int
+    aligned: bool  # a similarity transform was applied (free datum)
+    rmse_m: tuple[float, float, float]  # per axis X, Y, Z
+    rmse_3d_m: float
+    max_3d_m: float
+    mean_sigma_m: tuple[float, float, float] | None  # predicted, RMS over the check points
+    mean_sp_m: float | None  # RMS of Sp = sqrt(Sx^2 + Sy^2 + Sz^2)
+    nees: np.ndarray | None  # per check point
+    mean_nees: float | None
+    ids: np.ndarray
+    errors_m: np.ndarray  # (n_check, 3)
+
+
+@dataclass(frozen=True)
+class ObservationEvaluation:
+    n_truth_visible: int
+    n_found: int  # observations matching a visible truth point (image, id)
+    n_wrong_id: int  # observations whose (image, id) is not a truth point of that image
+    detection_rate: float
+    rms_px: float
+    bias_px: tuple[float, float]
+    max_px: float
+    errors_px: np.ndarray  # (n_found, 2)
+
+
+# ------------------------------------------------------------------------------ readers
+
+
+def _rows(path: Path, required: tuple[str, ...]):
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            if reader.fieldnames is None:
+                raise EvaluateError(f"{path}: empty file; expected a header {','.join(required)}")
+            missing = [c for c in required if c not in reader.fieldnames]
+            if missing:
+                raise EvaluateError(f"{path}: header: missing column {missing[0]!r}; expected "
+                                    f"{','.join(required)}")
+            return list(reader), reader.fieldnames
+    except FileNotFoundError:
+        raise EvaluateError(f"{path}: no such file") from None
+    except UnicodeDecodeError:
+        raise EvaluateError(f"{path}: not a UTF-8 text file") from None
+
+
+def _num(path, line, col, text) -> float:
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise EvaluateError(f"{path}: line {line}: {col}: not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise EvaluateError(f"{path}: line {line}: {col}: not finite: {text!r}")
+    return v
+
+
+def read_points_csv(path) -> PointSet:
+    """Target coordinates from a CSV: ``target_id,x_m,y_m,z_m`` and optionally
+    ``sx_m,sy_m,sz_m`` (σ), ``cxy_m2,cxz_m2,cyz_m2`` (covariances) and ``role``."""
+    rows, cols = _rows(path, ("target_id", "x_m", "y_m", "z_m"))
+    if not rows:
+        raise EvaluateError(f"{path}: no points")
+    ids, xyz, sig, cov, roles = [], [], [], [], []
+    has_sig = all(c in cols for c in ("sx_m", "sy_m", "sz_m"))
+    has_cov = has_sig and all(c in cols for c in ("cxy_m2", "cxz_m2", "cyz_m2"))
+    for i, r in enumerate(rows, start=2):
+        tid = _num(path, i, "target_id", r["target_id"])
+        if tid != int(tid):
+            raise EvaluateError(f"{path}: line {i}: target_id: not an integer: {r['target_id']!r}")
+        ids.append(int(tid))
+        xyz.append([_num(path, i, c, r[c]) for c in ("x_m", "y_m", "z_m")])
+        if has_sig:
+            s = [_num(path, i, c, r[c]) for c in ("sx_m", "sy_m", "sz_m")]
+            sig.append(s)
+            if has_cov:
+                cxy, cxz, cyz = (_num(path, i, c, r[c]) for c in ("cxy_m2", "cxz_m2", "cyz_m2"))
+                cov.append([[s[0] ** 2, cxy, cxz], [cxy, s[1] ** 2, cyz], [cxz, cyz, s[2] ** 2]])
+        roles.append(r.get("role", "") or "")
+    if len(set(ids)) != len(ids):
+        raise EvaluateError(f"{path}: target_id: a target appears twice")
+    return PointSet(ids=np.array(ids), xyz_m=np.array(xyz, float),
+                    sigma_m=np.array(sig, float) if has_sig else None,
+                    cov_m2=np.array(cov, float) if has_cov else None,
+                    roles=np.array(roles) if "role" in cols else None, source=str(path))
+
+
+def read_colmap_points(path) -> PointSet:
+    """A COLMAP text model's ``points3D.txt`` (or its folder); POINT3D_ID must be the target id."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "points3D.txt"
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        raise EvaluateError(f"{path}: no such file") from None
+    ids, xyz = [], []
+    for i, line in enumerate(lines, start=1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) < 8:
+            raise EvaluateError(f"{path}: line {i}: expected POINT3D_ID X Y Z R G B ERROR ...")
+        ids.append(int(_num(path, i, "POINT3D_ID", parts[0])))
+        xyz.append([_num(path, i, c, v) for c, v in zip("XYZ", parts[1:4])])
+    if not ids:
+        raise EvaluateError(f"{path}: no points")
+    return PointSet(ids=np.array(ids), xyz_m=np.array(xyz, float), source=str(path))
+
+
+def _truth_dir(image_set) -> Path:
+    d = Path(image_set) / "truth"
+    if not (d / "targets.csv").is_file():
+        raise EvaluateError(f"{image_set}: has no truth/targets.csv; evaluate needs an image set "
+                            "rendered by facadebench (its truth)")
+    return d
+
+
+def read_truth_targets(image_set) -> PointSet:
+    rows, _ = _rows(_truth_dir(image_set) / "targets.csv", ("target_id", "x_m", "y_m", "z_m"))
+    return PointSet(ids=np.array([int(r["target_id"]) for r in rows]),
+                    xyz_m=np.array([[float(r[c]) for c in ("x_m", "y_m", "z_m")] for r in rows]),
+                    source=str(Path(image_set) / "truth" / "targets.csv"))
+
+
+def read_truth_image_points(image_set) -> dict[tuple[str, int], tuple[float, float, bool]]:
+    path = _truth_dir(image_set) / "image_points.csv"
+    rows, _ = _rows(path, ("image", "target_id", "col_px", "row_px", "visible"))
+    return {(r["image"], int(r["target_id"])): (float(r["col_px"]), float(r["row_px"]),
+                                                r["visible"] == "1") for r in rows}
+
+
+# ------------------------------------------------------------------------------ evaluation
+
+
+def similarity_transform(src, dst):
+    """Least-squares similarity ``dst ≈ s R src + t`` (Umeyama 1991). src, dst (N, 3), N >= 3.
+
+    Returns ``(s, R, t)``.
+    """
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    a, b = src - mu_s, dst - mu_d
+    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
+    D = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2, 2] = -1.0
+    R = U @ D @ Vt
+    s = float(np.trace(np.diag(S) @ D) / (a ** 2).sum(axis=1).mean())
+    t = mu_d - s * R @ mu_s
+    return s, R, t
+
+
+def evaluate_points(est: PointSet, truth: PointSet, *, align: bool = False,
+                    check_ids=None) -> PointEvaluation:
+    """Check-point errors of ``est`` against ``truth`` (module docstring).
+
+    Check points: ``check_ids`` if given, else the points whose role is ``check`` when roles
+    are given, else every common point. ``align``: fit a similarity over all common points
+    first (for a free-network result or another tool's datum).
+    """
+    t_index = {int(i): k for k, i in enumerate(truth.ids)}
+    unknown = [int(i) for i in est.ids if int(i) not in t_index]
+    if unknown:
+        raise EvaluateError(f"{est.source or 'points'}: target {unknown[0]} is not in the truth "
+                            f"({truth.source}); is this the result of another image set?")
+    e_idx = np.arange(len(est.ids))
+    X_t_all = truth.xyz_m[[t_index[int(i)] for i in est.ids]]
+    X_e_all = est.xyz_m
+    scale = 1.0
+    if align:
+        if len(est.ids) < 3:
+            raise EvaluateError(f"{est.source}: fewer than 3 points; cannot align a similarity")
+        s, R, t = similarity_transform(X_e_all, X_t_all)
+        X_e_all = (s * (R @ X_e_all.T)).T + t
+        scale = s
+    if check_ids is not None:
+        sel = np.isin(est.ids, np.asarray(list(check_ids), int))
+    elif est.roles is not None:
+        sel = est.roles == "check"
+    else:
+        sel = np.ones(len(est.ids), bool)
+    if not sel.any():
+        raise EvaluateError(f"{est.source or 'points'}: no check points to evaluate")
+    idx = e_idx[sel]
+    err = X_e_all[idx] - X_t_all[idx]
+    rmse = np.sqrt((err ** 2).mean(axis=0))
+    d3 = np.linalg.norm(err, axis=1)
+    nees = mean_sigma = mean_sp = None
+    if est.sigma_m is not None:
+        if est.cov_m2 is not None:
+            C = est.cov_m2[idx]
+        else:
+            C = np.stack([np.diag(s ** 2) for s in est.sigma_m[idx]])
+        C = C * scale ** 2
+        nees = np.einsum("ni,nij,nj->n", err, np.linalg.inv(C), err)
+        sig = est.sigma_m[idx] * scale
+        mean_sigma = tuple(float(v) for v in np.sqrt((sig ** 2).mean(axis=0)))
+        mean_sp = float(np.sqrt((sig ** 2).sum(axis=1).mean()))
+    return PointEvaluation(
+        n_check=int(sel.sum()), aligned=align, rmse_m=tuple(float(v) for v in rmse),
+        rmse_3d_m=float(np.sqrt((d3 ** 2).mean())), max_3d_m=float(d3.max()),
+        mean_sigma_m=mean_sigma, mean_sp_m=mean_sp, nees=nees,
+        mean_nees=None if nees is None else float(nees.mean()),
+        ids=est.ids[idx], errors_m=err)
+
+
+def evaluate_observations(path, image_set, *, match_px: float = 3.0) -> ObservationEvaluation:
+    """Observations CSV (``image,target_id,col_px,row_px``) against the truth image points.
+
+    An observation is a wrong identity when its (image, id) is no truth point of that image,
+    or when it lies more than ``match_px`` from that truth point (another target's position).
+    """
+    truth = read_truth_image_points(image_set)
+    rows, _ = _rows(path, ("image", "target_id", "col_px", "row_px"))
+    images = {k[0] for k in truth}
+    foreign = sorted({r["image"] for r in rows} - images)
+    if foreign:
+        raise EvaluateError(f"{path}: image {foreign[0]!r} is not in the image set {image_set} "
+                            f"(it has {', '.join(sorted(images))})")
+    errs, wrong = [], 0
+    for i, r in enumerate(rows, start=2):
+        key = (r["image"], int(_num(path, i, "target_id", r["target_id"])))
+        q = (_num(path, i, "col_px", r["col_px"]), _num(path, i, "row_px", r["row_px"]))
+        if key not in truth:
+            wrong += 1
+            continue
+        c, rr, _ = truth[key]
+        if math.hypot(q[0] - c, q[1] - rr) > match_px:
+            wrong += 1
+            continue
+        errs.append((q[0] - c, q[1] - rr))
+    e = np.array(errs, float).reshape(-1, 2)
+    n_vis = sum(1 for v in truth.values() if v[2])
+    return ObservationEvaluation(
+        n_truth_visible=n_vis, n_found=len(e), n_wrong_id=wrong,
+        detection_rate=len(e) / n_vis if n_vis else float("nan"),
+        rms_px=float(np.sqrt((e ** 2).sum(axis=1).mean())) if len(e) else float("nan"),
+        bias_px=tuple(float(v) for v in e.mean(axis=0)) if len(e) else (float("nan"),) * 2,
+        max_px=float(np.linalg.norm(e, axis=1).max()) if len(e) else float("nan"),
+        errors_px=e)
