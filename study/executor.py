@@ -1,0 +1,119 @@
+"""One interface for sweeps: a local process pool by default, a Dask cluster on request.
+
+``executor.map(fn, items)`` runs the picklable top-level function ``fn`` on every item and
+returns the results in the order of ``items``, showing progress. ``fn`` must not raise for
+an expected failure: it returns a result with a reason (an adjustment that failed is a result).
+
+* :class:`LocalExecutor`: ``concurrent.futures.ProcessPoolExecutor`` with ``workers``
+  processes (``workers=1`` runs in this process, for debugging and tests).
+* :class:`DaskExecutor`: a ``dask.distributed`` client on a scheduler address
+  (``tcp://host:8786``) or on a ``LocalCluster`` object.
+
+:func:`make_executor` chooses: a Dask executor when a scheduler address is given, else local.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Callable, Iterable
+
+__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "make_executor"]
+
+
+def _progress(total: int, label: str, enabled: bool):
+    if not enabled or total == 0:
+        return None, None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    bar.start()
+    return bar, bar.add_task(label, total=total)
+
+
+class Executor:
+    """Base: ``map(fn, items, *, label, progress)`` -> list of results in item order."""
+
+    name = "executor"
+
+    def map(self, fn: Callable, items: Iterable, *, label: str = "running",
+            progress: bool = True) -> list:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class LocalExecutor(Executor):
+    name = "local"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = max(1, int(workers or os.cpu_count() or 1))
+
+    def map(self, fn, items, *, label="running", progress=True) -> list:
+        items = list(items)
+        out: list = [None] * len(items)
+        bar, task = _progress(len(items), label, progress)
+        try:
+            if self.workers == 1:
+                for k, it in enumerate(items):
+                    out[k] = fn(it)
+                    if bar:
+                        bar.advance(task)
+                return out
+            with ProcessPoolExecutor(max_workers=self.workers) as pool:
+                futures = {pool.submit(fn, it): k for k, it in enumerate(items)}
+                for fut in as_completed(futures):
+                    out[futures[fut]] = fut.result()
+                    if bar:
+                        bar.advance(task)
+            return out
+        finally:
+            if bar:
+                bar.stop()
+
+
+class DaskExecutor(Executor):
+    name = "dask"
+
+    def __init__(self, scheduler):
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise RuntimeError("the Dask executor needs dask.distributed: "
+                               ".venv/bin/pip install 'facadebench[dask]'") from None
+        self.client = Client(scheduler)
+
+    def map(self, fn, items, *, label="running", progress=True) -> list:
+        from dask.distributed import as_completed as dask_completed
+
+        items = list(items)
+        futures = self.client.map(fn, items, pure=False)
+        index = {f.key: k for k, f in enumerate(futures)}
+        out: list = [None] * len(items)
+        bar, task = _progress(len(items), label, progress)
+        try:
+            for fut in dask_completed(futures):
+                out[index[fut.key]] = fut.result()
+                if bar:
+                    bar.advance(task)
+        finally:
+            if bar:
+                bar.stop()
+        return out
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def make_executor(*, scheduler: str | None = None, workers: int | None = None) -> Executor:
+    """A Dask executor on ``scheduler`` when given, else a local process pool."""
+    if scheduler:
+        return DaskExecutor(scheduler)
+    return LocalExecutor(workers)
