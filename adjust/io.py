@@ -1,0 +1,562 @@
+"""Files in, files out: the adjustment as a stage of the pipeline (``facadebench adjust``).
+
+Inputs, in an image-set folder ``DIR`` (nothing is read from ``DIR/truth/``):
+
+``observations.csv``
+    ``image,target_id,col_px,row_px,sigma_px`` (+ any further columns, ignored): one row per
+    (image, target); pixels in the convention of docs/conventions.md; ``sigma_px`` the a-priori
+    σ of each coordinate.
+``camera_nominal.json``
+    the nominal camera, what a user knows before calibration::
+
+        {"name": "APS-C 24 MP, 20 mm lens", "model": "brown",
+         "width_px": 6000, "height_px": 4000, "pixel_pitch_mm": 0.00392,
+         "params": {"c_mm": 20.0},
+         "sigma": {"k1_per_mm2": 1e-4}}
+
+    ``model``: a lens model of scenes.lens (``brown``, ``opencv``); ``params``: its
+    parameters by name — omitted ones take the model's default (0), except the focal length
+    (``c_mm``; ``fx_px``, ``fy_px``, ``cx_px``, ``cy_px`` for opencv), which is required;
+    ``sigma`` (optional): a prior σ per parameter or group name, making it a weighted
+    observation of its nominal value (``0`` fixes it), applied after the ``ap`` choice.
+``survey/control_points.csv``
+    ``target_id,x_m,y_m,z_m,sigma_x_m,sigma_y_m,sigma_z_m``: surveyed control coordinates with
+    their σ (``0``: held fixed).
+``scene.toml`` (optional)
+    the resolved scene; needed only to select a *named* control case (its target ids).
+
+Outputs, in ``OUT`` (written only when the adjustment succeeds, each file atomically: temp file
++ ``os.replace``): ``adjustment.json`` (summary, statistics, camera parameters with σ, t-tests
+and correlations, exterior orientations with σ, convergence history), ``points.csv``
+(``target_id,x_m,y_m,z_m,sx_m,sy_m,sz_m,sp_m,role``; σ a-posteriori, i.e. scaled by σ0;
+role ``control`` — its surveyed coordinates entered the adjustment — or ``check``; in a free
+network every point is ``check``), ``residuals.csv`` (per observation: projection − measurement,
+redundancy numbers, Baarda w, flag) and ``report.md``.
+
+Every malformed input and every failed adjustment raises :class:`AdjustError` with a one-line
+message naming the file (and line or field) or the cause.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from scenes.lens import LENS_MODELS, Sensor, lens_from_dict
+
+from .initial import InitialValueError, initial_values
+from .problem import Camera, Images, Observations, Points, Problem, ap_sigma
+from .solver import SolverOptions, adjust
+
+__all__ = ["AdjustError", "read_observations", "read_control_points", "read_camera", "run_adjustment",
+           "write_outputs", "OBSERVATION_COLUMNS", "CONTROL_COLUMNS"]
+
+OBSERVATION_COLUMNS = ("image", "target_id", "col_px", "row_px", "sigma_px")
+CONTROL_COLUMNS = ("target_id", "x_m", "y_m", "z_m", "sigma_x_m", "sigma_y_m", "sigma_z_m")
+OUTPUT_FILES = ("adjustment.json", "points.csv", "residuals.csv", "report.md")
+
+
+class AdjustError(Exception):
+    """An expected failure of the adjust stage, with a one-line message for the user."""
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------
+
+
+def _read_csv(path: Path, columns: tuple[str, ...]):
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.reader(f)
+            try:
+                header = next(reader)
+            except StopIteration:
+                raise AdjustError(f"{path}: empty file; expected a header {','.join(columns)}") from None
+            header = [h.strip() for h in header]
+            missing = [c for c in columns if c not in header]
+            if missing:
+                raise AdjustError(f"{path}: line 1: missing column {missing[0]!r}; expected {','.join(columns)}")
+            idx = [header.index(c) for c in columns]
+            rows = []
+            for n, row in enumerate(reader, start=2):
+                if not row or all(not c.strip() for c in row):
+                    continue
+                if len(row) < len(header):
+                    raise AdjustError(f"{path}: line {n}: {len(row)} fields, the header has {len(header)}")
+                rows.append((n, [row[i].strip() for i in idx]))
+    except FileNotFoundError:
+        raise AdjustError(f"{path}: no such file") from None
+    except UnicodeDecodeError:
+        raise AdjustError(f"{path}: not a UTF-8 text file") from None
+    except IsADirectoryError:
+        raise AdjustError(f"{path}: is a folder, not a file") from None
+    return rows
+
+
+def _number(path, n, name, text, *, positive=False, nonneg=False, integer=False):
+    try:
+        v = int(text) if integer else float(text)
+    except ValueError:
+        raise AdjustError(f"{path}: line {n}: {name}: not a{'n integer' if integer else ' number'}: {text!r}") from None
+    if not integer and not math.isfinite(v):
+        raise AdjustError(f"{path}: line {n}: {name}: must be finite, got {text!r}")
+    if positive and not v > 0:
+        raise AdjustError(f"{path}: line {n}: {name}: must be > 0, got {text!r}")
+    if nonneg and not v >= 0:
+        raise AdjustError(f"{path}: line {n}: {name}: must be >= 0, got {text!r}")
+    return v
+
+
+def read_observations(path) -> dict:
+    """``observations.csv`` -> ``{"image": [names], "target_id", "pixel" (n, 2), "sigma_px"}``."""
+    path = Path(path)
+    rows = _read_csv(path, OBSERVATION_COLUMNS)
+    if not rows:
+        raise AdjustError(f"{path}: no observations")
+    image, tid, pix, sig = [], [], [], []
+    seen = {}
+    for n, (im, t, c, r, s) in rows:
+        if not im:
+            raise AdjustError(f"{path}: line {n}: image: empty")
+        t = _number(path, n, "target_id", t, integer=True)
+        key = (im, t)
+        if key in seen:
+            raise AdjustError(f"{path}: line {n}: target {t} in image {im} appears twice (first on line {seen[key]})")
+        seen[key] = n
+        image.append(im)
+        tid.append(t)
+        pix.append((_number(path, n, "col_px", c), _number(path, n, "row_px", r)))
+        sig.append(_number(path, n, "sigma_px", s, positive=True))
+    return {"image": image, "target_id": np.array(tid, np.int64), "pixel": np.array(pix, float),
+            "sigma_px": np.array(sig, float)}
+
+
+def read_control_points(path) -> dict:
+    """``control_points.csv`` -> ``{"target_id" (k,), "xyz" (k, 3), "sigma" (k, 3)}``."""
+    path = Path(path)
+    rows = _read_csv(path, CONTROL_COLUMNS)
+    tid, xyz, sig = [], [], []
+    seen = {}
+    for n, vals in rows:
+        t = _number(path, n, "target_id", vals[0], integer=True)
+        if t in seen:
+            raise AdjustError(f"{path}: line {n}: target {t} appears twice (first on line {seen[t]})")
+        seen[t] = n
+        tid.append(t)
+        xyz.append([_number(path, n, c, v) for c, v in zip(CONTROL_COLUMNS[1:4], vals[1:4])])
+        sig.append([_number(path, n, c, v, nonneg=True) for c, v in zip(CONTROL_COLUMNS[4:], vals[4:])])
+    return {"target_id": np.array(tid, np.int64), "xyz": np.array(xyz, float).reshape(-1, 3),
+            "sigma": np.array(sig, float).reshape(-1, 3)}
+
+
+_REQUIRED = {"brown": ("c_mm",), "opencv": ("fx_px", "fy_px", "cx_px", "cy_px")}
+
+
+def read_camera(path) -> dict:
+    """``camera_nominal.json`` -> ``{"name", "lens", "sensor", "sigma": {name: σ}}``."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise AdjustError(f"{path}: no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise AdjustError(f"{path}: not valid JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise AdjustError(f"{path}: expected a JSON object")
+    known = {"name", "model", "width_px", "height_px", "pixel_pitch_mm", "params", "sigma"}
+    for k in data:
+        if k not in known:
+            raise AdjustError(f"{path}: {k}: unknown key; keys are {', '.join(sorted(known))}")
+    model = data.get("model")
+    if model not in LENS_MODELS:
+        raise AdjustError(f"{path}: model: must be one of {', '.join(LENS_MODELS)}, got {model!r}")
+    try:
+        sensor = Sensor(width_px=data.get("width_px"), height_px=data.get("height_px"),
+                        pixel_pitch_mm=data.get("pixel_pitch_mm"))
+    except ValueError as e:
+        raise AdjustError(f"{path}: {e}") from None
+    params = data.get("params", {})
+    if not isinstance(params, dict):
+        raise AdjustError(f"{path}: params: expected an object of parameter: number")
+    cls = LENS_MODELS[model]
+    for k in _REQUIRED[model]:
+        if k not in params:
+            raise AdjustError(f"{path}: params.{k}: missing (required for the {model} model)")
+    full = {n: params.get(n, 0.0) for n in cls.param_names}
+    for k in params:
+        if k not in cls.param_names:
+            raise AdjustError(f"{path}: params.{k}: unknown parameter of the {model} model; parameters are "
+                              f"{', '.join(cls.param_names)}")
+    try:
+        lens = lens_from_dict(model, full)
+    except ValueError as e:
+        raise AdjustError(f"{path}: params: {e}") from None
+    sigma = data.get("sigma", {})
+    if not isinstance(sigma, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0
+                                              for v in sigma.values()):
+        raise AdjustError(f"{path}: sigma: expected an object of parameter or group: σ >= 0")
+    return {"name": str(data.get("name", "camera")), "lens": lens, "sensor": sensor, "sigma": dict(sigma)}
+
+
+# --------------------------------------------------------------------------------------------
+# building the problem
+# --------------------------------------------------------------------------------------------
+
+
+def _split_names(images) -> list[str] | None:
+    if images is None:
+        return None
+    if isinstance(images, str):
+        images = images.split(",")
+    out = [s.strip() for s in images if s.strip()]
+    return out or None
+
+
+def _control_case_ids(directory: Path, name: str) -> list[int]:
+    from scenes.loader import SceneError
+    from scenes.scene import load_scene
+
+    path = directory / "scene.toml"
+    if not path.is_file():
+        raise AdjustError(f"{directory}: control case {name!r} needs the image set's scene.toml (not found); "
+                          "give a control-points file instead")
+    try:
+        scene = load_scene(str(path))
+        case = scene.control_case(name)
+    except SceneError as e:
+        raise AdjustError(str(e)) from None
+    except KeyError as e:
+        raise AdjustError(f"{path}: {e.args[0]}") from None
+    return list(case.target_ids)
+
+
+def build_problem(directory, *, images=None, control=None, control_points=None, ap="brown",
+                  datum="control") -> tuple[Problem, dict]:
+    """Read the inputs of ``directory`` and build the :class:`Problem` with initial values.
+
+    Returns ``(problem, info)`` with ``info`` describing the inputs (files, control ids,
+    initial-value log).  Raises :class:`AdjustError`.
+    """
+    d = Path(directory)
+    if not d.is_dir():
+        raise AdjustError(f"{d}: no such folder")
+    obs = read_observations(d / "observations.csv")
+    cam = read_camera(d / "camera_nominal.json")
+    names = _split_names(images)
+    all_names = list(dict.fromkeys(obs["image"]))
+    if names is None:
+        names = all_names
+    else:
+        bad = [n for n in names if n not in all_names]
+        if bad:
+            raise AdjustError(f"{d / 'observations.csv'}: no observations of image {bad[0]!r}; images are "
+                              f"{', '.join(all_names)}")
+        if len(set(names)) != len(names):
+            raise AdjustError(f"images: an image is named twice: {','.join(names)}")
+    sel = np.isin(np.array(obs["image"]), names)
+    img_index = {n: k for k, n in enumerate(names)}
+    image = np.array([img_index[n] for n, s in zip(obs["image"], sel) if s], np.int64)
+    tid = obs["target_id"][sel]
+    ids = np.unique(tid)
+
+    # control
+    cp_path = Path(control_points) if control_points is not None else d / "survey" / "control_points.csv"
+    ctrl_ids = None
+    if control is not None and control_points is not None:
+        raise AdjustError("give either a control case or a control-points file, not both")
+    cp = None
+    # a free network uses the control only for initial values (when there is a file)
+    if datum == "control" or control is not None or control_points is not None or cp_path.is_file():
+        cp = read_control_points(cp_path)
+    if cp is not None:
+        if control is not None:
+            ctrl_ids = _control_case_ids(d, control)
+            missing = [i for i in ctrl_ids if i not in set(cp["target_id"].tolist())]
+            if missing:
+                raise AdjustError(f"{cp_path}: control case {control!r}: target {missing[0]} is not in the file")
+            keep = np.isin(cp["target_id"], ctrl_ids)
+            cp = {k: v[keep] for k, v in cp.items()}
+        ids = np.union1d(ids, cp["target_id"])
+    K = len(ids)
+    observed = np.full((K, 3), np.nan)
+    psig = np.full((K, 3), np.inf)
+    if cp is not None and len(cp["target_id"]):
+        k = np.searchsorted(ids, cp["target_id"])
+        observed[k] = cp["xyz"]
+        psig[k] = cp["sigma"]
+    point = np.searchsorted(ids, tid)
+    pixel = obs["pixel"][sel]
+    sigma_px = obs["sigma_px"][sel]
+
+    # camera and its self-calibration choice
+    lens, sensor = cam["lens"], cam["sensor"]
+    try:
+        sig = ap_sigma(lens, ap, weighted=cam["sigma"])
+    except ValueError as e:
+        raise AdjustError(f"ap: {e}") from None
+
+    # initial values
+    try:
+        iv = initial_values(image=image, point=point, pixel=pixel, n_images=len(names), n_points=K,
+                            lens_of_image=lambda m: lens, sensor_of_image=lambda m: sensor,
+                            control_xyz=np.where(np.isfinite(psig).all(axis=1)[:, None], observed, np.nan),
+                            names=names, ids=ids)
+    except InitialValueError as e:
+        # a structural fault (datum defect, a weak point or image) explains more than the
+        # failed resection it causes: report it first
+        from .solver import check_problem
+
+        dummy = Problem(
+            observations=Observations(image, point, pixel, sigma_px),
+            images=Images(names=tuple(names), camera=np.zeros(len(names), np.int64),
+                          X0=np.zeros((len(names), 3)), opk=np.zeros((len(names), 3))),
+            cameras=(Camera(lens=lens, sensor=sensor, sigma=sig, name=cam["name"]),),
+            points=Points(ids=ids, xyz=np.where(np.isfinite(observed), observed, 0.0), observed=observed, sigma=psig),
+            datum=datum)
+        reason = check_problem(dummy)[0]
+        if reason:
+            raise AdjustError(f"adjustment failed: {reason}") from None
+        raise AdjustError(f"initial values: {e}") from None
+    xyz = np.where(np.isfinite(iv.xyz), iv.xyz, np.nan)
+    unknown = ~np.all(np.isfinite(xyz), axis=1)
+    xyz = np.where(unknown[:, None], np.nanmean(xyz, axis=0) if np.any(~unknown) else 0.0, xyz)
+    problem = Problem(
+        observations=Observations(image, point, pixel, sigma_px),
+        images=Images(names=tuple(names), camera=np.zeros(len(names), np.int64), X0=iv.eo[:, :3], opk=iv.eo[:, 3:]),
+        cameras=(Camera(lens=lens, sensor=sensor, sigma=sig, name=cam["name"]),),
+        points=Points(ids=ids, xyz=xyz, observed=observed, sigma=psig),
+        datum=datum,
+    )
+    info = {"directory": str(d), "images": names, "control": control, "control_points": str(cp_path) if cp is not None else None,
+            "control_ids": [int(i) for i in ids[np.isfinite(psig).any(axis=1)]] if cp is not None else [],
+            "ap": ap if isinstance(ap, str) or ap is None else list(ap), "datum": datum,
+            "initial_values": list(iv.log), "camera": cam["name"]}
+    return problem, info
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+# --------------------------------------------------------------------------------------------
+
+
+def _atomic_write_all(out: Path, files: dict[str, str]) -> None:
+    """Write every file to a temp file in ``out``, then move them all into place."""
+    out.mkdir(parents=True, exist_ok=True)
+    temps = []
+    try:
+        for name, text in files.items():
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=out)
+            with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+                f.write(text)
+            temps.append((tmp, out / name))
+        for tmp, dst in temps:
+            os.replace(tmp, dst)
+    finally:
+        for tmp, _ in temps:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+
+def _g(x) -> str:
+    return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.10g}"
+
+
+def _points_csv(res) -> str:
+    pr = res.problem
+    s = res.point_sigma(posterior=True)
+    sp = res.point_sp(posterior=True)
+    # control: the point's coordinates were observations of this adjustment (datum "control");
+    # in a free network no point is control
+    role = np.where(pr.points.is_control & (pr.datum == "control"), "control", "check")
+    lines = ["target_id,x_m,y_m,z_m,sx_m,sy_m,sz_m,sp_m,role"]
+    for k in np.flatnonzero(res.adjusted_points):
+        x = res.xyz[k]
+        lines.append(",".join([str(int(pr.points.ids[k])), *(_g(float(v)) for v in x),
+                               *(_g(float(v)) for v in s[k]), _g(float(sp[k])), str(role[k])]))
+    return "\n".join(lines) + "\n"
+
+
+def _residuals_csv(res) -> str:
+    pr = res.problem
+    o = pr.observations
+    lines = ["image,target_id,col_px,row_px,sigma_px,v_col_px,v_row_px,r_col,r_row,w_col,w_row,flagged"]
+    order = np.argsort(res.obs_index, kind="stable")
+    for n in order:
+        i = res.obs_index[n]
+        lines.append(",".join([
+            pr.images.names[o.image[i]], str(int(pr.points.ids[o.point[i]])), _g(float(o.pixel[i, 0])),
+            _g(float(o.pixel[i, 1])), _g(float(o.sigma_px[i])), _g(float(res.reprojection_px[n, 0])),
+            _g(float(res.reprojection_px[n, 1])), _g(float(res.redundancy[n, 0])), _g(float(res.redundancy[n, 1])),
+            _g(float(res.w[n, 0])), _g(float(res.w[n, 1])), "1" if res.flagged[n] else "0"]))
+    return "\n".join(lines) + "\n"
+
+
+def _json_safe(x):
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.ndarray):
+        return _json_safe(x.tolist())
+    return x
+
+
+def _adjustment_json(res, info) -> str:
+    pr = res.problem
+    d = res.summary()
+    d["inputs"] = info
+    cams = []
+    for c, cam in enumerate(pr.cameras):
+        free = [k for k, t in enumerate(cam.treatment) if t != "fixed"]
+        R = res.camera_correlation(c)
+        cams.append({"name": cam.name, "model": cam.lens.name,
+                     "sensor": {"width_px": cam.sensor.width_px, "height_px": cam.sensor.height_px,
+                                "pixel_pitch_mm": cam.sensor.pixel_pitch_mm},
+                     "parameters": res.camera_table(c),
+                     "correlation": {"parameters": [cam.param_names[k] for k in free],
+                                     "matrix": R[np.ix_(free, free)]}})
+    d["cameras"] = cams
+    eos = []
+    s0 = res.sigma0 if math.isfinite(res.sigma0) else 1.0
+    for m, name in enumerate(pr.images.names):
+        if not res.adjusted_images[m]:
+            continue
+        sig = np.sqrt(np.clip(np.diag(res.eo_cov[m]), 0, None)) * s0
+        eos.append({"image": name, "X0_m": res.eo[m, :3], "opk_deg": np.degrees(res.eo[m, 3:]),
+                    "sigma_X0_m": sig[:3], "sigma_opk_deg": np.degrees(sig[3:])})
+    d["images"] = eos
+    sp = res.point_sp()
+    role = pr.points.is_control & (pr.datum == "control")
+    adj = res.adjusted_points
+    d["points"] = {k: {"n": int(np.sum(m & adj)), "mean_sp_m": float(np.mean(sp[m & adj])) if np.any(m & adj) else None,
+                       "max_sp_m": float(np.max(sp[m & adj])) if np.any(m & adj) else None}
+                   for k, m in (("control", role), ("check", ~role))}
+    d["history"] = list(res.history)
+    d["sigma_convention"] = "σ of points, cameras and exterior orientations are a-posteriori (scaled by sigma0)"
+    return json.dumps(_json_safe(d), indent=2, ensure_ascii=False) + "\n"
+
+
+def _report_md(res, info) -> str:
+    pr = res.problem
+    L = []
+    L.append("# Bundle adjustment report\n")
+    L.append(f"Folder `{info['directory']}`; images {', '.join(info['images'])}; datum **{pr.datum}**; "
+             f"self-calibration `{info['ap']}`; camera *{info['camera']}*.\n")
+    ch = res.chi2
+    L.append("## Summary\n")
+    L.append("| quantity | value |\n|---|---|")
+    L.append(f"| images / points / observations | {int(np.sum(res.adjusted_images))} / "
+             f"{int(np.sum(res.adjusted_points))} / {len(res.obs_index)} |")
+    L.append(f"| equations / unknowns / constraints | {res.n_equations} / {res.n_unknowns} / {res.n_constraints} |")
+    L.append(f"| redundancy | {res.redundancy_total} |")
+    L.append(f"| σ0 (a posteriori) | {res.sigma0:.4f} |")
+    if ch:
+        lo, hi = ch.sigma0_interval
+        L.append(f"| χ² test (α = {ch.alpha:g}) | {'passed' if ch.passed else '**failed**'}: σ0 in "
+                 f"[{lo:.3f}, {hi:.3f}], p = {ch.p_value:.3g} |")
+    L.append(f"| iterations | {res.iterations} ({res.convergence}) |")
+    L.append(f"| flagged observations (\\|w\\| > {res.critical_w:g}) | {int(np.sum(res.flagged))} |")
+    L.append(f"| time | {res.elapsed_s:.2f} s |\n")
+    for c, cam in enumerate(pr.cameras):
+        L.append(f"## Camera {cam.name} ({cam.lens.name})\n")
+        L.append("| parameter | treatment | nominal | estimate | σ | t | significant |\n|---|---|---|---|---|---|---|")
+        for row in res.camera_table(c):
+            if row["treatment"] == "fixed":
+                L.append(f"| {row['name']} | fixed | {row['nominal']:.6g} | {row['estimate']:.6g} | | | |")
+            else:
+                L.append(f"| {row['name']} | {row['treatment']} | {row['nominal']:.6g} | {row['estimate']:.6g} | "
+                         f"{row['sigma']:.3g} | {row['t']:.2f} | {'yes' if row['significant'] else 'no'} |")
+        L.append("")
+    hc = res.high_correlations()
+    if hc:
+        L.append("High correlations (|r| > 0.95): " + "; ".join(f"{a} / {b} {r:+.3f}" for a, b, r in hc) + "\n")
+    L.append("## Object points (σ a posteriori, mm)\n")
+    s = res.point_sigma() * 1000
+    sp = res.point_sp() * 1000
+    L.append("| role | n | mean Sx | mean Sy | mean Sz | mean Sp | max Sp |\n|---|---|---|---|---|---|---|")
+    used = pr.points.is_control & (pr.datum == "control")
+    for role, m in (("control", used), ("check", ~used)):
+        m = m & res.adjusted_points
+        if np.any(m):
+            L.append(f"| {role} | {int(m.sum())} | {s[m, 0].mean():.3f} | {s[m, 1].mean():.3f} | {s[m, 2].mean():.3f} "
+                     f"| {sp[m].mean():.3f} | {sp[m].max():.3f} |")
+    L.append("")
+    if np.any(res.flagged):
+        L.append("## Flagged observations\n")
+        L.append("| image | target | w_col | w_row |\n|---|---|---|---|")
+        a = np.nanmax(np.abs(res.w), axis=1)
+        o = pr.observations
+        for n in np.argsort(-np.where(res.flagged, a, -1))[: int(min(20, np.sum(res.flagged)))]:
+            i = res.obs_index[n]
+            L.append(f"| {pr.images.names[o.image[i]]} | {int(pr.points.ids[o.point[i]])} | {res.w[n, 0]:+.2f} | "
+                     f"{res.w[n, 1]:+.2f} |")
+        L.append("")
+    if res.warnings:
+        L.append("## Warnings\n")
+        L += [f"- {w}" for w in res.warnings]
+        L.append("")
+    L.append("## Initial values\n")
+    L += [f"- {line}" for line in info["initial_values"]]
+    return "\n".join(L) + "\n"
+
+
+def write_outputs(res, info, out) -> list[Path]:
+    """Write the four result files of a successful adjustment into ``out`` (atomically)."""
+    if not res.ok:
+        raise AdjustError(f"adjustment failed: {res.reason}")
+    out = Path(out)
+    files = {"adjustment.json": _adjustment_json(res, info), "points.csv": _points_csv(res),
+             "residuals.csv": _residuals_csv(res), "report.md": _report_md(res, info)}
+    _atomic_write_all(out, files)
+    return [out / n for n in files]
+
+
+def run_adjustment(directory, *, images=None, control=None, control_points=None, ap="brown", out=None,
+                   datum="control", options: SolverOptions | None = None,
+                   progress: Callable[[str], None] | None = None):
+    """The ``facadebench adjust`` stage: read ``directory``, adjust, write ``out``.
+
+    ``images``: names (a list or ``"ST1,ST3"``), default all in observations.csv.
+    ``control``: a control case name of ``directory/scene.toml`` (its points, with the
+    coordinates and σ of the control-points file); ``control_points``: a control-points CSV
+    (default ``directory/survey/control_points.csv``, all its points).  ``ap``: ``none``,
+    ``brown``, ``brown_full``, ``opencv``, ``all`` or group names.  ``datum``: ``control`` or
+    ``free``.  ``out``: output folder (default ``directory/adjustment``).  ``progress``:
+    called with one-line messages.  Returns the :class:`~adjust.results.AdjustmentResult`;
+    raises :class:`AdjustError` (one line, nothing written) on malformed input or failure.
+    """
+    say = progress or (lambda msg: None)
+    if datum not in ("control", "free"):
+        raise AdjustError(f"datum: 'control' or 'free', got {datum!r}")
+    say(f"reading {directory}")
+    problem, info = build_problem(directory, images=images, control=control, control_points=control_points,
+                                  ap=ap, datum=datum)
+    for line in info["initial_values"]:
+        say(line)
+    opts = options or SolverOptions()
+    if progress is not None and opts.progress is None:
+        import dataclasses
+
+        opts = dataclasses.replace(opts, progress=lambda it, cost, lam: say(
+            f"iteration {it}: vᵀPv = {2 * cost:.6g}, λ = {lam:.1e}"))
+    res = adjust(problem, opts)
+    if not res.ok:
+        raise AdjustError(f"adjustment failed: {res.reason}")
+    out = Path(out) if out is not None else Path(directory) / "adjustment"
+    write_outputs(res, info, out)
+    say(f"σ0 = {res.sigma0:.3f}, redundancy {res.redundancy_total}; wrote {', '.join(OUTPUT_FILES)} to {out}")
+    return res

@@ -1,0 +1,376 @@
+"""The frozen result of a bundle adjustment: estimates, precision, statistical tests.
+
+Covariances are *a-priori* cofactor matrices ``Q`` (σ0 = 1: the image and control σ are taken
+as given); multiply by ``sigma0²`` for the a-posteriori covariance (``posterior=True`` in the
+accessors).  The covariance of every point is its **marginal** 3 × 3 block of ``N⁻¹``,
+
+    Q_pp,j = V_j⁻¹ + V_j⁻¹ W_jᵀ S⁻¹ W_j V_j⁻¹        (S = U − W V⁻¹ Wᵀ)
+
+— not the conditional block ``V_j⁻¹`` that pycolmap's ``get_point_cov`` gives.  In a free
+network ``N⁻¹`` is the top-left block of the inverse of the matrix bordered by the inner
+constraints (the covariance in the inner datum).
+
+Redundancy numbers ``r_i = 1 − (J Q Jᵀ)_ii`` (whitened) sum to the redundancy; Baarda's
+w-test ``w_i = v_i / (σ_i √r_i)`` (σ0 = 1 a priori) flags an observation when ``|w| >
+critical_w`` (3.29: α0 = 0.001 two-sided).  σ0² = vᵀPv / r with the two-sided χ² test of
+``vᵀPv ~ χ²(r)``.  Residuals are reported in pixels along (col, row) as *projection minus
+measurement* (``reprojection_px``, through the lens's exact inverse), and in the lens model's
+own observation equation (``residual_px``, see scenes.lens).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import scipy.stats
+
+from scenes import frames
+
+__all__ = ["AdjustmentResult", "Chi2Test", "build_result", "failed_result", "CORRELATION_WARN"]
+
+#: |correlation| above which a pair of camera parameters is warned about
+CORRELATION_WARN = 0.95
+
+#: sign that turns a lens model's residual components into (col, row) "projection − measurement"
+_COLROW_SIGN = {"brown": np.array([-1.0, 1.0]), "opencv": np.array([1.0, 1.0])}
+
+
+def _ro(a):
+    if a is None:
+        return None
+    a = np.array(a, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class Chi2Test:
+    """Two-sided test of H0: σ0 = 1, i.e. ``vᵀPv ~ χ²(dof)``, at level ``alpha``."""
+
+    statistic: float
+    dof: int
+    alpha: float
+    lower: float
+    upper: float
+    p_value: float
+    passed: bool
+
+    @property
+    def sigma0_interval(self) -> tuple[float, float]:
+        """σ0 values that pass the test: ``sqrt(lower/dof), sqrt(upper/dof)``."""
+        return math.sqrt(self.lower / self.dof), math.sqrt(self.upper / self.dof)
+
+
+@dataclass(frozen=True)
+class AdjustmentResult:
+    """What :func:`adjust.solver.adjust` returns; immutable, arrays read-only.
+
+    Indices follow the problem: ``eo`` (M, 6) per image (X0, Y0, Z0 m; ω, φ, κ rad), ``lenses``
+    per camera, ``xyz`` (K, 3) per point (NaN for points and images that were not adjusted).
+    Per active observation (``obs_index`` into ``problem.observations``): ``reprojection_px``
+    (n, 2) projection − measurement (col, row) through the lens's exact inverse;
+    ``residual_px`` (n, 2) the residual of the observation equation that was adjusted (the
+    same as ``reprojection_px`` with ``residual="reprojection"``; the lens model's own
+    residual with ``"correction"``); ``redundancy`` (n, 2) r_i; ``w`` (n, 2) Baarda's w
+    along (col, row); ``flagged`` (n,) |w| > critical_w in either coordinate.  Covariances
+    (``point_cov`` (K, 3, 3), ``eo_cov`` (M, 6, 6), ``camera_cov`` per camera (P, P),
+    ``camera_eo_cov`` all camera-side unknowns) are a-priori cofactors (σ0 = 1).
+    """
+
+    ok: bool
+    reason: str | None
+    problem: Any
+    warnings: tuple[str, ...] = ()
+    elapsed_s: float = 0.0
+    iterations: int = 0
+    convergence: str | None = None
+    history: tuple = ()
+    eo: np.ndarray | None = None
+    lenses: tuple = ()
+    xyz: np.ndarray | None = None
+    point_cov: np.ndarray | None = None
+    eo_cov: np.ndarray | None = None
+    camera_cov: tuple = ()
+    camera_eo_cov: np.ndarray | None = None
+    n_equations: int = 0
+    n_unknowns: int = 0
+    n_constraints: int = 0
+    redundancy_total: int = 0
+    sigma0: float = math.nan
+    chi2: Chi2Test | None = None
+    obs_index: np.ndarray | None = None
+    residual_px: np.ndarray | None = None
+    reprojection_px: np.ndarray | None = None
+    redundancy: np.ndarray | None = None
+    w: np.ndarray | None = None
+    flagged: np.ndarray | None = None
+    critical_w: float = 3.29
+    prior_redundancy: np.ndarray | None = None
+    removed: tuple[int, ...] = ()
+    adjusted_points: np.ndarray | None = None
+    adjusted_images: np.ndarray | None = None
+
+    # ---- convenience -------------------------------------------------------------------------
+
+    def _require_ok(self):
+        if not self.ok:
+            raise ValueError(f"the adjustment failed: {self.reason}")
+
+    def point_sigma(self, posterior: bool = True) -> np.ndarray:
+        """(K, 3) σ of X, Y, Z (m); a-posteriori (× σ0) by default."""
+        self._require_ok()
+        s = np.sqrt(np.einsum("kii->ki", self.point_cov))
+        return s * (self.sigma0 if posterior and np.isfinite(self.sigma0) else 1.0)
+
+    def point_sp(self, posterior: bool = True) -> np.ndarray:
+        """(K,) Sp = sqrt(Sx² + Sy² + Sz²) (m)."""
+        s = self.point_sigma(posterior)
+        return np.sqrt((s * s).sum(axis=1))
+
+    def camera_sigma(self, c: int = 0, posterior: bool = True) -> np.ndarray:
+        """(P,) σ of camera ``c``'s parameters (0 for fixed ones)."""
+        self._require_ok()
+        s = np.sqrt(np.clip(np.diag(self.camera_cov[c]), 0, None))
+        return s * (self.sigma0 if posterior and np.isfinite(self.sigma0) else 1.0)
+
+    def camera_correlation(self, c: int = 0) -> np.ndarray:
+        """(P, P) correlation matrix of camera ``c``'s parameters (NaN for fixed ones)."""
+        self._require_ok()
+        Q = self.camera_cov[c]
+        d = np.sqrt(np.diag(Q))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return Q / d[:, None] / d[None, :]
+
+    def camera_table(self, c: int = 0) -> list[dict]:
+        """Per parameter of camera ``c``: name, treatment, nominal, estimate, σ (a-posteriori),
+        t = (estimate − nominal)/σ with its Student-t critical value and significance."""
+        self._require_ok()
+        cam = self.problem.cameras[c]
+        est = self.lenses[c].to_vector()
+        nom = cam.lens.to_vector()
+        sig = self.camera_sigma(c)
+        dof = max(self.redundancy_total, 1)
+        tcrit = float(scipy.stats.t.ppf(1 - 0.05 / 2, dof))
+        rows = []
+        for k, name in enumerate(cam.param_names):
+            treat = cam.treatment[k]
+            row = {"name": name, "treatment": treat, "nominal": float(nom[k]), "estimate": float(est[k])}
+            if treat != "fixed":
+                t = (est[k] - nom[k]) / sig[k] if sig[k] > 0 else math.nan
+                row.update(sigma=float(sig[k]), t=float(t), t_critical=tcrit, significant=bool(abs(t) > tcrit))
+            rows.append(row)
+        return rows
+
+    def high_correlations(self, threshold: float = CORRELATION_WARN) -> list[tuple[str, str, float]]:
+        """Pairs of camera parameters with |corr| > threshold: (name a, name b, corr)."""
+        out = []
+        for c, cam in enumerate(self.problem.cameras):
+            R = self.camera_correlation(c)
+            P = len(cam.param_names)
+            for a in range(P):
+                for b in range(a + 1, P):
+                    if np.isfinite(R[a, b]) and abs(R[a, b]) > threshold:
+                        pre = f"{cam.name}." if len(self.problem.cameras) > 1 else ""
+                        out.append((pre + cam.param_names[a], pre + cam.param_names[b], float(R[a, b])))
+        return out
+
+    def worst_blunder(self) -> int | None:
+        """Index (into problem.observations) of the flagged observation with the largest |w|."""
+        if self.w is None or not np.any(self.flagged):
+            return None
+        a = np.nanmax(np.abs(self.w), axis=1)
+        a = np.where(self.flagged, a, -np.inf)
+        return int(self.obs_index[int(np.argmax(a))])
+
+    def summary(self) -> dict:
+        """A JSON-ready summary (no per-point or per-observation arrays)."""
+        d: dict[str, Any] = {"ok": self.ok, "reason": self.reason, "warnings": list(self.warnings),
+                             "elapsed_s": self.elapsed_s}
+        if not self.ok:
+            return d
+        d.update(
+            iterations=self.iterations, convergence=self.convergence, datum=self.problem.datum,
+            n_images=int(np.sum(self.adjusted_images)), n_points=int(np.sum(self.adjusted_points)),
+            n_observations=int(len(self.obs_index)), n_equations=self.n_equations,
+            n_unknowns=self.n_unknowns, n_constraints=self.n_constraints,
+            redundancy=self.redundancy_total, sigma0=self.sigma0,
+            chi2_test={"statistic": self.chi2.statistic, "dof": self.chi2.dof, "alpha": self.chi2.alpha,
+                       "lower": self.chi2.lower, "upper": self.chi2.upper, "p_value": self.chi2.p_value,
+                       "passed": self.chi2.passed} if self.chi2 else None,
+            n_flagged=int(np.sum(self.flagged)) if self.flagged is not None else 0,
+            critical_w=self.critical_w, removed_observations=list(self.removed),
+            high_correlations=[{"a": a, "b": b, "corr": r} for a, b, r in self.high_correlations()]
+            if self.camera_cov else [],
+        )
+        return d
+
+
+def failed_result(problem, reason: str, warnings, elapsed: float, history=()) -> AdjustmentResult:
+    return AdjustmentResult(ok=False, reason=reason, problem=problem, warnings=tuple(warnings),
+                            elapsed_s=elapsed, history=tuple(history),
+                            iterations=sum(1 for h in history if "rel_decrease" in h))
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def _covariances(model, sys):
+    """Camera-side cofactor Qcc (nc, nc), marginal point cofactors (K, 3, 3), and per-observation
+    hat-matrix diagonals (n, 2) (whitened; in the order of model.img).
+
+    With ``B = W`` (control datum) or ``B = [W; Gᵀ]`` (free network, bordered), ``S_A`` the
+    reduced (bordered) matrix and ``Qa = S_A⁻¹``: ``Q_pp,j = V_j⁻¹ + (B V⁻¹)_jᵀ Qa (B V⁻¹)_j``,
+    ``Q_cp = −(Qa B V⁻¹)[:nc]``; computed in dense column chunks of ``B V⁻¹``.
+    """
+    from .solver import _inv_scaled
+
+    nc, K = model.nc, model.K
+    S, _, Vinv, WVG, GVG = model.reduced(sys, 0.0)
+    if model.G is None:
+        if nc:
+            cf = scipy.linalg.cho_factor(S, lower=True)
+            Qa = scipy.linalg.cho_solve(cf, np.eye(nc))
+        else:
+            Qa = np.zeros((0, 0))
+        VG = None
+    else:
+        SA = np.block([[S, -WVG], [-WVG.T, -GVG]])
+        Qa = _inv_scaled(SA)
+        VG = np.einsum("kij,kjl->kil", Vinv, model.G.reshape(K, 3, -1))  # (K, 3, 7)
+    Qa = 0.5 * (Qa + Qa.T)
+    Qcc = Qa[:nc, :nc]
+    Qpp = Vinv.copy()
+    fixed = ~model.pt_free
+    n_obs = len(model.img)
+    hat = np.zeros((n_obs, 2))
+    g = np.maximum(model.gidx, 0)
+    Jc, JX = sys.Jc, sys.JX
+    # camera-side part of the hat diagonal: Jc Qcc Jcᵀ (zero columns where gidx = −1)
+    if nc:
+        for a in range(0, n_obs, 20000):
+            b = min(n_obs, a + 20000)
+            gg = g[a:b]
+            hat[a:b] = np.einsum("nkq,nqp,nkp->nk", Jc[a:b], Qcc[gg[:, :, None], gg[:, None, :]], Jc[a:b])
+    pts_sorted = model.pt[model.by_point]
+    for s_, e, _, D in model.w_chunks(sys.Wb, Vinv):
+        n = e - s_
+        Bc = D if VG is None else np.vstack([D, VG[s_:e].transpose(2, 0, 1).reshape(VG.shape[2], 3 * n)])
+        T = Qa @ Bc  # (na, 3n): −T[:nc] is the camera–point cross covariance
+        na = Bc.shape[0]
+        Qpp[s_:e] += np.einsum("rja,rjb->jab", Bc.reshape(na, n, 3), T.reshape(na, n, 3))
+        Qc = 0.5 * (Qpp[s_:e] + np.swapaxes(Qpp[s_:e], 1, 2))
+        Qc = np.where(fixed[s_:e, :, None] | fixed[s_:e, None, :], 0.0, Qc)
+        Qpp[s_:e] = Qc
+        lo, hi = np.searchsorted(pts_sorted, [s_, e])
+        idx = model.by_point[lo:hi]
+        pt = model.pt[idx]
+        h = np.einsum("nka,nab,nkb->nk", JX[idx], Qpp[pt], JX[idx])
+        if nc:
+            cols = 3 * (pt - s_)[:, None] + np.arange(3)
+            Tsub = T[:nc][g[idx][:, :, None], cols[:, None, :]]  # (m, q, 3)
+            h -= 2.0 * np.einsum("nkq,nqa,nka->nk", Jc[idx], Tsub, JX[idx])
+        hat[idx] += h
+    return Qcc, Qpp, hat
+
+
+def build_result(problem, model, state, sys, options, *, history, convergence, warnings, removed, elapsed):
+    """Statistics and covariances at the converged state (``sys`` linearised there)."""
+    M = model.M
+    warnings = list(warnings)
+    lenses = tuple(model.lenses(state))
+    n_obs = len(model.img)
+    n_eq = 2 * n_obs + len(model.pri_idx) + int(model.ctrl_w.sum())
+    n_unk = model.nc + int(model.pt_free.sum())
+    red = n_eq - n_unk + model.n_constraints
+    vtpv = 2.0 * sys.cost
+    if red > 0:
+        sigma0 = math.sqrt(vtpv / red)
+        lo = float(scipy.stats.chi2.ppf(options.alpha / 2, red))
+        hi = float(scipy.stats.chi2.ppf(1 - options.alpha / 2, red))
+        cdf = float(scipy.stats.chi2.cdf(vtpv, red))
+        chi2 = Chi2Test(statistic=vtpv, dof=red, alpha=options.alpha, lower=lo, upper=hi,
+                        p_value=min(1.0, 2 * min(cdf, 1 - cdf)), passed=bool(lo <= vtpv <= hi))
+        if not chi2.passed:
+            warnings.append(f"χ² test failed: σ0 = {sigma0:.3f}, outside [{chi2.sigma0_interval[0]:.3f}, "
+                            f"{chi2.sigma0_interval[1]:.3f}] at α = {options.alpha:g} (a-priori σ "
+                            "wrong, blunders or model errors)")
+    else:
+        sigma0, chi2 = math.nan, None
+        warnings.append(f"redundancy {red}: σ0 and the χ² test are undefined")
+
+    eo = np.where(model.img_keep[:, None], state.eo, np.nan)
+    xyz = np.where(model.pt_keep[:, None], state.X, np.nan)
+
+    # residuals in pixels
+    r_model = sys.r / model.w[:, None]
+    reproj = np.full((n_obs, 2), np.nan)
+    sign = np.ones((n_obs, 2))
+    R = frames.rotation_from_opk(state.eo[:, 3], state.eo[:, 4], state.eo[:, 5])
+    for c, sel, _ in model.groups:
+        img, pt = model.img[sel], model.pt[sel]
+        p_cam = np.einsum("nji,nj->ni", R[img], state.X[pt] - state.eo[img, :3])
+        reproj[sel] = lenses[c].project(p_cam, sensor=problem.cameras[c].sensor, on_failure="nan") - model.pixel[sel]
+        if model.residual_kind == "correction":
+            sign[sel] = _COLROW_SIGN.get(lenses[c].name, np.ones(2))
+
+    extra: dict[str, Any] = {}
+    if options.covariance:
+        Qcc, Qpp, hat = _covariances(model, sys)
+        rnum = 1.0 - hat
+        with np.errstate(invalid="ignore", divide="ignore"):
+            wtest = sign * sys.r / np.sqrt(np.where(rnum > 1e-12, rnum, np.nan))
+        flagged = np.nanmax(np.abs(np.nan_to_num(wtest, nan=0.0)), axis=1) > options.critical_w
+        # prior pseudo-observations' redundancy numbers
+        pri_r = np.concatenate([
+            1.0 - np.diag(Qcc)[model.pri_idx] / model.pri_sig**2 if len(model.pri_idx) else np.zeros(0),
+            (1.0 - np.einsum("kii->ki", Qpp) / np.where(model.ctrl_w, model.ctrl_sig, 1.0) ** 2)[model.ctrl_w],
+        ])
+        # per image / camera covariance blocks
+        eo_cov = np.full((M, 6, 6), np.nan)
+        for m in range(M):
+            if not model.img_keep[m]:
+                continue
+            idx = model.eo_index[m]
+            f = idx >= 0
+            blk = np.zeros((6, 6))
+            blk[np.ix_(f, f)] = Qcc[np.ix_(idx[f], idx[f])]
+            eo_cov[m] = blk
+        cam_cov = []
+        for c, cam in enumerate(problem.cameras):
+            idx = model.cam_index[c]
+            f = idx >= 0
+            P = len(idx)
+            blk = np.zeros((P, P))
+            blk[np.ix_(f, f)] = Qcc[np.ix_(idx[f], idx[f])]
+            cam_cov.append(_ro(blk))
+        point_cov = np.where(model.pt_keep[:, None, None], Qpp, np.nan)
+        extra = dict(point_cov=_ro(point_cov), eo_cov=_ro(eo_cov), camera_cov=tuple(cam_cov),
+                     camera_eo_cov=_ro(Qcc), redundancy=_ro(rnum), w=_ro(wtest), flagged=_ro(flagged),
+                     prior_redundancy=_ro(pri_r))
+        n_flag = int(flagged.sum())
+        if n_flag:
+            warnings.append(f"{n_flag} observation(s) flagged by the w-test (|w| > {options.critical_w:g})")
+    res = AdjustmentResult(
+        ok=True, reason=None, problem=problem, warnings=tuple(warnings), elapsed_s=elapsed,
+        iterations=sum(1 for h in history if "rel_decrease" in h), convergence=convergence, history=tuple(history),
+        eo=_ro(eo), lenses=lenses, xyz=_ro(xyz), n_equations=n_eq, n_unknowns=n_unk,
+        n_constraints=model.n_constraints, redundancy_total=red, sigma0=sigma0, chi2=chi2,
+        obs_index=_ro(model.obs_index), residual_px=_ro(r_model), reprojection_px=_ro(reproj),
+        critical_w=options.critical_w, removed=tuple(removed),
+        adjusted_points=_ro(model.pt_keep), adjusted_images=_ro(model.img_keep), **extra,
+    )
+    if options.covariance:
+        hc = res.high_correlations()
+        if hc:
+            res = _with_warnings(res, [f"high correlation {a} / {b}: {r:+.3f}" for a, b, r in hc])
+    return res
+
+
+def _with_warnings(res, more):
+    import dataclasses
+
+    return dataclasses.replace(res, warnings=tuple(res.warnings) + tuple(more))

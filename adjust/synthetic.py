@@ -1,0 +1,193 @@
+"""Synthetic networks for tests and benchmarks: a scene's geometry, exact image points through
+the scene's lens model, Gaussian image noise of known σ from a seeded generator.
+
+This module uses the scene's *truth* (it builds test problems); the adjustment itself never
+does.  :func:`synthetic_network` returns the :class:`~adjust.problem.Problem` (initial values
+perturbed away from the truth, or the truth itself) and a :class:`Truth` to compare with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scenes import frames
+from scenes.scene import Scene, Station
+
+from .problem import Camera, Images, Observations, Points, Problem
+
+__all__ = ["Truth", "synthetic_network", "ring_stations"]
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Exact values: eo (M, 6), lens, xyz (K, 3), exact pixels (N, 2) of the observations."""
+
+    eo: np.ndarray
+    lens: object
+    xyz: np.ndarray
+    pixel: np.ndarray
+
+
+def ring_stations(scene: Scene, n: int, *, az_min=30.0, az_max=150.0, distance_m=None, heights=(1.0, 3.0),
+                  rolls_deg=(0.0, 90.0)) -> list[tuple[Station, float]]:
+    """``n`` stations on an arc, alternating heights and camera rolls (for self-calibration)."""
+    d = distance_m if distance_m is not None else scene.stations[0].distance_m
+    az = np.linspace(az_min, az_max, n)
+    out = []
+    for k, a in enumerate(az):
+        st = Station(name=f"S{k + 1:02d}", azimuth_deg=float(a), distance_m=float(d),
+                     height_m=float(heights[k % len(heights)]))
+        out.append((st, float(rolls_deg[k % len(rolls_deg)])))
+    return out
+
+
+def synthetic_network(
+    scene: Scene,
+    *,
+    stations=None,
+    control: str | None = "case1",
+    control_sigma_m: float | None = None,
+    fixed_control: bool = False,
+    ap="none",
+    lens=None,
+    sigma_px: float | np.ndarray = 0.1,
+    rng: np.random.Generator | None = None,
+    perturb: bool = True,
+    control_noise: bool = True,
+    datum: str = "control",
+    points=None,
+) -> tuple[Problem, Truth]:
+    """A problem from ``scene``'s targets seen from ``stations``.
+
+    ``stations``: names of the scene's stations, or a list of ``(Station, roll_deg)``;
+    default all of the scene's.  ``control``: a control case name (its σ unless
+    ``control_sigma_m``; ``fixed_control`` holds them fixed), or None.  ``lens``: the true
+    lens (default the scene camera's); the problem's nominal lens is the true one with the
+    free parameters perturbed when ``perturb``.  ``sigma_px``: image noise σ (the same value
+    is the a-priori σ).  With ``control_noise`` the weighted control coordinates are drawn
+    around the truth with their σ (fixed control is exact).  ``points``: optional (K, 3)
+    object points and ids instead of the scene's targets, as ``(ids, xyz)``.
+    """
+    rng = rng if rng is not None else np.random.default_rng(0)
+    cam = scene.camera
+    sensor = cam.sensor
+    true_lens = lens if lens is not None else cam.lens
+    if points is None:
+        ids = scene.targets.ids
+        X = scene.target_points()
+    else:
+        ids, X = points
+        ids, X = np.asarray(ids), np.asarray(X, float)
+    if stations is None:
+        stations = [(s, 0.0) for s in scene.stations]
+    st_list = []
+    for s in stations:
+        if isinstance(s, str):
+            st_list.append((scene.station(s), 0.0))
+        elif isinstance(s, Station):
+            st_list.append((s, 0.0))
+        else:
+            st_list.append(tuple(s))
+    names, eo_true = [], []
+    obs_img, obs_pt, pix = [], [], []
+    for m, (st, roll) in enumerate(st_list):
+        eo = scene.orientation(st)
+        R = eo.R_wc @ frames.rot_z(np.radians(roll))
+        om, ph, ka = frames.opk_from_rotation(R)
+        names.append(st.name)
+        eo_true.append([*eo.X0, om, ph, ka])
+        p = frames.camera_from_world(X, X0=eo.X0, R_wc=R)
+        q = np.full((len(X), 2), np.nan)
+        front = p[:, 2] < 0
+        q[front] = true_lens.project(p[front], sensor=sensor, on_failure="nan")
+        vis = front & np.all(np.isfinite(q), axis=1)
+        vis &= (q[:, 0] > 0) & (q[:, 0] < sensor.width_px) & (q[:, 1] > 0) & (q[:, 1] < sensor.height_px)
+        k = np.flatnonzero(vis)
+        obs_img.append(np.full(len(k), m))
+        obs_pt.append(k)
+        pix.append(q[k])
+    eo_true = np.array(eo_true)
+    obs_img = np.concatenate(obs_img)
+    obs_pt = np.concatenate(obs_pt)
+    exact = np.concatenate(pix)
+    sig = np.broadcast_to(np.asarray(sigma_px, float), obs_img.shape)
+    noisy = exact + rng.standard_normal(exact.shape) * sig[:, None]
+
+    K = len(X)
+    observed = np.full((K, 3), np.nan)
+    psig = np.full((K, 3), np.inf)
+    if control is not None:
+        case = scene.control_case(control)
+        cidx = np.searchsorted(ids, np.asarray(case.target_ids)) if points is None else \
+            np.flatnonzero(np.isin(ids, case.target_ids))
+        s = np.asarray(case.sigma_m if control_sigma_m is None else [control_sigma_m] * 3, float)
+        if fixed_control:
+            observed[cidx] = X[cidx]
+            psig[cidx] = 0.0
+        else:
+            noise = rng.standard_normal((len(cidx), 3)) * s if control_noise else 0.0
+            observed[cidx] = X[cidx] + noise
+            psig[cidx] = s
+    # initial values
+    if perturb:
+        eo0 = eo_true + np.concatenate([rng.normal(0, 0.05, (len(eo_true), 3)),
+                                        rng.normal(0, 0.01, (len(eo_true), 3))], axis=1)
+        X0 = X + rng.normal(0, 0.02, X.shape)
+    else:
+        eo0, X0 = eo_true.copy(), X.copy()
+    camera = Camera.with_ap(true_lens, sensor, ap, name=cam.name)
+    if perturb:
+        v = true_lens.to_vector()
+        free = np.isinf(camera.sigma)
+        scale = np.abs(v) * 0.01 + np.where(np.array(true_lens.param_names) == "c_mm", 0.1, 0.0)
+        v = np.where(free, v + scale * rng.standard_normal(len(v)), v)
+        camera = Camera(lens=type(true_lens).from_vector(v), sensor=sensor, sigma=camera.sigma, name=cam.name)
+    problem = Problem(
+        observations=Observations(obs_img, obs_pt, noisy, sig),
+        images=Images(names=tuple(names), camera=np.zeros(len(names), int), X0=eo0[:, :3], opk=eo0[:, 3:]),
+        cameras=(camera,),
+        points=Points(ids=ids, xyz=X0, observed=observed, sigma=psig),
+        datum=datum,
+    )
+    return problem, Truth(eo=eo_true, lens=true_lens, xyz=X.copy(), pixel=exact)
+
+
+def write_image_set(problem: Problem, directory, *, nominal_lens=None, camera_name: str | None = None,
+                    scene_toml=None, control_sigma=None) -> None:
+    """Write ``problem`` as the adjust stage's input files (observations.csv,
+    camera_nominal.json, survey/control_points.csv, optionally scene.toml) in ``directory``.
+
+    ``nominal_lens``: the lens written as nominal (default: the problem camera's); control
+    points are the problem's control points with their observed coordinates and σ.
+    """
+    import json
+    import shutil
+    from pathlib import Path
+
+    d = Path(directory)
+    (d / "survey").mkdir(parents=True, exist_ok=True)
+    o = problem.observations
+    names = problem.images.names
+    ids = problem.points.ids
+    with open(d / "observations.csv", "w") as f:
+        f.write("image,target_id,col_px,row_px,sigma_px,quality\n")
+        for i in range(len(o)):
+            f.write(f"{names[o.image[i]]},{ids[o.point[i]]},{float(o.pixel[i, 0])!r},{float(o.pixel[i, 1])!r},"
+                    f"{float(o.sigma_px[i])!r},1.0\n")
+    cam = problem.cameras[0]
+    lens = nominal_lens if nominal_lens is not None else cam.lens
+    (d / "camera_nominal.json").write_text(json.dumps({
+        "name": camera_name or cam.name, "model": lens.name, "width_px": cam.sensor.width_px,
+        "height_px": cam.sensor.height_px, "pixel_pitch_mm": cam.sensor.pixel_pitch_mm,
+        "params": lens.to_dict()}, indent=2))
+    pts = problem.points
+    with open(d / "survey" / "control_points.csv", "w") as f:
+        f.write("target_id,x_m,y_m,z_m,sigma_x_m,sigma_y_m,sigma_z_m\n")
+        for k in np.flatnonzero(pts.is_control):
+            x = pts.observed[k]
+            sg = pts.sigma[k]
+            f.write(",".join([str(int(ids[k]))] + [repr(float(v)) for v in (*x, *sg)]) + "\n")
+    if scene_toml is not None:
+        shutil.copyfile(scene_toml, d / "scene.toml")
