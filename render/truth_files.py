@@ -99,13 +99,13 @@ def nominal_camera(scene: Scene) -> dict:
     cam = scene.camera
     lens = BrownLens(c_mm=cam.nominal_focal_mm)
     return {
+        "name": f"{cam.name} (nominal: the focal length printed on the lens, principal point at "
+                "the image centre, no distortion)",
         "model": lens.name,
         "width_px": cam.width_px,
         "height_px": cam.height_px,
         "pixel_pitch_mm": cam.pixel_pitch_mm,
         "params": lens.to_dict(),
-        "note": "nominal values: the focal length printed on the lens, principal point at the "
-                "image centre, no distortion",
     }
 
 
