@@ -376,11 +376,14 @@ def _points_csv(res) -> str:
     # control: the point's coordinates were observations of this adjustment (datum "control");
     # in a free network no point is control
     role = np.where(pr.points.is_control & (pr.datum == "control"), "control", "check")
-    lines = ["target_id,x_m,y_m,z_m,sx_m,sy_m,sz_m,sp_m,role"]
+    s0 = res.sigma0 if np.isfinite(res.sigma0) else 1.0
+    C = res.point_cov * s0 ** 2  # a-posteriori, for the off-diagonal covariance columns
+    lines = ["target_id,x_m,y_m,z_m,sx_m,sy_m,sz_m,sp_m,role,cxy_m2,cxz_m2,cyz_m2"]
     for k in np.flatnonzero(res.adjusted_points):
         x = res.xyz[k]
         lines.append(",".join([str(int(pr.points.ids[k])), *(_g(float(v)) for v in x),
-                               *(_g(float(v)) for v in s[k]), _g(float(sp[k])), str(role[k])]))
+                               *(_g(float(v)) for v in s[k]), _g(float(sp[k])), str(role[k]),
+                               *(_g(float(C[k, i, j])) for i, j in ((0, 1), (0, 2), (1, 2)))]))
     return "\n".join(lines) + "\n"
 
 

@@ -59,7 +59,8 @@ def test_end_to_end_files(image_set, tmp_path, monkeypatch):
         assert (tmp_path / "out" / name).is_file()
     assert not [p for p in os.listdir(tmp_path / "out") if p.endswith(".tmp")]
     rows = list(csv.DictReader(open(tmp_path / "out" / "points.csv")))
-    assert list(rows[0]) == ["target_id", "x_m", "y_m", "z_m", "sx_m", "sy_m", "sz_m", "sp_m", "role"]
+    assert list(rows[0])[:9] == ["target_id", "x_m", "y_m", "z_m", "sx_m", "sy_m", "sz_m", "sp_m", "role"]
+    assert list(rows[0])[9:] == ["cxy_m2", "cxz_m2", "cyz_m2"]  # the rest of the marginal 3x3
     assert {r["role"] for r in rows} == {"control", "check"}
     assert sum(r["role"] == "control" for r in rows) == 8
     # accuracy against the truth: every point within its precision (NEES < 25: χ²(3) tail
@@ -95,7 +96,7 @@ def test_free_network_without_any_control_file(image_set, tmp_path):
     messages = []
     res = run_adjustment(d2, datum="free", ap="none", out=tmp_path / "o", progress=messages.append)
     assert res.ok and any("relative orientation" in m for m in messages)
-    assert {r.split(",")[-1] for r in (tmp_path / "o" / "points.csv").read_text().split()[1:]} == {"check"}
+    assert {r["role"] for r in csv.DictReader(open(tmp_path / "o" / "points.csv"))} == {"check"}
     with pytest.raises(AdjustError, match="control_points.csv: no such file"):
         run_adjustment(d2, out=tmp_path / "o2")
     assert not (tmp_path / "o2").exists()
