@@ -17,10 +17,12 @@ def _expected_errors():
     """Exception classes whose message is a one-line answer for the user (no traceback)."""
     errors = [SceneError, LLVMNotFound, CLIError]
     try:
+        from adjust.io import AdjustError
         from render.imageset import RenderError
         from render.variant import VariantError
+        from study.evaluate import EvaluateError
 
-        errors += [RenderError, VariantError]
+        errors += [RenderError, VariantError, AdjustError, EvaluateError]
     except ImportError:  # pragma: no cover - a broken install shows its own error
         pass
     return tuple(errors)
@@ -85,6 +87,58 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_adjust(args) -> int:
+    from rich.console import Console
+
+    from adjust.io import run_adjustment
+
+    console = Console(stderr=True)
+    say = None if args.quiet else (lambda m: console.print(m, highlight=False))
+    res = run_adjustment(args.dir, images=args.images, control=args.control,
+                         control_points=args.control_points, ap=args.ap, out=args.output,
+                         datum=args.datum, progress=say)
+    if not args.quiet:
+        console.print(f"σ0 = {res.sigma0:.4f}, redundancy {res.redundancy}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from study import evaluate as ev
+
+    console = Console()
+    target = args.result
+    truth_dir = args.truth
+    if args.observations:
+        if truth_dir is None:
+            raise CLIError("--observations needs --truth IMAGE_SET")
+        o = ev.evaluate_observations(target, truth_dir)
+        console.print(f"{target}: {o.n_found} of {o.n_truth_visible} visible targets found "
+                      f"({100 * o.detection_rate:.1f} %), {o.n_wrong_id} wrong identities; centre "
+                      f"error RMS {o.rms_px:.4f} px, bias ({o.bias_px[0]:+.4f}, {o.bias_px[1]:+.4f}) "
+                      f"px, max {o.max_px:.4f} px")
+        return 0
+    points, align = ev.load_result_points(target, free=args.free)
+    if truth_dir is None:
+        truth_dir = ev.image_set_of(target)
+    r = ev.evaluate_points(points, ev.read_truth_targets(truth_dir), align=align)
+    t = Table(title=f"{target}: {r.n_check} check points against the truth of {truth_dir}"
+                    + (" (aligned by a similarity)" if r.aligned else ""))
+    for c in ("", "X", "Y", "Z", "3-D"):
+        t.add_column(c, justify="right")
+    t.add_row("true error RMSE [mm]", *(f"{1e3 * v:.3f}" for v in r.rmse_m), f"{1e3 * r.rmse_3d_m:.3f}")
+    if r.mean_sigma_m is not None:
+        t.add_row("predicted σ RMS [mm]", *(f"{1e3 * v:.3f}" for v in r.mean_sigma_m),
+                  f"{1e3 * r.mean_sp_m:.3f}")
+    console.print(t)
+    console.print(f"max 3-D error {1e3 * r.max_3d_m:.3f} mm"
+                  + (f"; mean NEES {r.mean_nees:.2f} (3 for σ that match the errors)"
+                     if r.mean_nees is not None else ""))
+    return 0
+
+
 def cmd_demo(args) -> int:
     from rich.console import Console
 
@@ -121,6 +175,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb with a GPU, else llvm_ad_rgb)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_render)
+    a = sub.add_parser("adjust", help="bundle adjustment of an image set's observations.csv")
+    a.add_argument("dir", help="image set folder with observations.csv, camera_nominal.json, survey/")
+    a.add_argument("--images", help="comma-separated image names (default: all observed)")
+    a.add_argument("--control", help="named control case of DIR/scene.toml (e.g. case1)")
+    a.add_argument("--control-points", help="control-points CSV instead (default: DIR/survey/control_points.csv)")
+    a.add_argument("--ap", default="brown", help="additional parameters: none, brown, brown_full, opencv, "
+                                                 "all, or group names like c,radial (default brown)")
+    a.add_argument("--datum", default="control", choices=("control", "free"))
+    a.add_argument("-o", "--output", help="output folder (default DIR/adjustment)")
+    a.add_argument("-q", "--quiet", action="store_true")
+    a.set_defaults(func=cmd_adjust)
+    e = sub.add_parser("evaluate", help="compare a result with the truth of its image set")
+    e.add_argument("result", help="an adjustment folder, a points CSV (target_id,x_m,y_m,z_m[,sx_m,...]), "
+                                  "a COLMAP text model folder, or (with --observations) an observations CSV")
+    e.add_argument("--truth", help="the image set with truth/ (default: the one the adjustment read)")
+    e.add_argument("--free", action="store_true", help="the result's datum is free: align it by a similarity first")
+    e.add_argument("--observations", action="store_true", help="RESULT is an observations CSV from a detector")
+    e.set_defaults(func=cmd_evaluate)
     d = sub.add_parser("demo", help="the main job on the embedded default (what `make demo` runs)")
     d.set_defaults(func=cmd_demo)
     return p

@@ -26,7 +26,7 @@ import numpy as np
 __all__ = ["EvaluateError", "PointSet", "PointEvaluation", "ObservationEvaluation",
            "read_points_csv", "read_colmap_points", "read_truth_targets",
            "read_truth_image_points", "similarity_transform", "evaluate_points",
-           "evaluate_observations"]
+           "evaluate_observations", "load_result_points", "image_set_of"]
 
 
 class EvaluateError(Exception):
@@ -287,3 +287,40 @@ def evaluate_observations(path, image_set, *, match_px: float = 3.0) -> Observat
         bias_px=tuple(float(v) for v in e.mean(axis=0)) if len(e) else (float("nan"),) * 2,
         max_px=float(np.linalg.norm(e, axis=1).max()) if len(e) else float("nan"),
         errors_px=e)
+
+
+def load_result_points(result, *, free: bool = False) -> tuple[PointSet, bool]:
+    """Points of a result: an adjustment folder (its points.csv), a points CSV, or a COLMAP
+    text model (folder with points3D.txt, or the file). Returns (points, align) where align
+    is true for a COLMAP model or a free-network adjustment (or when ``free``)."""
+    import json
+
+    p = Path(result)
+    if p.is_dir() and (p / "points.csv").is_file():
+        align = free
+        try:
+            meta = json.loads((p / "adjustment.json").read_text())
+            align = align or meta.get("inputs", {}).get("datum") == "free" \
+                or meta.get("datum") == "free"
+        except (OSError, ValueError):
+            pass
+        return read_points_csv(p / "points.csv"), align
+    if (p.is_dir() and (p / "points3D.txt").is_file()) or p.name == "points3D.txt":
+        return read_colmap_points(p), True
+    if p.is_file():
+        return read_points_csv(p), free
+    raise EvaluateError(f"{result}: neither an adjustment folder, a points CSV nor a COLMAP "
+                        "text model")
+
+
+def image_set_of(result) -> Path:
+    """The image set an adjustment folder read (``adjustment.json``: inputs.directory)."""
+    import json
+
+    p = Path(result)
+    try:
+        meta = json.loads((p / "adjustment.json").read_text())
+        return Path(meta["inputs"]["directory"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise EvaluateError(f"{result}: no adjustment.json naming its image set; give --truth "
+                            "IMAGE_SET") from None
