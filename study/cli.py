@@ -139,19 +139,69 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+STUDIES = ("paper",)
+DEMO_SCALE = 0.5
+DEMO_SPP = 16
+
+
+def _study_summary(result, console) -> None:
+    from rich.table import Table
+
+    from study.report import conclusions
+    from scenes.scene import load_scene
+
+    scene = load_scene(str(result.folder / "imageset" / "scene.toml"))
+    t = Table(title="the paper's conclusions: reproduced?")
+    t.add_column("#")
+    t.add_column("claim")
+    t.add_column("precision")
+    t.add_column("accuracy")
+    for c in conclusions(scene, list(result.rows)):
+        v = {label.split(" ")[0]: ok for label, ok, _ in c["verdicts"]}
+        t.add_row(str(c["n"]), c["claim"][:70] + ("…" if len(c["claim"]) > 70 else ""),
+                  "yes" if v.get("precision") else "no", "yes" if v.get("accuracy") else "no")
+    console.print(t)
+    n_fail = sum(1 for r in result.rows if not r["ok"])
+    console.print(f"{len(result.rows)} adjustments, {n_fail} failed; time "
+                  + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items()))
+    console.print(f"report: {result.report}")
+
+
+def cmd_study(args) -> int:
+    from rich.console import Console
+
+    from study.paper import StudyConfig, run_paper_study
+
+    if args.name not in STUDIES:
+        raise CLIError(f"study {args.name!r}: unknown study; choose one of {', '.join(STUDIES)}")
+    cfg = StudyConfig(scene=args.scene, resolution_scale=args.scale, spp=args.spp,
+                      cases=tuple(args.cases.split(",")) if args.cases else None,
+                      ap_modes=tuple(args.ap.split(",")), workers=args.workers,
+                      scheduler=args.scheduler, min_partners=args.min_partners)
+    console = Console()
+    res = run_paper_study(cfg, args.output, progress=not args.quiet)
+    _study_summary(res, console)
+    return 0
+
+
+def demo_config():
+    """The demo: the paper study on the paper preset, at a resolution that makes it quick."""
+    from study.paper import StudyConfig
+
+    return StudyConfig(scene="paper", resolution_scale=DEMO_SCALE, spp=DEMO_SPP)
+
+
 def cmd_demo(args) -> int:
     from rich.console import Console
 
-    from scenes.scene import load_scene
-    from study.summary import summarize_scene
+    from study.paper import run_paper_study
 
     console = Console()
-    console.print("[bold]facadebench demo[/bold]: the paper study's design on the embedded "
-                  "default (preset 'paper').")
-    scene = load_scene("paper")
-    _print_summary(summarize_scene(scene, min_partners=3), console=console)
-    console.print("The render, detect, adjust and study stages are not built yet (issues 3-6); "
-                  "this demo shows the geometry they will use and nothing more.")
+    console.print(f"[bold]facadebench demo[/bold]: the paper study on the embedded default "
+                  f"(preset 'paper') at resolution scale {DEMO_SCALE}, {DEMO_SPP} spp: render 8 "
+                  "stations, detect, 25 pairs × 4 control cases × with/without APs, evaluate.")
+    res = run_paper_study(demo_config(), args.output, progress=True)
+    _study_summary(res, console)
     return 0
 
 
@@ -193,7 +243,22 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--free", action="store_true", help="the result's datum is free: align it by a similarity first")
     e.add_argument("--observations", action="store_true", help="RESULT is an observations CSV from a detector")
     e.set_defaults(func=cmd_evaluate)
+    st = sub.add_parser("study", help="run a study: render, detect, adjust, evaluate, tables, plots, report")
+    st.add_argument("name", help="the study: paper")
+    st.add_argument("-o", "--output", required=True, help="study folder (a rerun resumes)")
+    st.add_argument("--scene", default="paper", help="preset name or scene .toml (default paper)")
+    st.add_argument("--scale", type=float, default=1.0, help="resolution scale of the sensor")
+    st.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
+    st.add_argument("--cases", help="comma-separated control cases (default: all of the scene)")
+    st.add_argument("--ap", default="none,brown", help="AP modes, comma-separated (default none,brown)")
+    st.add_argument("--min-partners", type=int, default=3,
+                    help="a fixed station needs this many partners >= 10 deg further to the side")
+    st.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    st.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786): run the sweep there")
+    st.add_argument("-q", "--quiet", action="store_true")
+    st.set_defaults(func=cmd_study)
     d = sub.add_parser("demo", help="the main job on the embedded default (what `make demo` runs)")
+    d.add_argument("-o", "--output", default="out/demo", help="study folder (default out/demo)")
     d.set_defaults(func=cmd_demo)
     return p
 

@@ -87,6 +87,10 @@ def test_convergence_angle_st1_st5(paper):
     assert 35.0 < got < 40.0
 
 
+def test_quick_control_cases_are_four_distinct_layouts(quick):
+    assert len({frozenset(c.target_ids) for c in quick.control_cases}) == 4
+
+
 def test_control_cases_layouts(paper):
     cols, rows = paper.targets.grid_shape
     corners = {(0, 0), (cols - 1, 0), (0, rows - 1), (cols - 1, rows - 1)}

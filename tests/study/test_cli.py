@@ -43,7 +43,23 @@ def test_paper_pairs_are_the_papers_25():
     assert 8.0 < angles[("ST1", "ST2")] < 10.0 and 60.0 < angles[("ST1", "ST8")] < 70.0
 
 
-def test_demo_runs(capsys):
-    assert main(["demo"]) == 0
+def test_demo_is_the_paper_study_and_prints_its_verdicts(capsys, tmp_path, monkeypatch):
+    import dataclasses
+
+    from study import cli
+
+    cfg = cli.demo_config()
+    assert cfg.scene == "paper" and cfg.min_partners == 3 and cfg.ap_modes == ("none", "brown")
+    # the demo's own run takes about a minute (docs/benchmarks.md); here a reduced grid of it
+    monkeypatch.setattr(cli, "demo_config", lambda: dataclasses.replace(
+        cfg, resolution_scale=0.5, spp=4, pairs=(("ST1", "ST5"), ("ST3", "ST5")), cases=("case1", "case4")))
+    assert main(["demo", "-o", str(tmp_path / "demo")]) == 0
     out = capsys.readouterr().out
-    assert "25 station pairs" in out and "not built yet" in out
+    assert "reproduced?" in out and "report:" in out
+    assert (tmp_path / "demo" / "report.md").is_file()
+
+
+def test_unknown_study_is_one_line(capsys, tmp_path):
+    assert main(["study", "nope", "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "facadebench: study 'nope': unknown study; choose one of paper"

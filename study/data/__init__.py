@@ -1,0 +1,1 @@
+"""The seed paper's tables (package data; see SOURCE.md)."""

@@ -1,0 +1,267 @@
+"""The paper study: 25 station pairs x 4 control cases x with and without APs.
+
+:func:`run_paper_study` renders the scene's stations once (``DIR/imageset``), detects the
+targets (``DIR/imageset/observations.csv``), runs every adjustment through an executor
+(``DIR/adjustments/<fixed>-<other>_<case>_<ap>/``), evaluates each against the truth and
+writes the tables (``DIR/tables/*.csv|md``), the plots (``DIR/figures/*.png``) and the report
+(``DIR/report.md``). Every step resumes: a rerun reuses the images, the observations and
+every finished adjustment.
+
+Precision is the adjustment's a-posteriori σ at the check points (RMS over the points of Sx,
+Sy, Sz and Sp = sqrt(Sx² + Sy² + Sz²), as the paper's Tables 1-3); accuracy is the true error
+at the same check points (RMSE per axis and in 3-D) — what the paper could not measure.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from scenes.io import atomic_write_csv, atomic_write_json, atomic_write_text
+from scenes.scene import Scene, convergence_angle_deg, load_scene
+
+__all__ = ["StudyConfig", "StudyResult", "run_paper_study", "paper_jobs", "adjust_job",
+           "read_paper_tables", "STUDY_COLUMNS"]
+
+STUDY_COLUMNS = (
+    "fixed", "other", "azimuth_difference_deg", "convergence_deg", "case", "ap", "ok", "reason",
+    "sigma0", "n_check", "sx_m", "sy_m", "sz_m", "sp_m", "rmse_x_m", "rmse_y_m", "rmse_z_m",
+    "rmse_3d_m", "mean_nees", "iterations",
+)
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """What the study runs. ``scene``: preset name or TOML path."""
+
+    scene: str = "paper"
+    resolution_scale: float = 1.0
+    spp: int | None = None
+    cases: tuple[str, ...] | None = None  # default: every control case of the scene
+    ap_modes: tuple[str, ...] = ("none", "brown")
+    min_partners: int = 3  # the paper: fixed stations with >= 3 partners (ST.1-ST.5)
+    pairs: tuple[tuple[str, str], ...] | None = None  # default: the paper's rule
+    workers: int | None = None
+    scheduler: str | None = None
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    folder: Path
+    rows: tuple[dict, ...]
+    seconds: dict = field(default_factory=dict)
+    report: Path | None = None
+
+
+# ------------------------------------------------------------------------------- jobs
+
+
+def paper_jobs(scene: Scene, imageset: Path, out: Path, config: StudyConfig) -> list[dict]:
+    """One picklable job (a dict) per (pair, control case, AP mode)."""
+    from study.summary import station_pairs
+
+    pairs = config.pairs or tuple(station_pairs(scene, min_partners=config.min_partners))
+    cases = config.cases or tuple(c.name for c in scene.control_cases)
+    jobs = []
+    for a, b in pairs:
+        conv = convergence_angle_deg(scene.orientation(a), scene.orientation(b))
+        daz = abs(scene.station(a).azimuth_deg - scene.station(b).azimuth_deg)
+        for case in cases:
+            for ap in config.ap_modes:
+                jobs.append({
+                    "imageset": str(imageset), "out": str(out / f"{a}-{b}_{case}_{ap}"),
+                    "fixed": a, "other": b, "case": case, "ap": ap,
+                    "azimuth_difference_deg": round(daz, 6), "convergence_deg": conv,
+                })
+    return jobs
+
+
+def adjust_job(job: dict) -> dict:
+    """Run (or reuse) one adjustment and evaluate it; never raises for an expected failure."""
+    from adjust.io import AdjustError, run_adjustment
+    from adjust.solver import SolverOptions
+    from study.evaluate import evaluate_points, read_points_csv, read_truth_targets
+
+    row = {k: job[k] for k in ("fixed", "other", "azimuth_difference_deg", "convergence_deg",
+                               "case", "ap")}
+    out = Path(job["out"])
+    if not (out / "adjustment.json").is_file():
+        try:
+            # a point the detector found in one image only is dropped (with a warning in the
+            # report), not a failure: a two-image network has nothing else to offer it
+            run_adjustment(job["imageset"], images=[job["fixed"], job["other"]],
+                           control=job["case"], ap=job["ap"], out=out,
+                           options=SolverOptions(weak="drop"))
+        except AdjustError as e:
+            return {**row, "ok": False, "reason": str(e)}
+    meta = json.loads((out / "adjustment.json").read_text())
+    ev = evaluate_points(read_points_csv(out / "points.csv"), read_truth_targets(job["imageset"]))
+    return {**row, "ok": True, "reason": "", "sigma0": meta.get("sigma0"),
+            "n_check": ev.n_check, "sx_m": ev.mean_sigma_m[0], "sy_m": ev.mean_sigma_m[1],
+            "sz_m": ev.mean_sigma_m[2], "sp_m": ev.mean_sp_m, "rmse_x_m": ev.rmse_m[0],
+            "rmse_y_m": ev.rmse_m[1], "rmse_z_m": ev.rmse_m[2], "rmse_3d_m": ev.rmse_3d_m,
+            "mean_nees": ev.mean_nees, "iterations": meta.get("iterations")}
+
+
+# ------------------------------------------------------------------------------- paper data
+
+
+def read_paper_tables() -> dict[str, list[dict]]:
+    """The paper's Tables 1-3 as shipped package data (units 10⁻⁴ m)."""
+    out = {}
+    for name in ("table1_sp", "table2_mean_position_error", "table3_sxyz_ap_case1"):
+        text = (resources.files("study.data") / f"{name}.csv").read_text()
+        out[name] = list(csv.DictReader(text.splitlines()))
+    return out
+
+
+# ------------------------------------------------------------------------------- tables
+
+
+def _key(r):
+    return (r["fixed"], int(round(float(r["azimuth_difference_deg"]))))
+
+
+def _index(rows):
+    return {(_key(r), r["case"], r["ap"]): r for r in rows}
+
+
+def _v(r, k, scale=1e4):
+    if r is None or not r.get("ok") or r.get(k) is None:
+        return None
+    return float(r[k]) * scale
+
+
+def _fmt(v, nd=3):
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def _md_table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def build_tables(rows: list[dict], cases, ap_modes) -> dict[str, tuple[list[str], list[list]]]:
+    """Tables like the paper's, in 10⁻⁴ m: name -> (header, rows)."""
+    paper = read_paper_tables()
+    p1 = {(r["fixed_station"].replace(".", ""), int(r["convergence_deg"])): r for r in paper["table1_sp"]}
+    p3 = {(r["fixed_station"].replace(".", ""), int(r["convergence_deg"])): r
+          for r in paper["table3_sxyz_ap_case1"]}
+    idx = _index(rows)
+    keys = sorted({_key(r) for r in rows}, key=lambda k: (k[0], k[1]))
+    conv = {_key(r): float(r["convergence_deg"]) for r in rows}
+    tables = {}
+    ap_label = {"none": "noap", "brown": "ap"}
+    for metric, title in (("sp_m", "table1_precision_sp"), ("rmse_3d_m", "table1_accuracy_rmse")):
+        header = ["fixed", "Δazimuth", "convergence"]
+        for ap in ap_modes:
+            for c in cases:
+                header += [f"{ap_label.get(ap, ap)}_{c}", f"paper_{ap_label.get(ap, ap)}_{c}"]
+        out = []
+        for k in keys:
+            line = [k[0], k[1], _fmt(conv[k], 1)]
+            for ap in ap_modes:
+                for c in cases:
+                    line.append(_fmt(_v(idx.get((k, c, ap)), metric)))
+                    pv = p1.get(k, {}).get(f"{ap_label.get(ap, ap)}_{c}")
+                    line.append(_fmt(float(pv)) if pv else "—")
+            out.append(line)
+        tables[title] = (header, out)
+    # Table 2: case 1, mean over the fixed stations per azimuth difference
+    t2p = {int(r["convergence_deg"]): r for r in paper["table2_mean_position_error"]}
+    header = ["Δazimuth", "n pairs"]
+    for ap in ap_modes:
+        header += [f"sp_{ap_label.get(ap, ap)}", f"rmse_{ap_label.get(ap, ap)}",
+                   f"paper_{ap_label.get(ap, ap)}"]
+    out = []
+    for d in sorted({k[1] for k in keys}):
+        line = [d]
+        n = 0
+        for ap in ap_modes:
+            rs = [idx.get((k, cases[0], ap)) for k in keys if k[1] == d]
+            sp = [v for v in (_v(r, "sp_m") for r in rs) if v is not None]
+            rm = [v for v in (_v(r, "rmse_3d_m") for r in rs) if v is not None]
+            n = max(n, len(sp))
+            pv = t2p.get(d, {}).get(f"{ap_label.get(ap, ap)}_case1")
+            line += [_fmt(float(np.mean(sp)) if sp else None), _fmt(float(np.mean(rm)) if rm else None),
+                     _fmt(float(pv)) if pv else "—"]
+        out.append([line[0], n] + line[1:])
+    tables["table2_case1_mean"] = (header, out)
+    # Table 3: Sx, Sy, Sz case 1 with APs (precision), the true RMSE beside, paper beside
+    ap = "brown" if "brown" in ap_modes else ap_modes[-1]
+    header = ["fixed", "Δazimuth", "sx", "sy", "sz", "rmse_x", "rmse_y", "rmse_z", "paper_sx",
+              "paper_sy", "paper_sz"]
+    out = []
+    for k in keys:
+        r = idx.get((k, cases[0], ap))
+        pr = p3.get(k, {})
+        out.append([k[0], k[1]] + [_fmt(_v(r, m)) for m in ("sx_m", "sy_m", "sz_m", "rmse_x_m",
+                                                              "rmse_y_m", "rmse_z_m")]
+                   + [_fmt(float(pr[c])) if c in pr else "—" for c in ("sx", "sy", "sz")])
+    tables["table3_sxyz_case1_ap"] = (header, out)
+    return tables
+
+
+def write_tables(tables, folder: Path) -> None:
+    for name, (header, rows) in tables.items():
+        atomic_write_csv(folder / f"{name}.csv", header, rows)
+        atomic_write_text(folder / f"{name}.md", _md_table(header, rows))
+
+
+# ------------------------------------------------------------------------------- the run
+
+
+def run_paper_study(config: StudyConfig, out_dir, *, progress: bool = True,
+                    executor=None) -> StudyResult:
+    """Render, detect, adjust, evaluate, tabulate, plot and report (module docstring)."""
+    from detect.observations import detect_folder
+    from render.imageset import render_image_set
+    from study.executor import make_executor
+    from study.report import write_report
+
+    out = Path(out_dir)
+    scene = load_scene(config.scene)
+    seconds = {}
+    t0 = time.perf_counter()
+    imageset = out / "imageset"
+    render_image_set(scene, imageset, spp=config.spp, resolution_scale=config.resolution_scale,
+                     progress=progress)
+    seconds["render"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    obs = imageset / "observations.csv"
+    if not obs.is_file():
+        detect_folder(imageset, family=scene.targets.family, progress=progress)
+    seconds["detect"] = time.perf_counter() - t0
+    resolved = load_scene(str(imageset / "scene.toml"))
+    jobs = paper_jobs(resolved, imageset, out / "adjustments", config)
+    t0 = time.perf_counter()
+    own = executor is None
+    ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
+    try:
+        rows = ex.map(adjust_job, jobs, label="adjust", progress=progress)
+    finally:
+        if own:
+            ex.close()
+    seconds["adjust"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    atomic_write_csv(out / "results.csv", list(STUDY_COLUMNS),
+                     [[r.get(c, "") if r.get(c) is not None else "" for c in STUDY_COLUMNS]
+                      for r in rows])
+    cases = config.cases or tuple(c.name for c in resolved.control_cases)
+    tables = build_tables(rows, cases, config.ap_modes)
+    write_tables(tables, out / "tables")
+    report = write_report(out, resolved, rows, tables, config=config, seconds=seconds)
+    seconds["report"] = time.perf_counter() - t0
+    atomic_write_json(out / "study.json", {"config": dataclasses.asdict(config),
+                                           "seconds": seconds, "n_adjustments": len(rows),
+                                           "n_failed": sum(1 for r in rows if not r["ok"])})
+    return StudyResult(folder=out, rows=tuple(rows), seconds=seconds, report=report)

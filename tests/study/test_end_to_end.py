@@ -1,0 +1,87 @@
+"""The whole chain on the `quick` preset: render -> detect -> adjust -> evaluate, against the
+truth the renderer knows; and the study machinery on a reduced grid through both executors."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from adjust.io import run_adjustment
+from detect.observations import detect_folder
+from render.imageset import render_image_set
+from scenes.scene import load_scene
+from study.evaluate import evaluate_observations, evaluate_points, read_points_csv, read_truth_targets
+from study.executor import DaskExecutor, LocalExecutor
+from study.paper import StudyConfig, run_paper_study
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    d = tmp_path_factory.mktemp("quick")
+    scene = load_scene("quick")
+    render_image_set(scene, d / "set", spp=16, progress=False)
+    detect_folder(d / "set", progress=False)
+    out = {}
+    for ap in ("none", "brown"):
+        run_adjustment(d / "set", control="case1", ap=ap, out=d / f"adj_{ap}")
+        out[ap] = evaluate_points(read_points_csv(d / f"adj_{ap}" / "points.csv"),
+                                  read_truth_targets(d / "set"))
+    return d, out
+
+
+def test_detector_finds_every_target_of_the_render(chain):
+    d, _ = chain
+    ev = evaluate_observations(d / "set" / "observations.csv", d / "set")
+    assert ev.n_wrong_id == 0
+    assert ev.detection_rate == 1.0  # quick: dots of 5-9 px at incidence <= 52 deg
+    # realistic sensor noise, 16 spp: the detector's own limit is ~0.05 px (issue 4)
+    assert ev.rms_px < 0.05
+
+
+def test_check_points_within_their_predicted_sigma(chain):
+    _, ev = chain
+    e = ev["brown"]
+    assert e.n_check == 12
+    # two-sided, per axis: the true RMSE is neither more than 3 sigma off nor absurdly below
+    # the predicted sigma (sigma not pessimistic by more than 3x). With 12 correlated check
+    # points the RMSE/sigma ratio scatters by tens of percent; 1/3 .. 3 is far outside it.
+    ratio = np.array(e.rmse_m) / np.array(e.mean_sigma_m)
+    assert np.all(ratio < 3.0) and np.all(ratio > 1 / 3), ratio
+    assert np.all(np.abs(e.errors_m) < 3.0 * 3 * np.array(e.mean_sigma_m))  # no point beyond 9 sigma
+
+
+def test_self_calibration_is_more_accurate_with_a_distorted_lens(chain):
+    _, ev = chain
+    # ~36 px of distortion in the corners unmodelled: the no-AP adjustment absorbs it in the
+    # object shape; with the Brown APs the error drops by far more than its noise
+    assert ev["brown"].rmse_3d_m < 0.5 * ev["none"].rmse_3d_m
+
+
+def _rows(path):
+    return [{k: v for k, v in r.items()} for r in csv.DictReader(open(path))]
+
+
+def test_study_machinery_on_a_reduced_grid_both_executors(tmp_path):
+    from dask import distributed
+
+    cfg = StudyConfig(scene="quick", resolution_scale=0.75, spp=8, cases=("case1", "case2"),
+                      pairs=(("ST1", "ST5"),), min_partners=1)
+    local = run_paper_study(cfg, tmp_path / "local", progress=False,
+                            executor=LocalExecutor(workers=2))
+    assert len(local.rows) == 4  # 1 pair x 2 cases x 2 AP modes
+    for name in ("results.csv", "report.md", "tables/table1_precision_sp.md",
+                 "tables/table2_case1_mean.csv", "figures/sp_vs_convergence.png",
+                 "figures/stations_map.png"):
+        assert (tmp_path / "local" / name).is_file(), name
+    report = (tmp_path / "local" / "report.md").read_text()
+    assert "## The paper's conclusions" in report and "reproduced" in report
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        dask = run_paper_study(cfg, tmp_path / "dask", progress=False,
+                               executor=DaskExecutor(cluster))
+    a = [(r["fixed"], r["other"], r["case"], r["ap"], r["ok"], r.get("sp_m")) for r in local.rows]
+    b = [(r["fixed"], r["other"], r["case"], r["ap"], r["ok"], r.get("sp_m")) for r in dask.rows]
+    assert a == b  # the same images, the same adjustments, the same numbers
+    # a rerun resumes: nothing is rendered or adjusted again, the results are the same
+    again = run_paper_study(cfg, tmp_path / "local", progress=False, executor=LocalExecutor(workers=1))
+    assert [r.get("sp_m") for r in again.rows] == [r.get("sp_m") for r in local.rows]
