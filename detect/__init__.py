@@ -1,1 +1,33 @@
-"""detect: images -> image observations of coded targets (issue 4)."""
+"""detect: images -> image observations of coded targets (issue 4).
+
+Public API
+----------
+:func:`detect_image` (one image array -> :class:`Observation` rows),
+:func:`detect_folder` (a folder / image set -> ``observations.csv``),
+:func:`read_image`, :func:`write_observations`, :func:`read_observations`,
+:class:`ImageReadError`; the stages: :func:`detect.ring.detect_rings` (ring-coded targets,
+full :class:`detect.ring.RingDetection` records with edge points), :func:`detect.aruco.
+detect_markers` (square markers), and the bias corrections in :mod:`detect.bias`.
+:mod:`detect.synth` makes exact synthetic images for tests and benchmarks.
+"""
+
+from .observations import (COLUMNS, ImageReadError, Observation, detect_folder, detect_image,
+                           read_image, read_observations, write_observations)
+from .ring import RingConfig, RingDetection, detect_rings
+from .aruco import MarkerDetection, detect_markers
+
+__all__ = [
+    "COLUMNS",
+    "ImageReadError",
+    "Observation",
+    "detect_folder",
+    "detect_image",
+    "read_image",
+    "read_observations",
+    "write_observations",
+    "RingConfig",
+    "RingDetection",
+    "detect_rings",
+    "MarkerDetection",
+    "detect_markers",
+]

@@ -225,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb with a GPU, else llvm_ad_rgb)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_render)
+    from detect.cli import register as register_detect
+
+    register_detect(sub)
     a = sub.add_parser("adjust", help="bundle adjustment of an image set's observations.csv")
     a.add_argument("dir", help="image set folder with observations.csv, camera_nominal.json, survey/")
     a.add_argument("--images", help="comma-separated image names (default: all observed)")

@@ -1,0 +1,103 @@
+"""Command line of the detector: ``python -m detect DIR`` (and ``facadebench detect`` once the
+study CLI registers it with :func:`register`).
+
+    python -m detect DIR [--family ring12] [--camera FILE] [--pencil] [-o FILE] [-q]
+
+``DIR`` is an image set (``DIR/images/*.png``) or any folder of images; the observations go
+to ``DIR/observations.csv`` (or ``-o``).  ``--camera``: a camera JSON (``camera_nominal.json``
+or ``truth/cameras.json`` of an image set, or ``{"model", "width_px", "height_px",
+"pixel_pitch_mm", "params"}``) whose lens corrects the distortion bias.  Expected failures
+are one line, ``facadebench: <what is wrong>``, exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["register", "run", "main", "load_camera"]
+
+
+def load_camera(path):
+    """``(lens, sensor)`` from a camera JSON (see the module docstring)."""
+    from scenes.lens import Sensor, lens_from_dict
+
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{p}: not a readable camera JSON ({e})") from None
+    if isinstance(doc, dict) and "cameras" in doc:
+        cams = doc["cameras"]
+        if not cams:
+            raise ValueError(f"{p}: no camera in 'cameras'")
+        doc = cams[sorted(cams)[0]]
+    try:
+        sensor = Sensor(int(doc["width_px"]), int(doc["height_px"]), float(doc["pixel_pitch_mm"]))
+        lens = lens_from_dict(doc["model"], doc["params"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{p}: not a camera description ({e})") from None
+    return lens, sensor
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("folder", help="image set folder (DIR/images/*.png) or any folder of images")
+    p.add_argument("--family", default="ring12",
+                   help="target family: ring12 (default), ring14, aruco:DICT_4X4_50, "
+                        "apriltag:36h11, ...")
+    p.add_argument("-o", "--output", help="observations file (default DIR/observations.csv)")
+    p.add_argument("--camera", help="camera JSON whose lens corrects the distortion bias")
+    p.add_argument("--pencil", action="store_true",
+                   help="correct the eccentricity bias from the dot and the ring (no pose needed)")
+    p.add_argument("--refinement", default="subpix",
+                   help="marker corner refinement: subpix (default), apriltag, contour, none")
+    p.add_argument("--skip-unreadable", action="store_true",
+                   help="skip files that are not images instead of stopping")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    """Run the detect command for parsed ``args``; returns the exit status."""
+    from rich.console import Console
+
+    from .aruco import is_marker_family
+    from .observations import ImageReadError, detect_folder, read_observations
+    from scenes.codebook import RING_FAMILIES
+
+    err = Console(stderr=True)
+    try:
+        if not is_marker_family(args.family) and args.family not in RING_FAMILIES:
+            raise ValueError(f"unknown family {args.family!r}; known: {sorted(RING_FAMILIES)}, "
+                             "aruco:DICT_..., apriltag:...")
+        options = {}
+        if is_marker_family(args.family):
+            options["refinement"] = args.refinement
+        else:
+            options["pencil"] = bool(args.pencil)
+            if args.camera:
+                options["lens"], options["sensor"] = load_camera(args.camera)
+        out = detect_folder(args.folder, family=args.family, progress=not args.quiet,
+                            output=args.output, skip_unreadable=args.skip_unreadable, **options)
+    except (ImageReadError, ValueError, KeyError) as e:
+        print(f"facadebench: {e}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        rows = read_observations(out)
+        err.print(f"{out}: {len(rows)} observations in {len({r.image for r in rows})} images")
+    return 0
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``detect`` verb to an argparse sub-parser collection (for the study CLI)."""
+    p = subparsers.add_parser("detect", help="detect coded targets in a folder of images")
+    _add_arguments(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m detect", description=__doc__.splitlines()[0])
+    _add_arguments(p)
+    return run(p.parse_args(argv))
