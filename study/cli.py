@@ -7,7 +7,9 @@ Every expected failure (a bad scene file, a missing library) is printed as one l
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+from pathlib import Path
 
 from scenes.loader import SceneError
 from scenes.llvm import LLVMNotFound
@@ -136,6 +138,21 @@ def cmd_evaluate(args) -> int:
     console.print(f"max 3-D error {1e3 * r.max_3d_m:.3f} mm"
                   + (f"; mean NEES {r.mean_nees:.2f} (3 for σ that match the errors)"
                      if r.mean_nees is not None else ""))
+    if Path(target).is_dir() and (Path(target) / "adjustment.json").is_file():
+        cam = ev.evaluate_camera(target, truth_dir)
+        if cam is None:
+            console.print("camera: the adjustment's lens model differs from the truth's; "
+                          "no parameter-by-parameter comparison")
+        else:
+            ct = Table(title=f"camera ({cam.model}) against the truth lens")
+            for c in ("parameter", "treatment", "truth", "estimate", "σ", "error / σ"):
+                ct.add_column(c, justify="right")
+            for row in cam.rows:
+                ct.add_row(row["name"], row["treatment"], f"{row['truth']:.6g}",
+                           f"{row['estimate']:.6g}",
+                           "" if not row["sigma"] else f"{row['sigma']:.3g}",
+                           "" if not math.isfinite(row["z"]) else f"{row['z']:+.2f}")
+            console.print(ct)
     return 0
 
 

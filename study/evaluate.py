@@ -26,7 +26,8 @@ import numpy as np
 __all__ = ["EvaluateError", "PointSet", "PointEvaluation", "ObservationEvaluation",
            "read_points_csv", "read_colmap_points", "read_truth_targets",
            "read_truth_image_points", "similarity_transform", "evaluate_points",
-           "evaluate_observations", "load_result_points", "image_set_of"]
+           "evaluate_observations", "load_result_points", "image_set_of", "CameraComparison",
+           "evaluate_camera"]
 
 
 class EvaluateError(Exception):
@@ -324,3 +325,45 @@ def image_set_of(result) -> Path:
     except (OSError, ValueError, KeyError, TypeError):
         raise EvaluateError(f"{result}: no adjustment.json naming its image set; give --truth "
                             "IMAGE_SET") from None
+
+
+@dataclass(frozen=True)
+class CameraComparison:
+    """Estimated camera parameters against the truth lens (only where the models match)."""
+
+    model: str
+    rows: tuple[dict, ...]  # name, treatment, truth, estimate, sigma, error, z (= error / sigma)
+    max_abs_z: float  # over the free and weighted parameters
+
+
+def evaluate_camera(adjustment_dir, image_set) -> CameraComparison | None:
+    """The adjustment's camera (``adjustment.json``) against ``truth/cameras.json``.
+
+    None when the adjustment's lens model differs from the truth's (no like-for-like
+    comparison exists; compare projections instead).
+    """
+    import json
+
+    try:
+        est = json.loads((Path(adjustment_dir) / "adjustment.json").read_text())["cameras"][0]
+    except (OSError, ValueError, KeyError, IndexError):
+        raise EvaluateError(f"{adjustment_dir}: no adjustment.json with a camera") from None
+    tpath = _truth_dir(image_set) / "cameras.json"
+    try:
+        truth = next(iter(json.loads(tpath.read_text())["cameras"].values()))
+    except (OSError, ValueError, KeyError, StopIteration):
+        raise EvaluateError(f"{tpath}: not a cameras file with a camera") from None
+    if est.get("model") != truth.get("model"):
+        return None
+    rows, zs = [], []
+    for p in est["parameters"]:
+        t = float(truth["params"][p["name"]])
+        e = float(p["estimate"])
+        sig = p.get("sigma")
+        z = (e - t) / sig if p["treatment"] != "fixed" and sig else float("nan")
+        if math.isfinite(z):
+            zs.append(abs(z))
+        rows.append({"name": p["name"], "treatment": p["treatment"], "truth": t, "estimate": e,
+                     "sigma": sig, "error": e - t, "z": z})
+    return CameraComparison(model=est["model"], rows=tuple(rows),
+                            max_abs_z=max(zs) if zs else float("nan"))

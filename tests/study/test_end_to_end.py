@@ -85,3 +85,19 @@ def test_study_machinery_on_a_reduced_grid_both_executors(tmp_path):
     # a rerun resumes: nothing is rendered or adjusted again, the results are the same
     again = run_paper_study(cfg, tmp_path / "local", progress=False, executor=LocalExecutor(workers=1))
     assert [r.get("sp_m") for r in again.rows] == [r.get("sp_m") for r in local.rows]
+
+
+def test_self_calibration_recovers_the_truth_lens(chain):
+    from study.evaluate import evaluate_camera
+
+    d, _ = chain
+    cam = evaluate_camera(d / "adj_brown", d / "set")
+    assert cam is not None and cam.model == "brown"
+    free = [r for r in cam.rows if r["treatment"] == "free"]
+    assert {r["name"] for r in free} >= {"c_mm", "k1_per_mm2"}
+    # each free parameter within 4 of its a-posteriori sigma of the truth (8 correlated
+    # Gaussian estimates: P(max |z| > 4) < 0.1 %); the no-distortion start is ~36 px away
+    assert cam.max_abs_z < 4.0, [(r["name"], round(r["z"], 2)) for r in free]
+    # and the principal distance is really estimated, not left at the nominal 20 mm
+    c = next(r for r in cam.rows if r["name"] == "c_mm")
+    assert abs(c["estimate"] - c["truth"]) < 0.1 * abs(20.0 - c["truth"])
