@@ -31,13 +31,14 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
-import tempfile
+
 from dataclasses import astuple, dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from scenes.io import atomic_write_text
 
 from .aruco import detect_markers, is_marker_family
 from .ring import RingConfig, detect_rings
@@ -239,22 +240,7 @@ def write_observations(path, observations) -> Path:
     w.writerow(COLUMNS)
     for o in obs:
         w.writerow([_fmt(v) for v in astuple(o)])
-    folder = path.parent if str(path.parent) else Path(".")
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".csv", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write_text(path, buf.getvalue())
     return path
 
 

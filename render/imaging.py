@@ -31,9 +31,11 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
+
 
 import numpy as np
+
+from scenes.io import atomic_write_bytes
 
 from scenes.scene import Imaging, Lighting
 
@@ -132,13 +134,6 @@ def dn_to_unit(dn, *, bit_depth: int) -> np.ndarray:
     return np.asarray(dn, dtype=np.float64) / float((1 << int(bit_depth)) - 1)
 
 
-def _atomic_target(path):
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    return path, folder
-
-
 def write_png(path, dn) -> str:
     """Write DN (H, W) uint16 as a 16-bit grey PNG, atomically (temp file + rename). Returns path."""
     import cv2
@@ -146,11 +141,11 @@ def write_png(path, dn) -> str:
     a = np.asarray(dn)
     if a.ndim != 2 or a.dtype != np.uint16:
         raise ValueError(f"write_png: expected a (H, W) uint16 array, got {a.shape} {a.dtype}")
-    path, folder = _atomic_target(path)
+    path = os.fspath(path)
     ok, buf = cv2.imencode(".png", a)
     if not ok:  # pragma: no cover - cv2 failure
         raise OSError(f"could not encode PNG for {path}")
-    _write_bytes_atomic(path, folder, buf.tobytes(), ".png")
+    atomic_write_bytes(path, buf.tobytes())
     return path
 
 
@@ -166,32 +161,15 @@ def read_png(path) -> np.ndarray:
     return a
 
 
-def _write_bytes_atomic(path, folder, data: bytes, suffix: str):
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=suffix, dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def save_linear(path, radiance) -> str:
     """Save linear radiance as float32 ``.npy`` atomically (for tests and checks). Returns path."""
     import io
 
     a = np.ascontiguousarray(np.asarray(radiance, dtype=np.float32))
-    path, folder = _atomic_target(path)
+    path = os.fspath(path)
     buf = io.BytesIO()
     np.save(buf, a, allow_pickle=False)
-    _write_bytes_atomic(path, folder, buf.getvalue(), ".npy")
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 

@@ -68,12 +68,14 @@ from __future__ import annotations
 import functools
 import math
 import os
-import tempfile
+
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from xml.sax.saxutils import escape
 
 import numpy as np
+
+from .io import atomic_write_text
 
 __all__ = [
     "RingFamily",
@@ -671,19 +673,5 @@ def write_sheet_svg(path: str | os.PathLike, codes: Iterable[int], **kwargs) -> 
     """
     text = sheet_svg(codes, **kwargs)
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".svg", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a sheet is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write_text(path, text)
     return path
