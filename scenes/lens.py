@@ -383,8 +383,9 @@ class _LensModel:
 
     def traced_iterations(self, *, sensor: Sensor, tol_px: float = 1e-5, max_iterations: int = 16) -> int:
         """Fewest fixed Newton steps of :meth:`unproject_components` that reach ``tol_px`` over
-        the whole image (a 61 x 41 grid, corners included), checked in float64 against the
-        converged inverse. 0 for a closed-form unproject. The renderer traces this many.
+        the whole image (a 61 x 41 grid, corners included): the re-projection of the fixed-step
+        ray, in float64, lands within ``tol_px`` of the pixel. 0 for a closed-form unproject.
+        The renderer traces this many.
 
         Raises :class:`LensInverseError` when even ``max_iterations`` do not suffice.
         """
@@ -392,7 +393,7 @@ class _LensModel:
             return 0
         g = np.stack(np.meshgrid(np.linspace(0, sensor.width_px, 61),
                                  np.linspace(0, sensor.height_px, 41)), -1).reshape(-1, 2)
-        ref = self.unproject(g, sensor=sensor)
+        self.unproject(g, sensor=sensor)  # raises LensInverseError where no inverse exists
         for n in range(1, max_iterations + 1):
             d = np.stack(np.broadcast_arrays(*self.unproject_components(
                 g[:, 0], g[:, 1], sensor=sensor, iterations=n)), axis=-1)
