@@ -164,7 +164,7 @@ DEMO_SPP = 16
 def _study_summary(result, console) -> None:
     from rich.table import Table
 
-    from study.report import conclusions
+    from study.report import conclusions, verdict_word
     from scenes.scene import load_scene
 
     scene = load_scene(str(result.folder / "imageset" / "scene.toml"))
@@ -176,7 +176,7 @@ def _study_summary(result, console) -> None:
     for c in conclusions(scene, list(result.rows)):
         v = {label.split(" ")[0]: ok for label, ok, _ in c["verdicts"]}
         t.add_row(str(c["n"]), c["claim"][:70] + ("…" if len(c["claim"]) > 70 else ""),
-                  "yes" if v.get("precision") else "no", "yes" if v.get("accuracy") else "no")
+                  verdict_word(v.get("precision")), verdict_word(v.get("accuracy")))
     console.print(t)
     n_fail = sum(1 for r in result.rows if not r["ok"])
     console.print(f"{len(result.rows)} adjustments, {n_fail} failed; time "

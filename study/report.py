@@ -12,7 +12,7 @@ import numpy as np
 
 from scenes.io import atomic_write_bytes, atomic_write_text
 
-__all__ = ["conclusions", "write_figures", "write_report"]
+__all__ = ["conclusions", "write_figures", "write_report", "verdict_word"]
 
 METRICS = (("sp_m", "precision (Sp)"), ("rmse_3d_m", "accuracy (true 3-D RMSE)"))
 
@@ -110,12 +110,13 @@ def conclusions(scene, rows) -> list[dict]:
             if mode != "none" or (a, b, c, ap) not in idx:
                 continue
             imps.append(1.0 - float(idx[(a, b, c, ap)][m]) / float(r[m]))
-        imp = _mean(imps)
-        verdict = 0.37 <= imp <= 0.74
-        c4["verdicts"].append((label, verdict, f"mean improvement 1 − with/without over "
+        imp = float(np.median(imps)) if imps else float("nan")
+        # reproduced: within 10 points of the paper's 47-64 %; partly: APs help, by another amount
+        verdict = True if 0.37 <= imp <= 0.74 else ("partly" if imp > 0 else False)
+        c4["verdicts"].append((label, verdict, f"median improvement 1 − with/without over "
                                f"{len(imps)} pairs × cases at ≤ 20°: {100 * imp:.0f} %"
-                               + ("" if verdict else (" (same direction, other size)" if imp > 0
-                                                       else " (APs do not help here)"))))
+                               + ("" if verdict is True else (" (same direction, other size)"
+                                                              if imp > 0 else " (APs do not help here)"))))
     out.append(c4)
 
     # 5. the best pairs: a station at 25-45 deg with one at 75-95 deg
@@ -135,6 +136,11 @@ def conclusions(scene, rows) -> list[dict]:
             + f" × 10⁻⁴ m; {n_good} of 5 combine 25-45° with 75-95°"))
     out.append(c5)
     return out
+
+
+def verdict_word(v) -> str:
+    """True -> reproduced, "partly" -> partly reproduced, False -> not reproduced."""
+    return "partly reproduced" if v == "partly" else ("reproduced" if v else "not reproduced")
 
 
 def _spearman(x, y) -> float:
@@ -335,7 +341,7 @@ def write_report(out: Path, scene, rows, tables, *, config, seconds) -> Path:
     for c in concl:
         L.append(f"**{c['n']}. {c['claim']}**\n")
         for label, ok, text in c["verdicts"]:
-            L.append(f"- {label}: **{'reproduced' if ok else 'not reproduced'}** — {text}")
+            L.append(f"- {label}: **{verdict_word(ok)}** — {text}")
         L.append("")
     L.append("## Figures\n")
     for name, p in figs.items():
