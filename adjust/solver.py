@@ -227,6 +227,17 @@ class _Model:
         for c, sel, gidx in self.groups:
             self.gidx[sel, : gidx.shape[1]] = gidx
         self.by_point = np.argsort(self.pt, kind="stable")
+        # the order of the points in the Schur accumulation: points seen by the same images
+        # next to each other (by their first, then last observing image), so that each chunk
+        # of points touches few images and its dense block stays small
+        first = np.full(K, M, dtype=np.int64)
+        last = np.full(K, -1, dtype=np.int64)
+        np.minimum.at(first, self.pt, self.img)
+        np.maximum.at(last, self.pt, self.img)
+        self.schur_order = np.lexsort((last, first))
+        self.schur_rank = np.empty(K, dtype=np.int64)
+        self.schur_rank[self.schur_order] = np.arange(K)
+        self.by_rank = np.argsort(self.schur_rank[self.pt], kind="stable")
 
         # inner constraints (free network)
         self.G = None
@@ -382,19 +393,26 @@ class _Model:
 
     # -- the Schur complement, in dense column chunks of W ---------------------------------------
 
-    def w_chunks(self, Wb, M, budget: int = 4_000_000, *, compact: bool = False):
+    def w_chunks(self, Wb, M, budget: int = 4_000_000, *, compact: bool = False,
+                 schur_order: bool = False):
         """Yield ``(s, e, rows, D)``: ``D`` dense = rows ``rows`` of ``W · blockdiag(M)`` for the
         points s..e−1 (all other rows are zero); ``rows`` is ``slice(None)`` (all nc rows)
         unless ``compact``.  ``Wb`` (n, q, 3) per-observation blocks of W, ``M`` (K, 3, 3).
+        ``schur_order``: s..e−1 are positions in :attr:`schur_order` (the points
+        ``schur_order[s:e]``), not point indices.
         """
         nc, K = self.nc, self.K
         WM = np.matmul(Wb, M[self.pt])
         step = max(1, min(budget // max(3 * nc, 1), 256 if compact else K))
-        pts = self.pt[self.by_point]
+        if schur_order:
+            key, by = self.schur_rank[self.pt], self.by_rank
+        else:
+            key, by = self.pt, self.by_point
+        pts = key[by]
         for s in range(0, K, step):
             e = min(K, s + step)
             lo, hi = np.searchsorted(pts, [s, e])
-            idx = self.by_point[lo:hi]
+            idx = by[lo:hi]
             g = self.gidx[idx]
             width = 3 * (e - s)
             if compact:
@@ -405,7 +423,7 @@ class _Model:
                 nr = len(rows)
             else:
                 rows, nr = slice(None), nc
-            flat = g[:, :, None] * width + (3 * (self.pt[idx] - s))[:, None, None] + np.arange(3)
+            flat = g[:, :, None] * width + (3 * (key[idx] - s))[:, None, None] + np.arange(3)
             v = np.broadcast_to((g >= 0)[:, :, None], flat.shape)
             D = np.bincount(flat[v], weights=WM[idx][v], minlength=nr * width).reshape(nr, width)
             yield s, e, rows, D
@@ -440,11 +458,12 @@ class _Model:
             LG = np.einsum("kab,kal->kbl", L, self.G.reshape(self.K, 3, -1))  # Lᵀ G per point
             WVG = np.zeros((self.nc, LG.shape[2]))
             GVG = np.einsum("kai,kaj->ij", LG, LG)
-        for s, e, rows, D in self.w_chunks(sys.Wb, L, compact=True):
+        for s, e, rows, D in self.w_chunks(sys.Wb, L, compact=True, schur_order=True):
+            sel = self.schur_order[s:e]
             S[np.ix_(rows, rows)] -= D @ D.T
-            bc[rows] += D @ Lg[s:e].ravel()
+            bc[rows] += D @ Lg[sel].ravel()
             if WVG is not None:
-                WVG[rows] += D @ LG[s:e].reshape(-1, LG.shape[2])
+                WVG[rows] += D @ LG[sel].reshape(-1, LG.shape[2])
         S = 0.5 * (S + S.T)
         return S, bc, Vinv, WVG, GVG
 
