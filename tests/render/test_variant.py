@@ -51,6 +51,8 @@ def test_environment_variable(monkeypatch):
     assert select_variant() == "llvm_ad_rgb"
 
 
+# honest skip: the refusal is what a machine *without* a GPU must do; on a GPU machine the
+# variant is legitimately available (test_default_is_cuda_or_llvm covers that case)
 @pytest.mark.skipif(cuda_available(), reason="a CUDA GPU is present")
 def test_cuda_refused_without_gpu():
     with pytest.raises(VariantError, match="no usable CUDA GPU"):
