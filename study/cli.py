@@ -73,6 +73,37 @@ def cmd_scene(args) -> int:
     return 0
 
 
+def cmd_targets(args) -> int:
+    from scenes.codebook import RING_FAMILIES, write_sheet_svg
+    from scenes.scene import load_scene
+
+    if args.scene:
+        scene = load_scene(args.scene)
+        family = RING_FAMILIES[scene.targets.family]
+        ids = [int(i) for i in scene.targets.ids]
+        radius_mm = args.dot_radius_mm or 1000.0 * scene.targets.dot_radius_m
+    else:
+        if args.family not in RING_FAMILIES:
+            raise CLIError(f"--family {args.family!r}: unknown; choose one of "
+                           f"{', '.join(sorted(RING_FAMILIES))}")
+        family = RING_FAMILIES[args.family]
+        ids = list(range(1, family.n_codes + 1))
+        radius_mm = args.dot_radius_mm or 5.0
+    if args.ids:
+        try:
+            ids = [int(v) for v in args.ids.split(",") if v]
+        except ValueError:
+            raise CLIError(f"--ids {args.ids!r}: give comma-separated integers") from None
+    bad = [i for i in ids if not 1 <= i <= family.n_codes]
+    if bad:
+        raise CLIError(f"--ids: target {bad[0]} is not in family {family.name} "
+                       f"(ids 1-{family.n_codes})")
+    path = write_sheet_svg(args.output, [family.code_for_id(i) for i in ids], family=family,
+                           dot_radius_mm=radius_mm, columns=args.columns)
+    print(f"{path}: {len(ids)} {family.name} targets, dot radius {radius_mm:g} mm (print at 100 %)")
+    return 0
+
+
 def cmd_render(args) -> int:
     from rich.console import Console
 
@@ -231,6 +262,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a fixed station needs this many partners >= 10 deg further to the side "
                         "(the paper: 3)")
     s.set_defaults(func=cmd_scene)
+    tg = sub.add_parser("targets", help="a printable SVG sheet of coded targets (a scene's, or a family's)")
+    tg.add_argument("-o", "--output", required=True, help="SVG file to write")
+    tg.add_argument("--scene", help="the targets of this scene (preset or .toml), at its dot radius")
+    tg.add_argument("--family", default="ring12", help="without --scene: every code of this family")
+    tg.add_argument("--ids", help="comma-separated target ids (default: all)")
+    tg.add_argument("--dot-radius-mm", type=float, help="dot radius on paper (default: the scene's, else 5 mm)")
+    tg.add_argument("--columns", type=int, default=4)
+    tg.set_defaults(func=cmd_targets)
     r = sub.add_parser("render", help="render a scene into an image set folder (images + exact truth)")
     r.add_argument("scene", help="preset name (paper, quick) or path of a scene .toml")
     r.add_argument("-o", "--output", required=True, help="image set folder (created; a rerun resumes)")

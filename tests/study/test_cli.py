@@ -63,3 +63,16 @@ def test_unknown_study_is_one_line(capsys, tmp_path):
     assert main(["study", "nope", "-o", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "facadebench: study 'nope': unknown study; choose one of paper"
+
+
+def test_targets_sheet_for_a_scene(tmp_path, capsys):
+    import xml.etree.ElementTree as ET
+
+    out = tmp_path / "sheet.svg"
+    assert main(["targets", "-o", str(out), "--scene", "quick"]) == 0
+    root = ET.parse(out).getroot()
+    groups = [g for g in root.iter("{http://www.w3.org/2000/svg}g") if g.get("class") == "target"]
+    assert sorted(int(g.get("data-id")) for g in groups) == list(range(1, 21))
+    assert "dot radius 35 mm" in capsys.readouterr().out  # the scene's 0.035 m dots
+    assert main(["targets", "-o", str(tmp_path / "x.svg"), "--ids", "1,999"]) == 2
+    assert "target 999 is not in family ring12" in capsys.readouterr().err
