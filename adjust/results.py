@@ -250,29 +250,51 @@ def _covariances(model, sys):
     g = np.maximum(model.gidx, 0)
     Jc, JX = sys.Jc, sys.JX
     # camera-side part of the hat diagonal: Jc Qcc Jcᵀ (zero columns where gidx = −1)
-    if nc:
-        for a in range(0, n_obs, 20000):
-            b = min(n_obs, a + 20000)
-            gg = g[a:b]
-            hat[a:b] = np.einsum("nkq,nqp,nkp->nk", Jc[a:b], Qcc[gg[:, :, None], gg[:, None, :]], Jc[a:b])
-    pts_sorted = model.pt[model.by_point]
-    for s_, e, _, D in model.w_chunks(sys.Wb, Vinv):
+    if nc and n_obs:
+        # observations are sorted by image: the observations of one image share their columns
+        img = model.img
+        starts = np.flatnonzero(np.r_[True, img[1:] != img[:-1]])
+        ends = np.r_[starts[1:], n_obs]
+        q = Jc.shape[2]
+        for a, b in zip(starts, ends):
+            gg = g[a]
+            A = Jc[a:b].reshape(-1, q)
+            hat[a:b] = np.einsum("ij,ij->i", A @ Qcc[np.ix_(gg, gg)], A).reshape(-1, 2)
+    # Q_pp,j − V_j⁻¹ = (B V⁻¹)_jᵀ T_j with T = Qa B V⁻¹; the W rows of (B V⁻¹)_j are the sum
+    # of the observations' blocks (W_o V_j⁻¹), so (W V⁻¹)_jᵀ T_j = Σ_o (W_o V_j⁻¹)ᵀ T[rows of o, j]
+    WM = np.matmul(sys.Wb, Vinv[model.pt])  # (n, q, 3)
+    # the compact chunks of the Schur complement (cached): D = rows ``rows`` of (W V⁻¹)[:, chunk]
+    for s_, e, rows, D, idx in model.w_chunks(None, None, compact=True, schur_order=True, WM=WM):
         n = e - s_
-        Bc = D if VG is None else np.vstack([D, VG[s_:e].transpose(2, 0, 1).reshape(VG.shape[2], 3 * n)])
-        T = Qa @ Bc  # (na, 3n): −T[:nc] is the camera–point cross covariance
-        na = Bc.shape[0]
-        Qpp[s_:e] += np.einsum("rja,rjb->jab", Bc.reshape(na, n, 3), T.reshape(na, n, 3))
-        Qc = 0.5 * (Qpp[s_:e] + np.swapaxes(Qpp[s_:e], 1, 2))
-        Qc = np.where(fixed[s_:e, :, None] | fixed[s_:e, None, :], 0.0, Qc)
-        Qpp[s_:e] = Qc
-        lo, hi = np.searchsorted(pts_sorted, [s_, e])
-        idx = model.by_point[lo:hi]
+        sel = model.schur_order[s_:e]
+        # Tt = Tᵀ (3n, na), T = Qa B V⁻¹: −T[:nc] is the camera–point cross covariance; the
+        # transpose keeps a point's three columns of T together in memory for the gathers
+        na = Qa.shape[0]
+        Tt = D.T @ Qa[rows]
+        if VG is not None:
+            VGc = VG[sel].transpose(2, 0, 1).reshape(VG.shape[2], 3 * n)
+            Tt += VGc.T @ Qa[nc:]
         pt = model.pt[idx]
-        h = np.einsum("nka,nab,nkb->nk", JX[idx], Qpp[pt], JX[idx])
+        loc = model.schur_rank[pt] - s_
         if nc:
-            cols = 3 * (pt - s_)[:, None] + np.arange(3)
-            Tsub = T[:nc][g[idx][:, :, None], cols[:, None, :]]  # (m, q, 3)
-            h -= 2.0 * np.einsum("nkq,nqa,nka->nk", Jc[idx], Tsub, JX[idx])
+            flat = g[idx][:, :, None] + ((3 * loc)[:, None, None] + np.arange(3)) * na
+            Tsub = Tt.reshape(-1)[flat]  # (m, q, 3) = T[:nc][g, 3 loc + (0, 1, 2)]
+            P = np.matmul(np.swapaxes(WM[idx], 1, 2), Tsub).reshape(-1, 9)
+            add = np.stack([np.bincount(loc, weights=P[:, k], minlength=n) for k in range(9)], axis=1)
+            add = add.reshape(n, 3, 3)
+        else:
+            add = np.zeros((n, 3, 3))
+        if VG is not None:
+            add += np.einsum("rja,jbr->jab", VGc.reshape(-1, n, 3), Tt[:, nc:].reshape(n, 3, -1))
+        Qc = Qpp[sel] + add
+        Qc = 0.5 * (Qc + np.swapaxes(Qc, 1, 2))
+        Qc = np.where(fixed[sel, :, None] | fixed[sel, None, :], 0.0, Qc)
+        Qpp[sel] = Qc
+        JXi = JX[idx]
+        Y = np.matmul(JXi, Qpp[pt])  # (m, 2, 3)
+        if nc:
+            Y -= 2.0 * np.matmul(Jc[idx], Tsub)
+        h = np.einsum("nka,nka->nk", Y, JXi)
         hat[idx] += h
     return Qcc, Qpp, hat
 

@@ -338,36 +338,43 @@ class _Model:
         Jc_all = np.zeros((n_obs, 2, q))
         JX_all = np.empty((n_obs, 2, 3))
         U = np.zeros((nc, nc))
-        behind = False
+        # a point behind its camera: one vectorised test over all observations
+        R_all = frames.rotation_from_opk(state.eo[:, 3], state.eo[:, 4], state.eo[:, 5])
+        depth = np.einsum("nj,nj->n", state.X[self.pt] - state.eo[self.img, :3], R_all[self.img, :, 2])
+        behind = bool(np.any(depth >= 0))
+        dR_all = frames.rotation_from_opk_derivatives(state.eo[:, 3], state.eo[:, 4], state.eo[:, 5])
         for c, sel, gidx in self.groups:
             sensor = self.problem.cameras[c].sensor
             qc = gidx.shape[1]
             img_g = self.img[sel]
             starts = np.flatnonzero(np.r_[True, img_g[1:] != img_g[:-1]])
             ends = np.r_[starts[1:], len(img_g)]
-            # many observations per image: one lens call per image (its rotation and rotation
-            # derivatives computed once); few: one call for the whole camera (less overhead)
-            runs = list(zip(starts, ends)) if len(img_g) >= 300 * len(starts) else [(0, len(img_g))]
+            # one lens call per camera (in runs of at most 8192 observations), with the
+            # rotations and their derivatives computed once per image
+            runs = [(a, min(a + 8192, len(img_g))) for a in range(0, len(img_g), 8192)]
             for a, b in runs:
                 o = sel[a:b]
                 pt = self.pt[o]
-                eo = state.eo[img_g[a]] if len(runs) > 1 else state.eo[img_g[a:b]]
-                R = frames.rotation_from_opk(eo[..., 3], eo[..., 4], eo[..., 5])
-                if np.any(np.einsum("...j,...j->...", state.X[pt] - eo[..., :3], R[..., :, 2]) >= 0):
-                    behind = True
+                eo = state.eo[img_g[a:b]]
+                ii = img_g[a:b]
                 r, JX, Jeo, Jp = _residual_jacobians(lens=lenses[c], sensor=sensor, pixel=self.pixel[o],
-                                                     X=state.X[pt], eo=eo, kind=self.residual_kind)
+                                                     X=state.X[pt], eo=eo, kind=self.residual_kind,
+                                                     R=R_all[ii], dR=dR_all[ii])
                 w = self.w[o][:, None, None]
                 r_all[o] = r * w[:, :, 0]
                 JX_all[o] = JX * w * self.pt_free[pt][:, None, :]
-                Jc = np.concatenate([np.broadcast_to(Jeo, (len(o), 2, 6)), Jp], axis=2) * w * (gidx[a:b] >= 0)[:, None, :]
+                Jc = np.empty((len(o), 2, qc))
+                Jc[:, :, :6] = Jeo
+                Jc[:, :, 6:] = Jp
+                Jc *= w
+                Jc *= (gidx[a:b] >= 0)[:, None, :]
                 Jc_all[o, :, :qc] = Jc
             # U: the Gram matrix of each image, scattered
+            Uf = U.reshape(-1)
             for a, b in zip(starts, ends):
                 A = Jc_all[sel[a:b], :, :qc].reshape(-1, qc)
-                g = gidx[a]
-                v = g >= 0
-                U[np.ix_(g[v], g[v])] += (A.T @ A)[np.ix_(v, v)]
+                fi, vi = self._gram_index(c, a, gidx[a])
+                Uf[fi] += (A.T @ A).reshape(-1)[vi]  # U[np.ix_(g[v], g[v])] += (AᵀA)[np.ix_(v, v)]
         gidx = self.gidx
         valid = gidx >= 0
         JcT = np.swapaxes(Jc_all, 1, 2)
@@ -394,39 +401,77 @@ class _Model:
     # -- the Schur complement, in dense column chunks of W ---------------------------------------
 
     def w_chunks(self, Wb, M, budget: int = 4_000_000, *, compact: bool = False,
-                 schur_order: bool = False):
-        """Yield ``(s, e, rows, D)``: ``D`` dense = rows ``rows`` of ``W · blockdiag(M)`` for the
-        points s..e−1 (all other rows are zero); ``rows`` is ``slice(None)`` (all nc rows)
-        unless ``compact``.  ``Wb`` (n, q, 3) per-observation blocks of W, ``M`` (K, 3, 3).
-        ``schur_order``: s..e−1 are positions in :attr:`schur_order` (the points
-        ``schur_order[s:e]``), not point indices.
+                 schur_order: bool = False, WM=None):
+        """Yield ``(s, e, rows, D, idx)``: ``D`` dense = rows ``rows`` of ``W · blockdiag(M)``
+        for the points s..e−1 (all other rows are zero), ``idx`` the observations of those
+        points; ``rows`` is ``slice(None)`` (all nc rows) unless ``compact``.  ``Wb`` (n, q, 3)
+        per-observation blocks of W, ``M`` (K, 3, 3) (or ``WM``, the products
+        ``Wb · M[pt]`` (n, q, 3), given).  ``schur_order``: s..e−1 are positions in
+        :attr:`schur_order` (the points ``schur_order[s:e]``), not point indices.
+
+        The sparsity pattern of the chunks does not change between iterations: it is computed
+        once per layout and cached (:meth:`_chunk_layout`).
         """
-        nc, K = self.nc, self.K
-        WM = np.matmul(Wb, M[self.pt])
+        if WM is None:
+            WM = np.matmul(Wb, M[self.pt])
+        for s, e, rows, flat, size, shape, idx in self._chunk_layout(budget, compact, schur_order):
+            D = np.bincount(flat, weights=WM[idx].reshape(-1), minlength=size + 1)[:size].reshape(shape)
+            yield s, e, rows, D, idx
+
+    def _chunk_layout(self, budget, compact, schur_order):
+        """Per chunk of :meth:`w_chunks`: ``(s, e, rows, flat, size, shape, idx)``: ``idx`` the
+        chunk's observations, ``flat`` (len(idx)·q·3) the index into the flattened dense chunk
+        (``size`` = nr · width) of each entry of their blocks ``W · blockdiag(M)``, ``size``
+        itself (a spare bin, dropped) for the entries of fixed unknowns."""
+        cache = self.__dict__.setdefault("_chunk_cache", {})
+        key_ = (budget, compact, schur_order)
+        if key_ in cache:
+            return cache[key_]
+        nc, K, q = self.nc, self.K, self.q
         step = max(1, min(budget // max(3 * nc, 1), 256 if compact else K))
         if schur_order:
             key, by = self.schur_rank[self.pt], self.by_rank
         else:
             key, by = self.pt, self.by_point
         pts = key[by]
+        out = []
         for s in range(0, K, step):
             e = min(K, s + step)
             lo, hi = np.searchsorted(pts, [s, e])
             idx = by[lo:hi]
             g = self.gidx[idx]
             width = 3 * (e - s)
-            if compact:
-                rows, g = np.unique(g, return_inverse=True)
-                g = g.reshape(len(idx), -1)
-                if rows[0] < 0:  # −1: fixed unknowns
-                    rows, g = rows[1:], g - 1
+            if compact:  # the unknowns the chunk touches (sorted) and local row numbers
+                used = np.zeros(nc + 1, bool)
+                used[g + 1] = True  # −1 (fixed unknowns) -> slot 0
+                rows = np.flatnonzero(used[1:])
+                local = np.full(nc + 1, -1, dtype=np.int64)
+                local[rows + 1] = np.arange(len(rows))
+                g = local[g + 1]
                 nr = len(rows)
             else:
                 rows, nr = slice(None), nc
             flat = g[:, :, None] * width + (3 * (key[idx] - s))[:, None, None] + np.arange(3)
-            v = np.broadcast_to((g >= 0)[:, :, None], flat.shape)
-            D = np.bincount(flat[v], weights=WM[idx][v], minlength=nr * width).reshape(nr, width)
-            yield s, e, rows, D
+            flat = np.where((g >= 0)[:, :, None], flat, nr * width).reshape(-1)  # fixed: a spare bin
+            if nr * width < 2**31 - 1:  # less cached memory (np.bincount takes int32 at no cost)
+                flat = flat.astype(np.int32)
+            out.append((s, e, rows, flat, nr * width, (nr, width), idx))
+        cache[key_] = out
+        return out
+
+    def _gram_index(self, c, a, g):
+        """Flat indices ``(into U, into the q×q Gram matrix)`` of the free unknowns ``g >= 0``
+        of one image (cached per camera and first observation)."""
+        cache = self.__dict__.setdefault("_gram_cache", {})
+        if (c, a) not in cache:
+            v = np.flatnonzero(g >= 0)
+            gv = g[v]
+            cache[(c, a)] = ((gv[:, None] * self.nc + gv).ravel(), (v[:, None] * len(g) + v).ravel())
+        return cache[(c, a)]
+
+    def _block_index(self, s, rows):
+        """Flat indices into (nc, nc) of ``np.ix_(rows, rows)`` (not cached: nr² each)."""
+        return (rows[:, None] * self.nc + rows).ravel()
 
     def wt_times(self, Wb, dc):
         """``Wᵀ dc`` as (K, 3)."""
@@ -438,8 +483,17 @@ class _Model:
         """The reduced camera system at damping ``lam``: ``(S, bc, Vinv, WVG, GVG)``.
 
         ``S = U − W V⁻¹ Wᵀ``, ``bc = −g_c + W V⁻¹ g_p``; for a free network also ``W V⁻¹ G``
-        (nc, 7) and ``Gᵀ V⁻¹ G`` (7, 7), else None.
+        (nc, 7) and ``Gᵀ V⁻¹ G`` (7, 7), else None.  The undamped one is cached on ``sys``
+        (its arrays must not be modified by the callers).
         """
+        if lam == 0 and sys.reduced0 is not None:
+            return sys.reduced0
+        out = self._reduced(sys, lam)
+        if lam == 0:
+            sys.reduced0 = out
+        return out
+
+    def _reduced(self, sys, lam):
         U = sys.U.copy()
         V = sys.V.copy()
         if lam > 0:
@@ -458,9 +512,10 @@ class _Model:
             LG = np.einsum("kab,kal->kbl", L, self.G.reshape(self.K, 3, -1))  # Lᵀ G per point
             WVG = np.zeros((self.nc, LG.shape[2]))
             GVG = np.einsum("kai,kaj->ij", LG, LG)
-        for s, e, rows, D in self.w_chunks(sys.Wb, L, compact=True, schur_order=True):
+        Sf = S.reshape(-1)
+        for s, e, rows, D, _ in self.w_chunks(sys.Wb, L, compact=True, schur_order=True):
             sel = self.schur_order[s:e]
-            S[np.ix_(rows, rows)] -= D @ D.T
+            Sf[self._block_index(s, rows)] -= (D @ D.T).ravel()  # S[np.ix_(rows, rows)]
             bc[rows] += D @ Lg[sel].ravel()
             if WVG is not None:
                 WVG[rows] += D @ LG[sel].reshape(-1, LG.shape[2])
@@ -538,6 +593,7 @@ class _System:
     Wb: np.ndarray
     finite: bool
     behind: bool
+    reduced0: tuple | None = None  # cache of Model.reduced(sys, 0.0)
 
 
 def _residual(lens, sensor, pixel, p_cam, kind):
@@ -565,7 +621,20 @@ def _pixel_jacobian(lens, J_params, sensor):
     raise ValueError(f"no pixel Jacobian for lens model {lens.name!r}")
 
 
-def _residual_jacobians(lens, sensor, pixel, X, eo, kind):
+def _observation_jacobians(lens, pixel, X, X0, R, dR, sensor):
+    """:func:`scenes.lens.observation_jacobians` with the rotations ``R`` (n, 3, 3) and their
+    derivatives ``dR`` (n, 3, 3, 3) given (computed once per image, not per observation)."""
+    d = np.asarray(X, dtype=np.float64) - np.asarray(X0, dtype=np.float64)
+    p_cam = np.einsum("...ji,...j->...i", R, d)
+    r, J_p, J_params = lens.residual_jacobians(pixel, p_cam, sensor=sensor)
+    J_X = np.einsum("...ij,...kj->...ik", J_p, R)  # J_p @ R^T
+    dp_dang = np.einsum("...aji,...j->...ia", dR, d)  # (..., 3, 3): column a = dR_a^T d
+    J_ang = np.einsum("...ij,...ja->...ia", J_p, dp_dang)
+    J_eo = np.concatenate(np.broadcast_arrays(-J_X, J_ang), axis=-1)
+    return r, J_X, J_eo, J_params
+
+
+def _residual_jacobians(lens, sensor, pixel, X, eo, kind, R=None, dR=None):
     """Residuals (n, 2) px and Jacobians (X: n×2×3, EO: n×2×6, lens: n×2×P), not whitened.
 
     ``kind == "reprojection"`` with a model whose residual is not already the reprojection
@@ -573,18 +642,21 @@ def _residual_jacobians(lens, sensor, pixel, X, eo, kind):
     is projection − measurement (col, row) and the Jacobians follow from the implicit
     function theorem: with f(q, θ) = lens.residual(q, θ) = 0 at the projection q(θ),
     ∂q/∂θ = −(∂f/∂q)⁻¹ ∂f/∂θ, all from scenes.lens.observation_jacobians at q.
+    ``R``, ``dR``: the rotations of ``eo`` and their derivatives, when already computed.
     """
     eo = np.asarray(eo, float)
-    args = dict(X0=eo[..., :3], omega=eo[..., 3], phi=eo[..., 4], kappa=eo[..., 5], sensor=sensor)
+    if R is None:
+        R = frames.rotation_from_opk(eo[..., 3], eo[..., 4], eo[..., 5])
+    if dR is None:
+        dR = frames.rotation_from_opk_derivatives(eo[..., 3], eo[..., 4], eo[..., 5])
     if kind == "correction" or lens.name == "opencv":
-        return observation_jacobians(lens, pixel, X, **args)
-    R = frames.rotation_from_opk(eo[..., 3], eo[..., 4], eo[..., 5])
+        return _observation_jacobians(lens, pixel, X, eo[..., :3], R, dR, sensor)
     p_cam = np.einsum("...ji,...j->...i", R, X - eo[..., :3])
     with np.errstate(all="ignore"):
         q = lens.project(p_cam, sensor=sensor, on_failure="nan")
     bad = ~np.all(np.isfinite(q), axis=1)
     q = np.where(bad[:, None], pixel, q)
-    _, JX, Jeo, Jp = observation_jacobians(lens, q, X, **args)
+    _, JX, Jeo, Jp = _observation_jacobians(lens, q, X, eo[..., :3], R, dR, sensor)
     B = _pixel_jacobian(lens, Jp, sensor)
     det = B[:, 0, 0] * B[:, 1, 1] - B[:, 0, 1] * B[:, 1, 0]
     with np.errstate(all="ignore"):
@@ -813,8 +885,11 @@ def _join_names(names) -> str:
     return "; ".join(f"{h} {', '.join(t)}" for h, t in groups.items())
 
 
-def _singularity(model: _Model, sys: _System) -> str | None:
-    """Name undetermined unknowns of the (undamped) reduced system, or None when regular."""
+def _singularity(model: _Model, sys: _System, reduced: bool = True) -> str | None:
+    """Name undetermined unknowns of the (undamped) reduced system, or None when regular.
+
+    ``reduced=False``: only the cheap tests (zero diagonals of U, singular point blocks), not
+    the test of the reduced camera system."""
     nc = model.nc
     diag = np.diag(sys.U)
     zero = np.flatnonzero(diag <= 0)
@@ -831,7 +906,7 @@ def _singularity(model: _Model, sys: _System) -> str | None:
     if len(bad_pt):
         j = bad_pt[0]
         return f"normal equations singular: point {model.problem.points.ids[j]} not determined (its rays are parallel)"
-    if nc == 0:
+    if nc == 0 or not reduced:
         return None
     S, _, _, WVG, GVG = model.reduced(sys, 0.0)
     if model.G is not None:
@@ -923,7 +998,28 @@ def _adjust_once(problem: Problem, options: SolverOptions, t0: float, removed: l
 
 
 def _iterate(model: _Model, state: _State, options: SolverOptions, history: list, *, first: bool):
-    """Levenberg–Marquardt / Gauss–Newton from ``state``: ``(state, system, convergence)``."""
+    """Levenberg–Marquardt / Gauss–Newton from ``state``: ``(state, system, convergence)``.
+
+    The singularity test of the reduced camera system at the start (a full Schur complement)
+    runs only when the iteration fails (then its reason is the one reported); after a converged
+    iteration the same test runs at the solution (:func:`_adjust_once`).
+    """
+    n_hist = len(history)
+    try:
+        return _iterate_steps(model, state, options, history, first=first)
+    except AdjustmentFailure:
+        if first and len(history) > n_hist:  # the start passed its other checks
+            try:
+                why = _singularity(model, model.linearize(state))
+            except (ValueError, np.linalg.LinAlgError):
+                why = None
+            if why:
+                raise AdjustmentFailure(why) from None
+        raise
+
+
+def _iterate_steps(model: _Model, state: _State, options: SolverOptions, history: list, *, first: bool):
+    """The iteration of :func:`_iterate` (without the start's test of the reduced system)."""
     it0 = history[-1]["iteration"] if history else 0
     try:
         sys = model.linearize(state)
@@ -936,8 +1032,8 @@ def _iterate(model: _Model, state: _State, options: SolverOptions, history: list
         n_bad = int(np.sum(~np.isfinite(sys.r).all(axis=1)))
         raise AdjustmentFailure(f"initial values: {n_bad} observation(s) cannot be computed (points "
                                 "projecting far outside the image); bad initial orientation?")
-    if first:
-        why = _singularity(model, sys)
+    if first:  # the cheap tests (zero diagonals, points with parallel rays)
+        why = _singularity(model, sys, reduced=False)
         if why:
             raise AdjustmentFailure(why)
     cost = sys.cost
