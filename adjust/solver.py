@@ -58,7 +58,7 @@ import numpy as np
 import scipy.linalg
 
 from scenes import frames
-from scenes.lens import observation_jacobians
+from scenes.lens import observation_jacobians_from_rotation
 
 from .problem import Problem
 
@@ -427,7 +427,7 @@ class _Model:
         key_ = (budget, compact, schur_order)
         if key_ in cache:
             return cache[key_]
-        nc, K, q = self.nc, self.K, self.q
+        nc, K = self.nc, self.K
         step = max(1, min(budget // max(3 * nc, 1), 256 if compact else K))
         if schur_order:
             key, by = self.schur_rank[self.pt], self.by_rank
@@ -624,14 +624,7 @@ def _pixel_jacobian(lens, J_params, sensor):
 def _observation_jacobians(lens, pixel, X, X0, R, dR, sensor):
     """:func:`scenes.lens.observation_jacobians` with the rotations ``R`` (n, 3, 3) and their
     derivatives ``dR`` (n, 3, 3, 3) given (computed once per image, not per observation)."""
-    d = np.asarray(X, dtype=np.float64) - np.asarray(X0, dtype=np.float64)
-    p_cam = np.einsum("...ji,...j->...i", R, d)
-    r, J_p, J_params = lens.residual_jacobians(pixel, p_cam, sensor=sensor)
-    J_X = np.einsum("...ij,...kj->...ik", J_p, R)  # J_p @ R^T
-    dp_dang = np.einsum("...aji,...j->...ia", dR, d)  # (..., 3, 3): column a = dR_a^T d
-    J_ang = np.einsum("...ij,...ja->...ia", J_p, dp_dang)
-    J_eo = np.concatenate(np.broadcast_arrays(-J_X, J_ang), axis=-1)
-    return r, J_X, J_eo, J_params
+    return observation_jacobians_from_rotation(lens, pixel, X, X0=X0, R_wc=R, dR=dR, sensor=sensor)
 
 
 def _residual_jacobians(lens, sensor, pixel, X, eo, kind, R=None, dR=None):

@@ -53,6 +53,7 @@ __all__ = [
     "LENS_MODELS",
     "lens_from_dict",
     "observation_jacobians",
+    "observation_jacobians_from_rotation",
     "distortion_px",
     "NEWTON_STEP_TOL_PX",
     "INVERSE_TOL_PX",
@@ -921,10 +922,18 @@ def observation_jacobians(lens, pixel_measured, X_world, *, X0, omega, phi, kapp
     """
     R = frames.rotation_from_opk(omega, phi, kappa)  # (..., 3, 3)
     dR = frames.rotation_from_opk_derivatives(omega, phi, kappa)  # (..., 3, 3, 3)
+    return observation_jacobians_from_rotation(lens, pixel_measured, X_world, X0=X0, R_wc=R,
+                                               dR=dR, sensor=sensor)
+
+
+def observation_jacobians_from_rotation(lens, pixel_measured, X_world, *, X0, R_wc, dR,
+                                        sensor: Sensor):
+    """:func:`observation_jacobians` with ``R_wc`` (..., 3, 3) and its derivatives ``dR``
+    (..., 3, 3, 3) (``frames.rotation_from_opk_derivatives``) given, e.g. once per image."""
     d = np.asarray(X_world, dtype=np.float64) - np.asarray(X0, dtype=np.float64)
-    p_cam = np.einsum("...ji,...j->...i", R, d)
+    p_cam = np.einsum("...ji,...j->...i", R_wc, d)
     r, J_p, J_params = lens.residual_jacobians(pixel_measured, p_cam, sensor=sensor)
-    J_X = np.einsum("...ij,...kj->...ik", J_p, R)  # J_p @ R^T
+    J_X = np.einsum("...ij,...kj->...ik", J_p, R_wc)  # J_p @ R^T
     dp_dang = np.einsum("...aji,...j->...ia", dR, d)  # (..., 3, 3): column a = dR_a^T d
     J_ang = np.einsum("...ij,...ja->...ia", J_p, dp_dang)
     J_eo = np.concatenate(np.broadcast_arrays(-J_X, J_ang), axis=-1)
