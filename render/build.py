@@ -38,7 +38,7 @@ import math
 import numpy as np
 
 from scenes.codebook import get_family
-from scenes.scene import Camera, Scene, Slope, Station
+from scenes.scene import Scene, Slope, Station
 
 from . import sensor as lens_sensor
 from . import variant as _variant
@@ -48,7 +48,6 @@ __all__ = [
     "DECAL_WHITE",
     "DEFAULT_SAMPLER",
     "SLOPE_OFFSET_M",
-    "camera_at_scale",
     "concrete_albedo",
     "decal_geometry",
     "ensure_variant",
@@ -73,20 +72,6 @@ _texture_classes: dict[str, type] = {}
 
 
 # ------------------------------------------------------------------------------ camera
-
-
-def camera_at_scale(camera: Camera, resolution_scale: float = 1.0):
-    """The lens and sensor format of ``camera`` rendered at ``resolution_scale``: ``(lens, sensor)``.
-
-    Delegates to :meth:`scenes.scene.Camera.scaled` (the project's one rule: whole pixels, the
-    pitch follows the width, pixel-unit lenses rescaled by ``lens.for_sensor``). The ground
-    truth of a scaled render must use this camera (``scene.replace(camera=camera.scaled(s))``).
-    """
-    s = float(resolution_scale)
-    if not (s > 0 and math.isfinite(s)):
-        raise ValueError(f"resolution_scale must be a positive number, got {resolution_scale!r}")
-    cam = camera.scaled(s)
-    return cam.lens, cam.sensor
 
 
 # ------------------------------------------------------------------------------ concrete
@@ -342,14 +327,15 @@ def mitsuba_scene_dict(scene: Scene, station: str | Station, *, spp: int | None 
 
     ``spp`` / ``seed`` default to ``scene.render.spp`` / ``scene.render.seed`` (the sampler
     seed is used as given). ``resolution_scale`` renders a scaled camera
-    (:func:`camera_at_scale`); ``crop`` = ``(offset_x, offset_y, width, height)`` pixels of
+    (:meth:`scenes.scene.Camera.scaled`); ``crop`` = ``(offset_x, offset_y, width, height)`` pixels of
     a crop window. Sets a variant (:func:`ensure_variant`) if none is set.
     """
     ensure_variant(variant)
     st = scene.station(station) if isinstance(station, str) else station
     eo = scene.orientation(st)
     cam = scene.camera
-    lens, fmt = camera_at_scale(cam, resolution_scale)
+    scaled = cam.scaled(float(resolution_scale))
+    lens, fmt = scaled.lens, scaled.sensor
     lt = scene.lighting
     d: dict = {
         "type": "scene",

@@ -87,12 +87,15 @@ def test_decal_albedos_and_slope_offset(renders, rig):
 
 def test_scaled_camera_is_the_scenes_rule():
     cam = load_scene("quick").camera
-    lens, fmt = build.camera_at_scale(cam, 0.25)
     ref = cam.scaled(0.25)
-    assert (fmt.width_px, fmt.height_px) == (300, 200) and fmt == ref.sensor and lens == ref.lens
-    assert build.camera_at_scale(cam, 1.0) == (cam.lens, cam.sensor)
+    fmt = ref.sensor
+    assert (fmt.width_px, fmt.height_px) == (300, 200)
+    # the render dict's film is the scaled camera's format
+    d = build.mitsuba_scene_dict(load_scene("quick"), "ST1", spp=4, resolution_scale=0.25)
+    assert (d["camera"]["film"]["width"], d["camera"]["film"]["height"]) == (300, 200)
+    assert (cam.scaled(1.0).lens, cam.scaled(1.0).sensor) == (cam.lens, cam.sensor)
     with pytest.raises(ValueError):
-        build.camera_at_scale(cam, 0.0)
+        cam.scaled(0.0)
 
 
 def test_quick_preset_dict_loads():
