@@ -30,6 +30,8 @@ import scipy.stats
 
 from scenes import frames
 
+from . import kernels
+
 __all__ = ["AdjustmentResult", "Chi2Test", "build_result", "failed_result", "CORRELATION_WARN"]
 
 #: |correlation| above which a pair of camera parameters is warned about
@@ -224,11 +226,11 @@ def _covariances(model, sys):
 
     With ``B = W`` (control datum) or ``B = [W; Gᵀ]`` (free network, bordered), ``S_A`` the
     reduced (bordered) matrix and ``Qa = S_A⁻¹``: ``Q_pp,j = V_j⁻¹ + (B V⁻¹)_jᵀ Qa (B V⁻¹)_j``,
-    ``Q_cp = −(Qa B V⁻¹)[:nc]``; computed in dense column chunks of ``B V⁻¹``.
+    ``Q_cp = −(Qa B V⁻¹)[:nc]``; the point terms per point (:func:`adjust.kernels.point_covariances`).
     """
     from .solver import _inv_scaled
 
-    nc, K = model.nc, model.K
+    nc = model.nc
     S, _, Vinv, WVG, GVG = model.reduced(sys, 0.0)
     if model.G is None:
         if nc:
@@ -236,14 +238,11 @@ def _covariances(model, sys):
             Qa = scipy.linalg.cho_solve(cf, np.eye(nc))
         else:
             Qa = np.zeros((0, 0))
-        VG = None
     else:
         SA = np.block([[S, -WVG], [-WVG.T, -GVG]])
         Qa = _inv_scaled(SA)
-        VG = np.einsum("kij,kjl->kil", Vinv, model.G.reshape(K, 3, -1))  # (K, 3, 7)
     Qa = 0.5 * (Qa + Qa.T)
     Qcc = Qa[:nc, :nc]
-    Qpp = Vinv.copy()
     fixed = ~model.pt_free
     n_obs = len(model.img)
     hat = np.zeros((n_obs, 2))
@@ -260,42 +259,12 @@ def _covariances(model, sys):
             gg = g[a]
             A = Jc[a:b].reshape(-1, q)
             hat[a:b] = np.einsum("ij,ij->i", A @ Qcc[np.ix_(gg, gg)], A).reshape(-1, 2)
-    # Q_pp,j − V_j⁻¹ = (B V⁻¹)_jᵀ T_j with T = Qa B V⁻¹; the W rows of (B V⁻¹)_j are the sum
-    # of the observations' blocks (W_o V_j⁻¹), so (W V⁻¹)_jᵀ T_j = Σ_o (W_o V_j⁻¹)ᵀ T[rows of o, j]
-    WM = np.matmul(sys.Wb, Vinv[model.pt])  # (n, q, 3)
-    # the compact chunks of the Schur complement (cached): D = rows ``rows`` of (W V⁻¹)[:, chunk]
-    for s_, e, rows, D, idx in model.w_chunks(None, None, compact=True, schur_order=True, WM=WM):
-        n = e - s_
-        sel = model.schur_order[s_:e]
-        # Tt = Tᵀ (3n, na), T = Qa B V⁻¹: −T[:nc] is the camera–point cross covariance; the
-        # transpose keeps a point's three columns of T together in memory for the gathers
-        na = Qa.shape[0]
-        Tt = D.T @ Qa[rows]
-        if VG is not None:
-            VGc = VG[sel].transpose(2, 0, 1).reshape(VG.shape[2], 3 * n)
-            Tt += VGc.T @ Qa[nc:]
-        pt = model.pt[idx]
-        loc = model.schur_rank[pt] - s_
-        if nc:
-            flat = g[idx][:, :, None] + ((3 * loc)[:, None, None] + np.arange(3)) * na
-            Tsub = Tt.reshape(-1)[flat]  # (m, q, 3) = T[:nc][g, 3 loc + (0, 1, 2)]
-            P = np.matmul(np.swapaxes(WM[idx], 1, 2), Tsub).reshape(-1, 9)
-            add = np.stack([np.bincount(loc, weights=P[:, k], minlength=n) for k in range(9)], axis=1)
-            add = add.reshape(n, 3, 3)
-        else:
-            add = np.zeros((n, 3, 3))
-        if VG is not None:
-            add += np.einsum("rja,jbr->jab", VGc.reshape(-1, n, 3), Tt[:, nc:].reshape(n, 3, -1))
-        Qc = Qpp[sel] + add
-        Qc = 0.5 * (Qc + np.swapaxes(Qc, 1, 2))
-        Qc = np.where(fixed[sel, :, None] | fixed[sel, None, :], 0.0, Qc)
-        Qpp[sel] = Qc
-        JXi = JX[idx]
-        Y = np.matmul(JXi, Qpp[pt])  # (m, 2, 3)
-        if nc:
-            Y -= 2.0 * np.matmul(Jc[idx], Tsub)
-        h = np.einsum("nka,nka->nk", Y, JXi)
-        hat[idx] += h
+    # the point terms (compiled, per point in the rows it touches): Q_pp and the hat diagonal's
+    # JX Q_pp JXᵀ + 2 Jc Q_cp JXᵀ
+    Qpp, hat_p = kernels.point_covariances(sys.Wb, model.gidx, model.pt_ptr, model.pt_obs, Vinv, model.ext,
+                                           np.ascontiguousarray(Qa), Jc, JX, nc)
+    Qpp = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Qpp)
+    hat += hat_p
     return Qcc, Qpp, hat
 
 

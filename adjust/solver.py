@@ -60,6 +60,7 @@ import scipy.linalg
 from scenes import frames
 from scenes.lens import observation_jacobians_from_rotation
 
+from . import kernels
 from .problem import Problem
 
 __all__ = ["SolverOptions", "adjust", "check_problem"]
@@ -226,18 +227,8 @@ class _Model:
         self.gidx = np.full((len(self.img), self.q), -1, dtype=np.int64)
         for c, sel, gidx in self.groups:
             self.gidx[sel, : gidx.shape[1]] = gidx
-        self.by_point = np.argsort(self.pt, kind="stable")
-        # the order of the points in the Schur accumulation: points seen by the same images
-        # next to each other (by their first, then last observing image), so that each chunk
-        # of points touches few images and its dense block stays small
-        first = np.full(K, M, dtype=np.int64)
-        last = np.full(K, -1, dtype=np.int64)
-        np.minimum.at(first, self.pt, self.img)
-        np.maximum.at(last, self.pt, self.img)
-        self.schur_order = np.lexsort((last, first))
-        self.schur_rank = np.empty(K, dtype=np.int64)
-        self.schur_rank[self.schur_order] = np.arange(K)
-        self.by_rank = np.argsort(self.schur_rank[self.pt], kind="stable")
+        # the observations grouped by point (CSR), for the compiled point loops
+        self.pt_ptr, self.pt_obs = kernels.point_csr(self.pt, K)
 
         # inner constraints (free network)
         self.G = None
@@ -246,6 +237,9 @@ class _Model:
             mask = mask & pt_keep
             self.G = _inner_constraints(pr.points.xyz, mask)
         self.n_constraints = 0 if self.G is None else self.G.shape[1]
+        # the extra rows of B = [W; Gᵀ] per point (K, 7, 3); none for a control datum
+        self.ext = np.zeros((K, 0, 3)) if self.G is None else \
+            np.ascontiguousarray(self.G.reshape(K, 3, -1).transpose(0, 2, 1))
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -335,8 +329,10 @@ class _Model:
         lenses = self.lenses(state)
         q = self.q
         r_all = np.empty((n_obs, 2))
-        Jc_all = np.zeros((n_obs, 2, q))
+        Jc_all = np.empty((n_obs, 2, q))
         JX_all = np.empty((n_obs, 2, 3))
+        Wb = np.empty((n_obs, q, 3))
+        gc, V, gp = np.zeros(nc), np.zeros((K, 3, 3)), np.zeros((K, 3))
         U = np.zeros((nc, nc))
         # a point behind its camera: one vectorised test over all observations
         R_all = frames.rotation_from_opk(state.eo[:, 3], state.eo[:, 4], state.eo[:, 5])
@@ -350,41 +346,24 @@ class _Model:
             starts = np.flatnonzero(np.r_[True, img_g[1:] != img_g[:-1]])
             ends = np.r_[starts[1:], len(img_g)]
             # one lens call per camera (in runs of at most 8192 observations), with the
-            # rotations and their derivatives computed once per image
+            # rotations and their derivatives computed once per image; whitened and added to
+            # the point side and gradients by the compiled kernel
             runs = [(a, min(a + 8192, len(img_g))) for a in range(0, len(img_g), 8192)]
             for a, b in runs:
                 o = sel[a:b]
                 pt = self.pt[o]
-                eo = state.eo[img_g[a:b]]
                 ii = img_g[a:b]
                 r, JX, Jeo, Jp = _residual_jacobians(lens=lenses[c], sensor=sensor, pixel=self.pixel[o],
-                                                     X=state.X[pt], eo=eo, kind=self.residual_kind,
+                                                     X=state.X[pt], eo=state.eo[ii], kind=self.residual_kind,
                                                      R=R_all[ii], dR=dR_all[ii])
-                w = self.w[o][:, None, None]
-                r_all[o] = r * w[:, :, 0]
-                JX_all[o] = JX * w * self.pt_free[pt][:, None, :]
-                Jc = np.empty((len(o), 2, qc))
-                Jc[:, :, :6] = Jeo
-                Jc[:, :, 6:] = Jp
-                Jc *= w
-                Jc *= (gidx[a:b] >= 0)[:, None, :]
-                Jc_all[o, :, :qc] = Jc
+                kernels.accumulate(o, _c(r), _c(JX), _c(Jeo), _c(Jp), self.w, self.pt, self.pt_free, self.gidx,
+                                   r_all, Jc_all, JX_all, Wb, gc, V, gp)
             # U: the Gram matrix of each image, scattered
             Uf = U.reshape(-1)
             for a, b in zip(starts, ends):
                 A = Jc_all[sel[a:b], :, :qc].reshape(-1, qc)
                 fi, vi = self._gram_index(c, a, gidx[a])
                 Uf[fi] += (A.T @ A).reshape(-1)[vi]  # U[np.ix_(g[v], g[v])] += (AᵀA)[np.ix_(v, v)]
-        gidx = self.gidx
-        valid = gidx >= 0
-        JcT = np.swapaxes(Jc_all, 1, 2)
-        gc = np.bincount(gidx[valid], weights=np.matmul(JcT, r_all[:, :, None])[:, :, 0][valid], minlength=nc)
-        JXT = np.swapaxes(JX_all, 1, 2)
-        VX = np.matmul(JXT, JX_all).reshape(-1, 9)
-        V = np.stack([np.bincount(self.pt, weights=VX[:, k], minlength=K) for k in range(9)], axis=1).reshape(K, 3, 3)
-        gpx = np.matmul(JXT, r_all[:, :, None])[:, :, 0]
-        gp = np.stack([np.bincount(self.pt, weights=gpx[:, k], minlength=K) for k in range(3)], axis=1)
-        Wb = np.matmul(JcT, JX_all)  # (n, q, 3)
         # priors
         rc, rp = self.prior_residuals(state)
         if len(self.pri_idx):
@@ -394,70 +373,15 @@ class _Model:
         V[:, [0, 1, 2], [0, 1, 2]] += inv_s**2
         gp = gp + rp * inv_s
         cost = 0.5 * (np.sum(r_all**2) + np.sum(rc**2) + np.sum(rp**2))
+        # rounding noise of the cost: each residual is a difference of pixel coordinates of
+        # size |pixel| computed in some 16 roundings; Σ r δr with independent δr
+        scale = np.maximum(np.abs(self.pixel), 1.0) * self.w[:, None]
+        cost_noise = 16.0 * np.finfo(float).eps * float(np.sqrt(np.sum((r_all * scale) ** 2)))
         return _System(U=U, V=V, gc=gc, gp=gp, cost=cost, r=r_all, rc=rc, rp=rp, Jc=Jc_all, JX=JX_all, Wb=Wb,
                        finite=bool(np.isfinite(cost) and np.all(np.isfinite(U)) and np.all(np.isfinite(V))),
-                       behind=behind)
+                       behind=behind, cost_noise=cost_noise if np.isfinite(cost_noise) else 0.0)
 
-    # -- the Schur complement, in dense column chunks of W ---------------------------------------
-
-    def w_chunks(self, Wb, M, budget: int = 4_000_000, *, compact: bool = False,
-                 schur_order: bool = False, WM=None):
-        """Yield ``(s, e, rows, D, idx)``: ``D`` dense = rows ``rows`` of ``W · blockdiag(M)``
-        for the points s..e−1 (all other rows are zero), ``idx`` the observations of those
-        points; ``rows`` is ``slice(None)`` (all nc rows) unless ``compact``.  ``Wb`` (n, q, 3)
-        per-observation blocks of W, ``M`` (K, 3, 3) (or ``WM``, the products
-        ``Wb · M[pt]`` (n, q, 3), given).  ``schur_order``: s..e−1 are positions in
-        :attr:`schur_order` (the points ``schur_order[s:e]``), not point indices.
-
-        The sparsity pattern of the chunks does not change between iterations: it is computed
-        once per layout and cached (:meth:`_chunk_layout`).
-        """
-        if WM is None:
-            WM = np.matmul(Wb, M[self.pt])
-        for s, e, rows, flat, size, shape, idx in self._chunk_layout(budget, compact, schur_order):
-            D = np.bincount(flat, weights=WM[idx].reshape(-1), minlength=size + 1)[:size].reshape(shape)
-            yield s, e, rows, D, idx
-
-    def _chunk_layout(self, budget, compact, schur_order):
-        """Per chunk of :meth:`w_chunks`: ``(s, e, rows, flat, size, shape, idx)``: ``idx`` the
-        chunk's observations, ``flat`` (len(idx)·q·3) the index into the flattened dense chunk
-        (``size`` = nr · width) of each entry of their blocks ``W · blockdiag(M)``, ``size``
-        itself (a spare bin, dropped) for the entries of fixed unknowns."""
-        cache = self.__dict__.setdefault("_chunk_cache", {})
-        key_ = (budget, compact, schur_order)
-        if key_ in cache:
-            return cache[key_]
-        nc, K = self.nc, self.K
-        step = max(1, min(budget // max(3 * nc, 1), 256 if compact else K))
-        if schur_order:
-            key, by = self.schur_rank[self.pt], self.by_rank
-        else:
-            key, by = self.pt, self.by_point
-        pts = key[by]
-        out = []
-        for s in range(0, K, step):
-            e = min(K, s + step)
-            lo, hi = np.searchsorted(pts, [s, e])
-            idx = by[lo:hi]
-            g = self.gidx[idx]
-            width = 3 * (e - s)
-            if compact:  # the unknowns the chunk touches (sorted) and local row numbers
-                used = np.zeros(nc + 1, bool)
-                used[g + 1] = True  # −1 (fixed unknowns) -> slot 0
-                rows = np.flatnonzero(used[1:])
-                local = np.full(nc + 1, -1, dtype=np.int64)
-                local[rows + 1] = np.arange(len(rows))
-                g = local[g + 1]
-                nr = len(rows)
-            else:
-                rows, nr = slice(None), nc
-            flat = g[:, :, None] * width + (3 * (key[idx] - s))[:, None, None] + np.arange(3)
-            flat = np.where((g >= 0)[:, :, None], flat, nr * width).reshape(-1)  # fixed: a spare bin
-            if nr * width < 2**31 - 1:  # less cached memory (np.bincount takes int32 at no cost)
-                flat = flat.astype(np.int32)
-            out.append((s, e, rows, flat, nr * width, (nr, width), idx))
-        cache[key_] = out
-        return out
+    # -- the Schur complement over the points ------------------------------------------------
 
     def _gram_index(self, c, a, g):
         """Flat indices ``(into U, into the q×q Gram matrix)`` of the free unknowns ``g >= 0``
@@ -469,15 +393,9 @@ class _Model:
             cache[(c, a)] = ((gv[:, None] * self.nc + gv).ravel(), (v[:, None] * len(g) + v).ravel())
         return cache[(c, a)]
 
-    def _block_index(self, s, rows):
-        """Flat indices into (nc, nc) of ``np.ix_(rows, rows)`` (not cached: nr² each)."""
-        return (rows[:, None] * self.nc + rows).ravel()
-
     def wt_times(self, Wb, dc):
         """``Wᵀ dc`` as (K, 3)."""
-        d = np.where(self.gidx >= 0, dc[np.maximum(self.gidx, 0)] if len(dc) else 0.0, 0.0)
-        y = np.matmul(np.swapaxes(Wb, 1, 2), d[:, :, None])[:, :, 0]
-        return np.stack([np.bincount(self.pt, weights=y[:, k], minlength=self.K) for k in range(3)], axis=1)
+        return kernels.wt_times(Wb, self.gidx, self.pt, np.ascontiguousarray(dc, dtype=float), self.K)
 
     def reduced(self, sys, lam: float = 0.0):
         """The reduced camera system at damping ``lam``: ``(S, bc, Vinv, WVG, GVG)``.
@@ -503,23 +421,16 @@ class _Model:
             V[:, ii, ii] += lam * np.maximum(sys.V[:, ii, ii], 1e-12)
         V = self.point_block(V)
         Vinv = np.linalg.inv(V)
-        L = np.linalg.cholesky(0.5 * (Vinv + np.swapaxes(Vinv, 1, 2)))  # Vinv = L Lᵀ
-        S = U
-        bc = -sys.gc.copy()
-        Lg = np.einsum("kab,ka->kb", L, sys.gp)  # Lᵀ g_p
+        Vinv = 0.5 * (Vinv + np.swapaxes(Vinv, 1, 2))
+        A, h = kernels.schur_lower(sys.Wb, self.gidx, self.pt_ptr, self.pt_obs, Vinv, sys.gp, self.ext, self.nc)
+        BVB = A + A.T
+        BVB[np.diag_indices_from(BVB)] -= np.diag(A)  # B V⁻¹ Bᵀ
+        nc = self.nc
+        S = U - BVB[:nc, :nc]
+        bc = -sys.gc + h[:nc]
         WVG = GVG = None
         if self.G is not None:
-            LG = np.einsum("kab,kal->kbl", L, self.G.reshape(self.K, 3, -1))  # Lᵀ G per point
-            WVG = np.zeros((self.nc, LG.shape[2]))
-            GVG = np.einsum("kai,kaj->ij", LG, LG)
-        Sf = S.reshape(-1)
-        for s, e, rows, D, _ in self.w_chunks(sys.Wb, L, compact=True, schur_order=True):
-            sel = self.schur_order[s:e]
-            Sf[self._block_index(s, rows)] -= (D @ D.T).ravel()  # S[np.ix_(rows, rows)]
-            bc[rows] += D @ Lg[sel].ravel()
-            if WVG is not None:
-                WVG[rows] += D @ LG[sel].reshape(-1, LG.shape[2])
-        S = 0.5 * (S + S.T)
+            WVG, GVG = BVB[:nc, nc:], BVB[nc:, nc:]
         return S, bc, Vinv, WVG, GVG
 
     # -- linear solve --------------------------------------------------------------------------
@@ -593,7 +504,13 @@ class _System:
     Wb: np.ndarray
     finite: bool
     behind: bool
+    cost_noise: float = 0.0  # rounding noise of ``cost`` (a rise below it is no rise)
     reduced0: tuple | None = None  # cache of Model.reduced(sys, 0.0)
+
+
+def _c(a):
+    """float64, C-contiguous (the compiled kernels' layout)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _residual(lens, sensor, pixel, p_cam, kind):
@@ -1037,28 +954,33 @@ def _iterate_steps(model: _Model, state: _State, options: SolverOptions, history
         while True:
             try:
                 dc, dp = model.solve(sys, lam)
-                trial = model.apply(state, dc, dp)
-                trial_cost = model.cost(trial)
             except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
                 dc = dp = None
-                trial_cost = math.inf
+            small = _step_small(model, sys, dc, dp, options.xtol) if dc is not None else (False, math.inf)
+            if small[0] and lam <= options.lambda_initial:
+                # the (barely damped) step is below xtol: the estimates are that close to the
+                # minimum; the step is not applied, so the state and its linearisation agree
+                converged = (f"next update {small[1]:.2e} σ < xtol {options.xtol:g} (not applied: "
+                             "converged at the current estimates)")
+                break
+            trial_sys = None
+            trial_cost = math.inf
+            if dc is not None:
+                trial = model.apply(state, dc, dp)
+                # linearised at once: most steps are accepted, and the residuals are a by-product
+                trial_sys = _linearize_or_none(model, trial)
+                trial_cost = trial_sys.cost if trial_sys is not None else math.inf
             if options.method == "gn":
                 if not np.isfinite(trial_cost):
                     raise AdjustmentFailure(f"diverged: Gauss-Newton step {it} gives invalid values "
                                             "(a point behind a camera or non-finite residuals)")
-                if trial_cost > cost * (1.0 + 1e-9) + 1e-12:
-                    if dc is not None and _step_small(model, sys, dc, dp, options.xtol)[0]:
-                        converged = f"update below xtol {options.xtol:g} σ; the cost no longer decreases"
-                        break
+                if trial_cost > cost * (1.0 + 1e-9) + 1e-12 + sys.cost_noise:
                     raise AdjustmentFailure(f"diverged: the cost rose from {2 * cost:.6g} to "
                                             f"{2 * trial_cost:.6g} at Gauss-Newton iteration {it}")
                 break
-            if trial_cost <= cost:
-                break
-            if np.isfinite(trial_cost) and lam <= options.lambda_initial and \
-                    _step_small(model, sys, dc, dp, options.xtol)[0]:
-                # at the minimum: a step below xtol no longer lowers the cost (rounding)
-                converged = f"update below xtol {options.xtol:g} σ; the cost no longer decreases"
+            # a rise within the rounding noise of the cost is no rise (near the minimum the cost
+            # cannot resolve the remaining decrease)
+            if trial_cost <= cost + sys.cost_noise:
                 break
             lam = max(lam * 10.0, 1e-8)
             if lam > options.lambda_max:
@@ -1067,12 +989,7 @@ def _iterate_steps(model: _Model, state: _State, options: SolverOptions, history
         if converged:
             break
         rel = (cost - trial_cost) / cost if cost > 0 else 0.0
-        small = _step_small(model, sys, dc, dp, options.xtol)
-        state, cost = trial, trial_cost
-        sys = model.linearize(state)
-        if not sys.finite or sys.behind:
-            raise AdjustmentFailure(f"diverged at iteration {it}: non-finite residuals or a point "
-                                    "behind a camera")
+        state, cost, sys = trial, trial_cost, trial_sys
         history.append({"iteration": it, "cost": cost, "lambda": lam, "rel_decrease": rel,
                         "max_step_sigma": small[1], "residual": model.residual_kind})
         if options.progress is not None:
@@ -1089,6 +1006,18 @@ def _iterate_steps(model: _Model, state: _State, options: SolverOptions, history
         raise AdjustmentFailure(f"did not converge in {options.max_iterations} iterations "
                                 f"(last relative cost decrease {history[-1].get('rel_decrease', 0):.2e})")
     return state, sys, converged
+
+
+def _linearize_or_none(model, state):
+    """The linearisation at a trial state, or None where its cost is not finite (a lens
+    parameter refused, non-finite residuals, a point behind a camera)."""
+    try:
+        sys = model.linearize(state)
+    except ValueError:  # e.g. c <= 0
+        return None
+    if not sys.finite or sys.behind or not np.isfinite(sys.cost):
+        return None
+    return sys
 
 
 def _step_small(model, sys, dc, dp, xtol):
