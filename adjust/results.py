@@ -234,8 +234,12 @@ def _covariances(model, sys):
     S, _, Vinv, WVG, GVG = model.reduced(sys, 0.0)
     if model.G is None:
         if nc:
-            cf = scipy.linalg.cho_factor(S, lower=True)
-            Qa = scipy.linalg.cho_solve(cf, np.eye(nc))
+            L, info = scipy.linalg.lapack.dpotrf(S, lower=1)
+            if info == 0:  # the inverse from the Cholesky factor (LAPACK potri: lower triangle)
+                Qa, info = scipy.linalg.lapack.dpotri(L, lower=1)
+            if info != 0:
+                raise np.linalg.LinAlgError(f"reduced normal equations not positive definite (LAPACK info {info})")
+            Qa = np.tril(Qa) + np.tril(Qa, -1).T
         else:
             Qa = np.zeros((0, 0))
     else:

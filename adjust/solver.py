@@ -31,14 +31,23 @@ multipliers join the camera side, so the same elimination holds with ``B = [W; G
 bordered reduced matrix ``S_A = [[U, 0], [0, 0]] − B V⁻¹ Bᵀ`` (symmetric indefinite).
 
 Levenberg–Marquardt damping multiplies the diagonal by ``1 + λ`` (Marquardt's scaling);
-``method="gn"`` is undamped Gauss–Newton.  Iterations stop when, after an accepted step, the
-relative decrease of the cost is below ``ftol`` or the largest update is below ``xtol`` times
-the unknown's σ (points: the conditional σ ``1/sqrt(N_kk)``, a lower bound of the marginal
-one, so the test is conservative; camera side: the marginal σ from the reduced system's
-Cholesky factor), or fail at ``max_iterations``.
+``method="gn"`` is undamped Gauss–Newton.  A trial step is linearised at once (most steps are
+accepted, and the residuals come with the Jacobians); it is accepted when its cost does not
+exceed the current one by more than the cost's rounding noise (``16 ε`` per pixel coordinate,
+added in quadrature: near the minimum the cost cannot resolve the remaining decrease, and
+rejecting such steps only raises λ).  Iterations stop when the next (barely damped) update is
+below ``xtol`` times the unknown's σ (the step is then not applied: the estimates are within
+``xtol`` σ of the minimum, and the state and its linearisation agree), when after an accepted
+step the relative decrease of the cost is below ``ftol`` or that step was below ``xtol`` σ
+(points: the conditional σ ``1/sqrt(N_kk)``, a lower bound of the marginal one, so the test is
+conservative; camera side: the marginal σ from the reduced system's Cholesky factor), or fail
+at ``max_iterations``.
 
-Vectorised numpy: no Python loop over observations or points; loops run over cameras (one
-call of the lens Jacobians per camera) and small fixed dimensions only.
+Vectorised numpy plus compiled point loops (:mod:`adjust.kernels`, Numba): the lens models and
+the collinearity chain rule run vectorised per camera; whitening, the point blocks ``V``, the
+blocks of ``W``, the Schur complement, the back-substitution and the marginal point
+covariances run per observation and per point in compiled loops, each point's blocks formed in
+the camera-side rows it touches only; the camera block ``U`` is a BLAS Gram matrix per image.
 
 Expected failures are results with a reason (:class:`adjust.results.AdjustmentResult`,
 ``ok == False``), never exceptions: a datum defect named by cause, a point seen by one image,
@@ -84,7 +93,9 @@ class SolverOptions:
     ``max_iterations``: cap per phase (reaching it is a failure).  ``min_points_per_image``: fewer is a failure.  ``weak``: ``"fail"``
     (default: a point seen by one image or an image with too few points fails the
     adjustment) or ``"drop"`` (they are removed, repeatedly, with a warning each).
-    ``critical_w``: Baarda's critical value of the w-test (3.29: α0 = 0.001 two-sided);
+    ``staged_fallback``: when an adjustment with free camera parameters does not converge in
+    ``max_iterations``, adjust again with them fixed first, then free from there (with a
+    warning).  ``critical_w``: Baarda's critical value of the w-test (3.29: α0 = 0.001 two-sided);
     ``remove_blunders``: remove the observation with the largest |w| above it and re-run, at
     most ``max_blunder_removals`` times.  ``alpha``: level of the two-sided χ² test of σ0.
     ``progress``: called as ``progress(iteration, cost, lam)`` after each accepted step.
@@ -101,6 +112,7 @@ class SolverOptions:
     weak: str = "fail"
     covariance: bool = True
     critical_w: float = 3.29
+    staged_fallback: bool = True
     remove_blunders: bool = False
     max_blunder_removals: int = 10
     alpha: float = 0.05
@@ -119,6 +131,10 @@ class SolverOptions:
 
 class AdjustmentFailure(Exception):
     """Internal: an expected failure; becomes a result with this reason."""
+
+
+class _NoConvergence(AdjustmentFailure):
+    """Internal: ``max_iterations`` reached."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -888,16 +904,25 @@ def _adjust_once(problem: Problem, options: SolverOptions, t0: float, removed: l
         if not np.isfinite(trial.cost(trial.initial_state())):
             phases = ["correction", "reprojection"]
     history: list[dict] = []
-    state = None
     try:
-        for kind in phases:
-            model = _Model(problem, obs_keep, img_keep, pt_keep, residual=kind)
-            if state is None:
-                state = model.initial_state()
-            opts = options
-            if kind != phases[-1]:  # a start for the last phase: the two minima are ≪ σ apart
-                opts = dataclasses.replace(options, xtol=max(options.xtol, 1e-2), ftol=max(options.ftol, 1e-8))
-            state, sys, converged = _iterate(model, state, opts, history, first=len(history) == 0)
+        try:
+            model, state, sys, converged = _run_phases(problem, obs_keep, img_keep, pt_keep, options, phases,
+                                                       None, history)
+        except _NoConvergence as e:
+            # self-calibration from a poor start can crawl along a curved valley (the APs absorb
+            # the initial misfit, then take many steps to give it back): adjust with the camera
+            # parameters fixed first, then free them from there
+            if not options.staged_fallback or not any(np.any(c.sigma != 0) for c in problem.cameras):
+                raise
+            warnings = list(warnings) + [f"the joint self-calibration {e}; adjusted again with the camera "
+                                         "parameters fixed first, then free"]
+            fixed = dataclasses.replace(problem, cameras=tuple(
+                dataclasses.replace(c, sigma=np.zeros_like(c.sigma)) for c in problem.cameras))
+            history = []
+            _, state, _, _ = _run_phases(fixed, obs_keep, img_keep, pt_keep, options, phases[:1], None, history,
+                                         loose=True)
+            model, state, sys, converged = _run_phases(problem, obs_keep, img_keep, pt_keep, options, phases,
+                                                       state, history)
         why = _singularity(model, sys)
         if why:
             raise AdjustmentFailure(why)
@@ -905,6 +930,22 @@ def _adjust_once(problem: Problem, options: SolverOptions, t0: float, removed: l
         return failed_result(problem, str(e), warnings, time.perf_counter() - t0, history=history)
     return build_result(problem, model, state, sys, options, history=history, convergence=converged,
                         warnings=warnings, removed=tuple(removed), elapsed=time.perf_counter() - t0)
+
+
+def _run_phases(problem, obs_keep, img_keep, pt_keep, options, phases, state, history, *, loose=False):
+    """Iterate each residual kind of ``phases`` in turn: ``(model, state, system, convergence)``.
+
+    Every phase but the last (all of them when ``loose``) stops at a loose tolerance (xtol
+    1e-2 σ, ftol 1e-8): it is only a start for the next, whose minimum is ≪ σ away."""
+    for i, kind in enumerate(phases):
+        model = _Model(problem, obs_keep, img_keep, pt_keep, residual=kind)
+        if state is None:
+            state = model.initial_state()
+        opts = options
+        if loose or i < len(phases) - 1:
+            opts = dataclasses.replace(options, xtol=max(options.xtol, 1e-2), ftol=max(options.ftol, 1e-8))
+        state, sys, converged = _iterate(model, state, opts, history, first=len(history) == 0)
+    return model, state, sys, converged
 
 
 def _iterate(model: _Model, state: _State, options: SolverOptions, history: list, *, first: bool):
@@ -950,6 +991,7 @@ def _iterate_steps(model: _Model, state: _State, options: SolverOptions, history
     history.append({"iteration": it0, "cost": cost, "lambda": 0.0, "residual": model.residual_kind})
     lam = options.lambda_initial if options.method == "lm" else 0.0
     converged = None
+    flat = 0  # consecutive accepted steps that changed the cost by less than its rounding noise
     for it in range(it0 + 1, it0 + options.max_iterations + 1):
         while True:
             try:
@@ -989,6 +1031,8 @@ def _iterate_steps(model: _Model, state: _State, options: SolverOptions, history
         if converged:
             break
         rel = (cost - trial_cost) / cost if cost > 0 else 0.0
+        flat = flat + 1 if abs(cost - trial_cost) <= sys.cost_noise else 0
+        noise = sys.cost_noise
         state, cost, sys = trial, trial_cost, trial_sys
         history.append({"iteration": it, "cost": cost, "lambda": lam, "rel_decrease": rel,
                         "max_step_sigma": small[1], "residual": model.residual_kind})
@@ -1002,8 +1046,15 @@ def _iterate_steps(model: _Model, state: _State, options: SolverOptions, history
         if small[0]:
             converged = f"largest update {small[1]:.2e} σ < xtol {options.xtol:g}"
             break
+        if flat >= 3:
+            # an ill-conditioned system near its minimum: the steps are rounding noise, the
+            # cost no longer changes beyond its own rounding
+            converged = (f"the cost changed by less than its rounding noise ({2 * noise:.1e} in vᵀPv) in 3 "
+                         f"consecutive steps (an ill-conditioned system at its minimum); the last update "
+                         f"was {small[1]:.2e} σ")
+            break
     if converged is None:
-        raise AdjustmentFailure(f"did not converge in {options.max_iterations} iterations "
+        raise _NoConvergence(f"did not converge in {options.max_iterations} iterations "
                                 f"(last relative cost decrease {history[-1].get('rel_decrease', 0):.2e})")
     return state, sys, converged
 

@@ -545,8 +545,9 @@ def main(argv=None) -> int:
     print(f"  {'ours: adjust(), incl. all marginal point covariances':58s} {_med(t):7.3f} ({min(t):.3f}) "
           f"{_med(t) / ref:8.2f} {h['ours_iterations']:5d} {'-':>10s} {'-':>10s}")
     t = h["ours_nocov_seconds"]
-    print(f"  {'ours: adjust(covariance=False)':58s} {_med(t):7.3f} ({min(t):.3f}) {_med(t) / ref:8.2f} "
-          f"{h['ours_iterations']:5d} {'-':>10s} {'-':>10s}")
+    if t:  # measured when --repeat > 1
+        print(f"  {'ours: adjust(covariance=False)':58s} {_med(t):7.3f} ({min(t):.3f}) {_med(t) / ref:8.2f} "
+              f"{h['ours_iterations']:5d} {'-':>10s} {'-':>10s}")
     for k, label in (("matched", "Ceres SPARSE_SCHUR, tolerances 1e-12 (the reference)"),
                      ("defaults", "Ceres SPARSE_SCHUR, Ceres' defaults (1e-6, 1e-8, 1e-10)"),
                      ("tight", "Ceres SPARSE_SCHUR, tolerances 1e-16")):
@@ -557,8 +558,8 @@ def main(argv=None) -> int:
     print(f"  ours: {h['ours_convergence']}; σ0 = {h['sigma0']:.4f}")
     print(f"  Ceres (matched): {h['ceres_matched_termination']}; its problem set-up "
           f"{h['ceres_matched_setup_seconds']:.3f} s of the time")
-    print(f"  ratio ours / Ceres (medians): {_med(h['ours_seconds']) / ref:.2f} "
-          f"(goal <= 1.0); without covariances {_med(h['ours_nocov_seconds']) / ref:.2f}")
+    print(f"  ratio ours / Ceres (medians): {_med(h['ours_seconds']) / ref:.2f} (goal <= 1.0)"
+          + (f"; without covariances {_med(h['ours_nocov_seconds']) / ref:.2f}" if h["ours_nocov_seconds"] else ""))
     if not a.sizes:
         return 0
     # scaling

@@ -1,7 +1,7 @@
 """The Schur-complement covariances equal blocks of the dense inverse of N on small problems.
 
 The dense J is built observation by observation from scenes.lens (tests/adjust/conftest.py),
-independently of the solver's vectorised assembly, Schur complement and chunking.  Both
+independently of the solver's assembly and its compiled Schur complement and point loops.  Both
 sides are float64 linear algebra on small problems (cond of the Jacobi-scaled N ≈ 1e5 with
 control; the free network's N is singular and its bordered matrix regular): the observed
 agreement is 1e-11..1e-12 relative, rounding; the test allows 1e-9.
