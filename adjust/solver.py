@@ -90,6 +90,7 @@ class SolverOptions:
     ``I + ∂Δ/∂x̄`` — up to 20 % larger in the corners of a strongly distorted image, which
     biases σ0 and the weights; for ``opencv`` both are the same).  ``ftol``: relative decrease
     of the cost; ``xtol``: largest update relative to σ (see the module docstring);
+    ``lambda_min``: damping below it is taken as none (a Gauss–Newton step).
     ``max_iterations``: cap per phase (reaching it is a failure).  ``min_points_per_image``: fewer is a failure.  ``weak``: ``"fail"``
     (default: a point seen by one image or an image with too few points fails the
     adjustment) or ``"drop"`` (they are removed, repeatedly, with a warning each).
@@ -108,6 +109,7 @@ class SolverOptions:
     xtol: float = 1e-6
     lambda_initial: float = 1e-5
     lambda_max: float = 1e12
+    lambda_min: float = 1e-9
     min_points_per_image: int = 4
     weak: str = "fail"
     covariance: bool = True
@@ -354,7 +356,8 @@ class _Model:
         R_all = frames.rotation_from_opk(state.eo[:, 3], state.eo[:, 4], state.eo[:, 5])
         depth = np.einsum("nj,nj->n", state.X[self.pt] - state.eo[self.img, :3], R_all[self.img, :, 2])
         behind = bool(np.any(depth >= 0))
-        dR_all = frames.rotation_from_opk_derivatives(state.eo[:, 3], state.eo[:, 4], state.eo[:, 5])
+        rates_all = frames.angular_rates(R_all, frames.rotation_from_opk_derivatives(
+            state.eo[:, 3], state.eo[:, 4], state.eo[:, 5]))
         for c, sel, gidx in self.groups:
             sensor = self.problem.cameras[c].sensor
             qc = gidx.shape[1]
@@ -371,7 +374,7 @@ class _Model:
                 ii = img_g[a:b]
                 r, JX, Jeo, Jp = _residual_jacobians(lens=lenses[c], sensor=sensor, pixel=self.pixel[o],
                                                      X=state.X[pt], eo=state.eo[ii], kind=self.residual_kind,
-                                                     R=R_all[ii], dR=dR_all[ii])
+                                                     R=R_all[ii], rates=rates_all[ii])
                 kernels.accumulate(o, _c(r), _c(JX), _c(Jeo), _c(Jp), self.w, self.pt, self.pt_free, self.gidx,
                                    r_all, Jc_all, JX_all, Wb, gc, V, gp)
             # U: the Gram matrix of each image, scattered
@@ -554,13 +557,7 @@ def _pixel_jacobian(lens, J_params, sensor):
     raise ValueError(f"no pixel Jacobian for lens model {lens.name!r}")
 
 
-def _observation_jacobians(lens, pixel, X, X0, R, dR, sensor):
-    """:func:`scenes.lens.observation_jacobians` with the rotations ``R`` (n, 3, 3) and their
-    derivatives ``dR`` (n, 3, 3, 3) given (computed once per image, not per observation)."""
-    return observation_jacobians_from_rotation(lens, pixel, X, X0=X0, R_wc=R, dR=dR, sensor=sensor)
-
-
-def _residual_jacobians(lens, sensor, pixel, X, eo, kind, R=None, dR=None):
+def _residual_jacobians(lens, sensor, pixel, X, eo, kind, R=None, rates=None):
     """Residuals (n, 2) px and Jacobians (X: n×2×3, EO: n×2×6, lens: n×2×P), not whitened.
 
     ``kind == "reprojection"`` with a model whose residual is not already the reprojection
@@ -568,21 +565,24 @@ def _residual_jacobians(lens, sensor, pixel, X, eo, kind, R=None, dR=None):
     is projection − measurement (col, row) and the Jacobians follow from the implicit
     function theorem: with f(q, θ) = lens.residual(q, θ) = 0 at the projection q(θ),
     ∂q/∂θ = −(∂f/∂q)⁻¹ ∂f/∂θ, all from scenes.lens.observation_jacobians at q.
-    ``R``, ``dR``: the rotations of ``eo`` and their derivatives, when already computed.
+    ``R``, ``rates``: the rotations of ``eo`` and their angular rates
+    (:func:`scenes.frames.angular_rates`), when already computed.
     """
     eo = np.asarray(eo, float)
     if R is None:
         R = frames.rotation_from_opk(eo[..., 3], eo[..., 4], eo[..., 5])
-    if dR is None:
-        dR = frames.rotation_from_opk_derivatives(eo[..., 3], eo[..., 4], eo[..., 5])
+    if rates is None:
+        rates = frames.angular_rates(R, frames.rotation_from_opk_derivatives(eo[..., 3], eo[..., 4], eo[..., 5]))
     if kind == "correction" or lens.name == "opencv":
-        return _observation_jacobians(lens, pixel, X, eo[..., :3], R, dR, sensor)
+        return observation_jacobians_from_rotation(lens, pixel, X, X0=eo[..., :3], R_wc=R, rates=rates,
+                                                   sensor=sensor)
     p_cam = np.einsum("...ji,...j->...i", R, X - eo[..., :3])
     with np.errstate(all="ignore"):
         q = lens.project(p_cam, sensor=sensor, on_failure="nan")
     bad = ~np.all(np.isfinite(q), axis=1)
     q = np.where(bad[:, None], pixel, q)
-    _, JX, Jeo, Jp = _observation_jacobians(lens, q, X, eo[..., :3], R, dR, sensor)
+    _, JX, Jeo, Jp = observation_jacobians_from_rotation(lens, q, X, X0=eo[..., :3], R_wc=R, rates=rates,
+                                                         sensor=sensor)
     B = _pixel_jacobian(lens, Jp, sensor)
     det = B[:, 0, 0] * B[:, 1, 1] - B[:, 0, 1] * B[:, 1, 0]
     with np.errstate(all="ignore"):
@@ -995,7 +995,9 @@ def _iterate_steps(model: _Model, state: _State, options: SolverOptions, history
     for it in range(it0 + 1, it0 + options.max_iterations + 1):
         while True:
             try:
-                dc, dp = model.solve(sys, lam)
+                # damping below lambda_min is none: a Gauss–Newton step, whose (undamped) reduced
+                # system is the one the covariances need at the solution
+                dc, dp = model.solve(sys, lam if lam >= options.lambda_min else 0.0)
             except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
                 dc = dp = None
             small = _step_small(model, sys, dc, dp, options.xtol) if dc is not None else (False, math.inf)

@@ -30,6 +30,7 @@ __all__ = [
     "rotation_from_opk",
     "opk_from_rotation",
     "rotation_from_opk_derivatives",
+    "angular_rates",
     "camera_from_world",
     "world_from_camera",
     "opencv_from_photo",
@@ -116,6 +117,21 @@ def rotation_from_opk_derivatives(omega, phi, kappa):
     dP = Rx @ Ry @ Gy @ Rz
     dK = Rx @ Ry @ Rz @ Gz
     return np.stack([dO, dP, dK], axis=-3)
+
+
+def angular_rates(R_wc, dR):
+    """Angular rates of a parameterised rotation, in the rotated (camera) frame.
+
+    R_wc (..., 3, 3); dR (..., k, 3, 3) its derivatives with respect to k parameters (e.g.
+    :func:`rotation_from_opk_derivatives`).  Returns ``w`` (..., k, 3): row a is the vector of
+    the skew-symmetric ``R_wcᵀ ∂R_wc/∂θ_a = [w_a]×``, so that a camera-frame point
+    ``p = R_wcᵀ d`` moves as ``∂p/∂θ_a = p × w_a`` (d fixed).  One 3-vector per parameter
+    instead of a 3 × 3 derivative: the chain rule of the collinearity equations needs only
+    these, once per image.
+    """
+    R = np.asarray(R_wc, dtype=float)
+    Om = np.matmul(np.swapaxes(R, -1, -2)[..., None, :, :], np.asarray(dR, dtype=float))
+    return np.stack([Om[..., 2, 1], Om[..., 0, 2], Om[..., 1, 0]], axis=-1)
 
 
 def camera_from_world(X_world, *, X0, R_wc):

@@ -921,22 +921,31 @@ def observation_jacobians(lens, pixel_measured, X_world, *, X0, omega, phi, kapp
     ``J_params`` (..., 2, P) in ``lens.param_names`` order.
     """
     R = frames.rotation_from_opk(omega, phi, kappa)  # (..., 3, 3)
-    dR = frames.rotation_from_opk_derivatives(omega, phi, kappa)  # (..., 3, 3, 3)
+    rates = frames.angular_rates(R, frames.rotation_from_opk_derivatives(omega, phi, kappa))  # (..., 3, 3)
     return observation_jacobians_from_rotation(lens, pixel_measured, X_world, X0=X0, R_wc=R,
-                                               dR=dR, sensor=sensor)
+                                               rates=rates, sensor=sensor)
 
 
-def observation_jacobians_from_rotation(lens, pixel_measured, X_world, *, X0, R_wc, dR,
+def observation_jacobians_from_rotation(lens, pixel_measured, X_world, *, X0, R_wc, rates,
                                         sensor: Sensor):
-    """:func:`observation_jacobians` with ``R_wc`` (..., 3, 3) and its derivatives ``dR``
-    (..., 3, 3, 3) (``frames.rotation_from_opk_derivatives``) given, e.g. once per image."""
+    """:func:`observation_jacobians` with ``R_wc`` (..., 3, 3) and its angular rates ``rates``
+    (..., 3, 3) (:func:`scenes.frames.angular_rates`, row a for angle a) given, e.g. once per
+    image.
+
+    Chain rule: ``J_X = J_p R_wcᵀ``, ``J_X0 = −J_X`` and, with ``∂p/∂θ_a = p × w_a``,
+    ``J_θa = J_p (p × w_a) = (J_p × p) · w_a`` per row of ``J_p`` (the lens's ∂r/∂p_cam).
+    """
     d = np.asarray(X_world, dtype=np.float64) - np.asarray(X0, dtype=np.float64)
-    p_cam = np.einsum("...ji,...j->...i", R_wc, d)
+    R_wc = np.asarray(R_wc, dtype=np.float64)
+    p_cam = np.matmul(d[..., None, :], R_wc)[..., 0, :]  # R_wcᵀ d
     r, J_p, J_params = lens.residual_jacobians(pixel_measured, p_cam, sensor=sensor)
-    J_X = np.einsum("...ij,...kj->...ik", J_p, R_wc)  # J_p @ R^T
-    dp_dang = np.einsum("...aji,...j->...ia", dR, d)  # (..., 3, 3): column a = dR_a^T d
-    J_ang = np.einsum("...ij,...ja->...ia", J_p, dp_dang)
-    J_eo = np.concatenate(np.broadcast_arrays(-J_X, J_ang), axis=-1)
+    J_X = np.matmul(J_p, np.swapaxes(R_wc, -1, -2))  # J_p R_wcᵀ
+    a0, a1, a2 = J_p[..., 0], J_p[..., 1], J_p[..., 2]
+    p0, p1, p2 = p_cam[..., None, 0], p_cam[..., None, 1], p_cam[..., None, 2]
+    Jxp = np.stack([a1 * p2 - a2 * p1, a2 * p0 - a0 * p2, a0 * p1 - a1 * p0], axis=-1)  # J_p × p per row
+    J_eo = np.empty(J_X.shape[:-1] + (6,))
+    np.negative(J_X, out=J_eo[..., :3])
+    np.matmul(Jxp, np.swapaxes(np.asarray(rates, dtype=np.float64), -1, -2), out=J_eo[..., 3:])
     return r, J_X, J_eo, J_params
 
 

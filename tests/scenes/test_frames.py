@@ -54,6 +54,29 @@ def test_rotation_derivatives_against_finite_differences():
         np.testing.assert_allclose(D[k], fd, atol=1e-9)
 
 
+def test_angular_rates_move_camera_points_as_finite_differences():
+    """∂(R_wcᵀ d)/∂θ_a = (R_wcᵀ d) × w_a, and R_wcᵀ ∂R_wc/∂θ_a is skew-symmetric."""
+    a = np.array([0.4, -0.3, 2.0])
+    R = frames.rotation_from_opk(*a)
+    D = frames.rotation_from_opk_derivatives(*a)
+    w = frames.angular_rates(R, D)
+    Om = R.T @ D  # (3, 3, 3)
+    np.testing.assert_allclose(Om, -np.swapaxes(Om, -1, -2), atol=1e-15)
+    d = np.array([1.5, -2.0, 7.0])
+    h = 1e-6  # central differences: truncation ~h^2 |d| = 1e-11, rounding ~1e-16 |d|/h = 1e-9
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        fd = (frames.rotation_from_opk(*(a + e)).T @ d - frames.rotation_from_opk(*(a - e)).T @ d) / (2 * h)
+        np.testing.assert_allclose(np.cross(R.T @ d, w[k]), fd, atol=1e-8)
+    # broadcasting over leading axes
+    b = RNG.normal(size=(4, 3))
+    wb = frames.angular_rates(frames.rotation_from_opk(*b.T), frames.rotation_from_opk_derivatives(*b.T))
+    assert wb.shape == (4, 3, 3)
+    np.testing.assert_allclose(wb[2], frames.angular_rates(frames.rotation_from_opk(*b[2]),
+                                                           frames.rotation_from_opk_derivatives(*b[2])))
+
+
 def test_camera_from_world_hand_computed():
     # a camera at (0, 0, 10) looking along -Z (identity rotation: camera axes = world axes)
     X0 = np.array([0.0, 0.0, 10.0])
