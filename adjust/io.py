@@ -49,7 +49,7 @@ from typing import Callable
 
 import numpy as np
 
-from scenes.lens import LENS_MODELS, Sensor, lens_from_dict
+from scenes.camera_file import read_camera_file
 
 from .initial import InitialValueError, initial_values
 from .problem import Camera, Images, Observations, Points, Problem, ap_sigma
@@ -157,53 +157,14 @@ def read_control_points(path) -> dict:
             "sigma": np.array(sig, float).reshape(-1, 3)}
 
 
-_REQUIRED = {"brown": ("c_mm",), "opencv": ("fx_px", "fy_px", "cx_px", "cy_px")}
-
-
 def read_camera(path) -> dict:
-    """``camera_nominal.json`` -> ``{"name", "lens", "sensor", "sigma": {name: σ}}``."""
-    path = Path(path)
+    """``camera_nominal.json`` -> ``{"name", "lens", "sensor", "sigma": {name: σ}}``
+    (:func:`scenes.camera_file.read_camera_file`; :class:`AdjustError` on bad input)."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise AdjustError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise AdjustError(f"{path}: not valid JSON: {e}") from None
-    if not isinstance(data, dict):
-        raise AdjustError(f"{path}: expected a JSON object")
-    known = {"name", "model", "width_px", "height_px", "pixel_pitch_mm", "params", "sigma"}
-    for k in data:
-        if k not in known:
-            raise AdjustError(f"{path}: {k}: unknown key; keys are {', '.join(sorted(known))}")
-    model = data.get("model")
-    if model not in LENS_MODELS:
-        raise AdjustError(f"{path}: model: must be one of {', '.join(LENS_MODELS)}, got {model!r}")
-    try:
-        sensor = Sensor(width_px=data.get("width_px"), height_px=data.get("height_px"),
-                        pixel_pitch_mm=data.get("pixel_pitch_mm"))
+        cam = read_camera_file(path)
     except ValueError as e:
-        raise AdjustError(f"{path}: {e}") from None
-    params = data.get("params", {})
-    if not isinstance(params, dict):
-        raise AdjustError(f"{path}: params: expected an object of parameter: number")
-    cls = LENS_MODELS[model]
-    for k in _REQUIRED[model]:
-        if k not in params:
-            raise AdjustError(f"{path}: params.{k}: missing (required for the {model} model)")
-    full = {n: params.get(n, 0.0) for n in cls.param_names}
-    for k in params:
-        if k not in cls.param_names:
-            raise AdjustError(f"{path}: params.{k}: unknown parameter of the {model} model; parameters are "
-                              f"{', '.join(cls.param_names)}")
-    try:
-        lens = lens_from_dict(model, full)
-    except ValueError as e:
-        raise AdjustError(f"{path}: params: {e}") from None
-    sigma = data.get("sigma", {})
-    if not isinstance(sigma, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0
-                                              for v in sigma.values()):
-        raise AdjustError(f"{path}: sigma: expected an object of parameter or group: σ >= 0")
-    return {"name": str(data.get("name", "camera")), "lens": lens, "sensor": sensor, "sigma": dict(sigma)}
+        raise AdjustError(str(e)) from None
+    return {"name": cam.name, "lens": cam.lens, "sensor": cam.sensor, "sigma": dict(cam.sigma)}
 
 
 # --------------------------------------------------------------------------------------------

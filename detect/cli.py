@@ -13,33 +13,17 @@ are one line, ``facadebench: <what is wrong>``, exit status 2.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 __all__ = ["register", "run", "main", "load_camera"]
 
 
 def load_camera(path):
-    """``(lens, sensor)`` from a camera JSON (see the module docstring)."""
-    from scenes.lens import Sensor, lens_from_dict
+    """``(lens, sensor)`` from a camera JSON (:func:`scenes.camera_file.read_camera_file`)."""
+    from scenes.camera_file import read_camera_file
 
-    p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{p}: not a readable camera JSON ({e})") from None
-    if isinstance(doc, dict) and "cameras" in doc:
-        cams = doc["cameras"]
-        if not cams:
-            raise ValueError(f"{p}: no camera in 'cameras'")
-        doc = cams[sorted(cams)[0]]
-    try:
-        sensor = Sensor(int(doc["width_px"]), int(doc["height_px"]), float(doc["pixel_pitch_mm"]))
-        lens = lens_from_dict(doc["model"], doc["params"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"{p}: not a camera description ({e})") from None
-    return lens, sensor
+    cam = read_camera_file(path)
+    return cam.lens, cam.sensor
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,108 @@
+"""The camera JSON of an image set: ``camera_nominal.json``, ``truth/cameras.json`` (docs/formats.md).
+
+One camera is a JSON object::
+
+    {"name": "...", "model": "brown" | "opencv", "width_px": 6000, "height_px": 4000,
+     "pixel_pitch_mm": 0.00392, "params": {"c_mm": 20.0, ...}, "sigma": {"c_mm": 0.1, ...}}
+
+``params`` names the lens model's parameters (:data:`scenes.lens.LENS_MODELS`); the focal
+length and principal point are required (brown: ``c_mm``; opencv: ``fx_px``, ``fy_px``,
+``cx_px``, ``cy_px``), the others default to 0.  ``sigma`` (optional) holds prior σ of
+parameters or groups for the adjustment.  ``nominal_focal_mm`` and ``param_order`` are
+informational (the truth files write them).  A file may instead hold ``{"cameras": {name:
+camera}}`` with exactly one camera (``truth/cameras.json``; its ``images`` are ignored).  Unknown keys are refused.
+
+:func:`read_camera_file` raises ``ValueError`` with one line naming the file, the field and
+what is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+import numbers
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Mapping
+
+from .lens import LENS_MODELS, Sensor, lens_from_dict
+
+__all__ = ["CameraFile", "read_camera_file", "parse_camera"]
+
+#: Parameters a camera file must give, per lens model (the rest default to 0).
+REQUIRED_PARAMS: Mapping[str, tuple[str, ...]] = MappingProxyType(
+    {"brown": ("c_mm",), "opencv": ("fx_px", "fy_px", "cx_px", "cy_px")})
+_KEYS = ("name", "model", "width_px", "height_px", "pixel_pitch_mm", "params", "sigma",
+         "nominal_focal_mm", "param_order")
+
+
+@dataclass(frozen=True)
+class CameraFile:
+    """A camera read from JSON: its ``name``, ``lens`` (a :mod:`scenes.lens` model),
+    ``sensor`` and the prior ``sigma`` by parameter or group name (read-only mapping)."""
+
+    name: str
+    lens: object
+    sensor: Sensor
+    sigma: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+
+
+def read_camera_file(path) -> CameraFile:
+    """Read a camera JSON file (module docstring); ``ValueError`` naming file and field."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{p}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{p}: not valid JSON: {e}") from None
+    if isinstance(doc, dict) and "cameras" in doc:
+        extra = sorted(set(doc) - {"cameras", "images"})  # truth/cameras.json: images ignored
+        if extra:
+            raise ValueError(f"{p}: {extra[0]}: unknown key next to 'cameras'")
+        cams = doc["cameras"]
+        if not isinstance(cams, dict) or len(cams) != 1:
+            names = ", ".join(sorted(cams)) if isinstance(cams, dict) else "?"
+            raise ValueError(f"{p}: cameras: expected exactly one camera, got {len(cams) if isinstance(cams, dict) else 0}"
+                             f" ({names}); give a file with the one camera to use")
+        (name, cam), = cams.items()
+        return parse_camera(cam, where=f"{p}: cameras.{name}", default_name=name)
+    return parse_camera(doc, where=str(p))
+
+
+def parse_camera(doc, *, where: str, default_name: str = "camera") -> CameraFile:
+    """A :class:`CameraFile` from a parsed JSON object; ``where`` prefixes the messages."""
+    if not isinstance(doc, dict):
+        raise ValueError(f"{where}: expected a JSON object")
+    for k in doc:
+        if k not in _KEYS:
+            raise ValueError(f"{where}: {k}: unknown key; keys are {', '.join(_KEYS)}")
+    model = doc.get("model")
+    if model not in LENS_MODELS:
+        raise ValueError(f"{where}: model: must be one of {', '.join(LENS_MODELS)}, got {model!r}")
+    try:
+        sensor = Sensor(width_px=doc.get("width_px"), height_px=doc.get("height_px"),
+                        pixel_pitch_mm=doc.get("pixel_pitch_mm"))
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
+    params = doc.get("params", {})
+    if not isinstance(params, dict):
+        raise ValueError(f"{where}: params: expected an object of parameter: number")
+    cls = LENS_MODELS[model]
+    for k in REQUIRED_PARAMS[model]:
+        if k not in params:
+            raise ValueError(f"{where}: params.{k}: missing (required for the {model} model)")
+    for k in params:
+        if k not in cls.param_names:
+            raise ValueError(f"{where}: params.{k}: unknown parameter of the {model} model; parameters are "
+                             f"{', '.join(cls.param_names)}")
+    try:
+        lens = lens_from_dict(model, {n: params.get(n, 0.0) for n in cls.param_names})
+    except ValueError as e:
+        raise ValueError(f"{where}: params: {e}") from None
+    sigma = doc.get("sigma", {})
+    if not isinstance(sigma, dict) or not all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) and v >= 0 for v in sigma.values()):
+        raise ValueError(f"{where}: sigma: expected an object of parameter or group: σ >= 0")
+    return CameraFile(name=str(doc.get("name", default_name)), lens=lens, sensor=sensor,
+                      sigma=MappingProxyType({str(k): float(v) for k, v in sigma.items()}))
