@@ -50,12 +50,13 @@ from typing import Callable
 import numpy as np
 
 from scenes.camera_file import read_camera_file
+from scenes.io import sha256_file
 
 from .initial import InitialValueError, initial_values
 from .problem import Camera, Images, Observations, Points, Problem, ap_sigma
 from .solver import SolverOptions, adjust
 
-__all__ = ["AdjustError", "read_observations", "read_control_points", "read_camera", "run_adjustment",
+__all__ = ["AdjustError", "read_observations", "read_control_points", "read_camera", "input_hashes", "run_adjustment",
            "write_outputs", "OBSERVATION_COLUMNS", "CONTROL_COLUMNS"]
 
 OBSERVATION_COLUMNS = ("image", "target_id", "col_px", "row_px", "sigma_px")
@@ -155,6 +156,20 @@ def read_control_points(path) -> dict:
         sig.append([_number(path, n, c, v, nonneg=True) for c, v in zip(CONTROL_COLUMNS[4:], vals[4:])])
     return {"target_id": np.array(tid, np.int64), "xyz": np.array(xyz, float).reshape(-1, 3),
             "sigma": np.array(sig, float).reshape(-1, 3)}
+
+
+def input_hashes(directory, *, control=None, control_points=None) -> dict:
+    """SHA-256 of the files an adjustment of ``directory`` reads (name -> hex digest):
+    ``observations.csv``, ``camera_nominal.json``, the control-points file (when given) and
+    ``scene.toml`` (when a named ``control`` case is used).  Recorded in ``adjustment.json``
+    (``inputs.sha256``) so that a rerun can tell whether a result is still current."""
+    d = Path(directory)
+    files = {"observations.csv": d / "observations.csv", "camera_nominal.json": d / "camera_nominal.json"}
+    if control_points is not None:
+        files["control_points"] = Path(control_points)
+    if control is not None:
+        files["scene.toml"] = d / "scene.toml"
+    return {k: sha256_file(p) if p.is_file() else None for k, p in files.items()}
 
 
 def read_camera(path) -> dict:
@@ -297,6 +312,7 @@ def build_problem(directory, *, images=None, control=None, control_points=None, 
         datum=datum,
     )
     info = {"directory": str(d), "images": names, "control": control, "control_points": str(cp_path) if cp is not None else None,
+            "sha256": input_hashes(d, control=control, control_points=cp_path if cp is not None else None),
             "control_ids": [int(i) for i in ids[np.isfinite(psig).any(axis=1)]] if cp is not None else [],
             "ap": ap if isinstance(ap, str) or ap is None else list(ap), "datum": datum,
             "initial_values": list(iv.log), "camera": cam["name"]}

@@ -7,7 +7,11 @@ exact truth (``truth/``), the surveyor's control coordinates (``survey/``), the 
 
 Every file is written atomically. ``settings.json`` is written first: a rerun with the same
 settings skips the images already there (an image exists only once it is complete); one with
-other settings is refused, so two renders never mix in one folder. ``manifest.json`` is
+other settings is refused, so two renders never mix in one folder.  The settings are two
+fingerprints: of what the images depend on (the scene without its control cases and survey
+seed, the variant, the version) and of the survey (control cases, survey seed); a rerun that
+changes only the survey keeps the images and writes the survey files, ``scene.toml``, the
+truth and the manifest again (``ImageSetResult.survey_updated``).  ``manifest.json`` is
 written last: a folder without it is unfinished.
 """
 
@@ -25,7 +29,7 @@ from importlib import metadata
 from pathlib import Path
 
 from scenes.io import atomic_write_json, atomic_write_text, sha256_file
-from scenes.scene import Scene, scene_to_toml
+from scenes.scene import Scene, scene_to_dict, scene_to_toml
 from scenes.truth import image_points
 
 from . import imaging
@@ -44,6 +48,7 @@ class ImageSetResult:
     stations: tuple[str, ...]
     rendered: tuple[str, ...]  # rendered in this run
     skipped: tuple[str, ...]  # already there from an earlier run with the same settings
+    survey_updated: bool
     variant: str
     seconds: dict  # per station: render_s, load_s, write_s
     manifest: dict
@@ -102,11 +107,24 @@ def _check_views(scene: Scene) -> dict:
     return counts
 
 
+#: The settings that decide the images; ``survey_sha256`` decides only the survey files.
+RENDER_SETTINGS = ("format", "render_sha256", "variant", "facadebench")
+
+
+def _sha256_json(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
 def _settings(resolved: Scene, variant: str) -> dict:
-    toml = scene_to_toml(resolved)
+    """``settings.json``: a fingerprint of what the images depend on (the scene without its
+    control cases and survey seed, the variant, the version) and one of the survey (the
+    control cases and the survey seed), so that a new survey does not need new images."""
+    d = scene_to_dict(resolved)
+    survey = {"control": d.pop("control", None), "survey_seed": d["render"].pop("survey_seed", None)}
     return {
-        "format": "facadebench image set 1",
-        "scene_sha256": hashlib.sha256(toml.encode()).hexdigest(),
+        "format": "facadebench image set 2",
+        "render_sha256": _sha256_json(d),
+        "survey_sha256": _sha256_json(survey),
         "variant": variant,
         "facadebench": _versions()["facadebench"],
     }
@@ -140,16 +158,20 @@ def render_image_set(scene: Scene, out_dir, *, stations=None, spp=None, seed=Non
     settings_path = out / "settings.json"
     if out.exists() and not out.is_dir():
         raise RenderError(f"{out}: exists and is not a folder")
+    survey_updated = False
     if settings_path.exists():
         try:
             old = json.loads(settings_path.read_text())
         except (OSError, ValueError):
             old = None
-        if old != settings:
-            diff = "unreadable settings.json" if old is None else ", ".join(
-                k for k in settings if old.get(k) != settings[k])
+        if old is None or not isinstance(old, dict) or any(old.get(k) != settings[k] for k in RENDER_SETTINGS):
+            diff = "unreadable settings.json" if not isinstance(old, dict) else ", ".join(
+                k for k in RENDER_SETTINGS if old.get(k) != settings[k])
             raise RenderError(f"{out}: holds an image set rendered with other settings ({diff}); "
                               "render into another folder or delete this one")
+        # the same images with another control survey: the survey files (and scene.toml) are
+        # written again below, the images are kept
+        survey_updated = old.get("survey_sha256") != settings["survey_sha256"]
     elif out.exists() and any(out.iterdir()):
         raise RenderError(f"{out}: is not empty and is not an image set; choose an empty folder")
     _guard_disk(atomic_write_json, settings_path, settings, what=str(settings_path))
@@ -228,4 +250,5 @@ def render_image_set(scene: Scene, out_dir, *, stations=None, spp=None, seed=Non
     }
     _guard_disk(atomic_write_json, out / "manifest.json", manifest, what=str(out / "manifest.json"))
     return ImageSetResult(folder=out, stations=resolved.station_names, rendered=tuple(todo),
-                          skipped=skipped, variant=var, seconds=seconds, manifest=manifest)
+                          skipped=skipped, survey_updated=survey_updated, variant=var, seconds=seconds,
+                          manifest=manifest)

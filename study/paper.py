@@ -84,6 +84,20 @@ def paper_jobs(scene: Scene, imageset: Path, out: Path, config: StudyConfig) -> 
     return jobs
 
 
+def _current(out: Path, job: dict) -> bool:
+    """An earlier result in ``out`` made from the very input files there are now (their SHA-256
+    recorded in ``adjustment.json``): e.g. not one from before the control survey changed."""
+    from adjust.io import input_hashes
+
+    try:
+        meta = json.loads((out / "adjustment.json").read_text())
+        recorded = meta["inputs"]["sha256"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    cp = meta["inputs"].get("control_points")
+    return recorded == input_hashes(job["imageset"], control=job["case"], control_points=cp)
+
+
 def adjust_job(job: dict) -> dict:
     """Run (or reuse) one adjustment and evaluate it; never raises for an expected failure."""
     from adjust.io import AdjustError, run_adjustment
@@ -93,7 +107,9 @@ def adjust_job(job: dict) -> dict:
     row = {k: job[k] for k in ("fixed", "other", "azimuth_difference_deg", "convergence_deg",
                                "case", "ap")}
     out = Path(job["out"])
-    if not (out / "adjustment.json").is_file():
+    if not _current(out, job):
+        for name in ("adjustment.json", "points.csv", "residuals.csv", "report.md"):
+            (out / name).unlink(missing_ok=True)  # a result of other inputs is no result
         try:
             # a point the detector found in one image only is dropped (with a warning in the
             # report), not a failure: a two-image network has nothing else to offer it

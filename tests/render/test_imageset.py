@@ -95,6 +95,19 @@ def test_manifest_resume_and_refusal(quick, tmp_path):
     with pytest.raises(RenderError, match="other settings"):
         render_image_set(quick, out, stations=["ST3"], spp=8, resolution_scale=0.25,
                          progress=False)
+    # another control survey (a case's σ): the images stay, the survey is written again
+    survey_before = (out / "survey" / "control_points.csv").read_text()
+    case = quick.control_cases[0]
+    resurveyed = quick.replace(control_cases=(dataclasses.replace(case, sigma_m=(0.004, 0.004, 0.004)),)
+                               + tuple(quick.control_cases[1:]))
+    r3 = render_image_set(resurveyed, out, stations=["ST3"], spp=4, resolution_scale=0.25, progress=False)
+    assert r3.rendered == () and r3.survey_updated and not r2.survey_updated
+    assert (out / "images" / "ST3.png").read_bytes() == before
+    assert (out / "survey" / "control_points.csv").read_text() != survey_before
+    assert load_scene(str(out / "scene.toml")).control_cases[0].sigma_m == (0.004, 0.004, 0.004)
+    m = json.loads((out / "manifest.json").read_text())
+    for rel, digest in m["files"].items():
+        assert sha256_file(out / rel) == digest
 
 
 def test_interrupted_render_leaves_no_manifest_and_resumes(quick, tmp_path, monkeypatch):
