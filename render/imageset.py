@@ -117,10 +117,12 @@ def _sha256_json(obj) -> str:
 
 def _settings(resolved: Scene, variant: str) -> dict:
     """``settings.json``: a fingerprint of what the images depend on (the scene without its
-    control cases and survey seed, the variant, the version) and one of the survey (the
-    control cases and the survey seed), so that a new survey does not need new images."""
+    control cases, survey seed and prior calibration, the variant, the version) and one of
+    what the user knows beside the images (control cases, survey seed, the camera's prior
+    calibration), so that a new survey or prior does not need new images."""
     d = scene_to_dict(resolved)
-    survey = {"control": d.pop("control", None), "survey_seed": d["render"].pop("survey_seed", None)}
+    survey = {"control": d.pop("control", None), "survey_seed": d["render"].pop("survey_seed", None),
+              "prior": d["camera"].pop("prior", None)}
     return {
         "format": "facadebench image set 2",
         "render_sha256": _sha256_json(d),

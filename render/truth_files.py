@@ -19,7 +19,7 @@ from scenes.lens import BrownLens, OpenCVLens
 from scenes.scene import Scene
 from scenes.truth import image_points
 
-__all__ = ["CAMERA_ID", "write_truth", "survey_control_points", "nominal_camera",
+__all__ = ["CAMERA_ID", "write_truth", "survey_control_points", "nominal_camera", "prior_lens",
            "colmap_camera", "ColmapCamera"]
 
 CAMERA_ID = "cam0"
@@ -94,13 +94,46 @@ def survey_control_points(scene: Scene, *, rng: np.random.Generator) -> list[lis
     return rows
 
 
+def prior_lens(camera):
+    """The lens the user knows before the adjustment (:class:`scenes.scene.PriorCalibration`).
+
+    ``printed``: ``BrownLens(c = nominal focal length)``, nothing else.  ``calibrated``: the
+    camera's own lens model and true parameters, off by the prior's errors: the principal
+    distance (brown ``c``; opencv ``fx``, ``fy`` in proportion), the principal point (photo
+    frame mm; opencv rows point down) and the fraction ``distortion_error`` of every
+    distortion coefficient.
+    """
+    pr = camera.prior
+    if pr.kind == "printed":
+        return BrownLens(c_mm=camera.nominal_focal_mm)
+    lens = camera.lens
+    v = lens.to_dict()
+    ex, ey = pr.principal_point_error_mm
+    keep = 1.0 - pr.distortion_error
+    if lens.name == "brown":
+        geometry = {"c_mm": v["c_mm"] + pr.c_error_mm, "xp_mm": v["xp_mm"] + ex, "yp_mm": v["yp_mm"] + ey}
+    elif lens.name == "opencv":
+        scale = 1.0 + pr.c_error_mm / (lens.fx_px * camera.pixel_pitch_mm)  # c = fx · pitch
+        geometry = {"fx_px": v["fx_px"] * scale, "fy_px": v["fy_px"] * scale,
+                    "cx_px": v["cx_px"] + ex / camera.pixel_pitch_mm, "cy_px": v["cy_px"] - ey / camera.pixel_pitch_mm}
+    else:
+        raise ValueError(f"no calibrated prior for lens model {lens.name!r}")
+    out = {k: (geometry[k] if k in geometry else val * keep) for k, val in v.items()}
+    return type(lens)(**out)
+
+
 def nominal_camera(scene: Scene) -> dict:
-    """What a user knows before calibration: nominal focal length, pixel pitch, no distortion."""
+    """``camera_nominal.json``: the sensor and :func:`prior_lens` of the scene's camera."""
     cam = scene.camera
-    lens = BrownLens(c_mm=cam.nominal_focal_mm)
+    lens = prior_lens(cam)
+    if cam.prior.kind == "printed":
+        what = "nominal: the focal length printed on the lens, principal point at the image centre, no distortion"
+    else:
+        what = (f"an earlier calibration: c off by {cam.prior.c_error_mm:g} mm, principal point by "
+                f"({cam.prior.principal_point_error_mm[0]:g}, {cam.prior.principal_point_error_mm[1]:g}) mm, "
+                f"distortion by {100 * cam.prior.distortion_error:g} %")
     return {
-        "name": f"{cam.name} (nominal: the focal length printed on the lens, principal point at "
-                "the image centre, no distortion)",
+        "name": f"{cam.name} ({what})",
         "model": lens.name,
         "width_px": cam.width_px,
         "height_px": cam.height_px,

@@ -28,7 +28,7 @@ from . import frames
 from .loader import SceneError, Table
 
 __all__ = [
-    "Slope", "Target", "Targets", "Imaging", "Camera", "Station", "ControlCase", "Lighting",
+    "Slope", "Target", "Targets", "Imaging", "PriorCalibration", "PRIOR_KINDS", "Camera", "Station", "ControlCase", "Lighting",
     "RenderSettings", "Scene", "ExteriorOrientation", "load_scene", "parse_scene",
     "preset_names", "preset_path", "station_orientation", "convergence_angle_deg",
     "CONTROL_RULES", "SceneError", "scene_to_dict", "scene_to_toml",
@@ -125,8 +125,39 @@ class Imaging:
 
 
 @dataclass(frozen=True)
+class PriorCalibration:
+    """What the user knows of the camera before the adjustment (the image set's
+    ``camera_nominal.json``; the adjustment's interior orientation without APs).
+
+    ``kind = "printed"`` (default): the focal length printed on the lens, the principal point
+    at the image centre, no distortion.  ``kind = "calibrated"``: an earlier calibration of
+    this very lens, off the truth by ``c_error_mm`` in the principal distance,
+    ``principal_point_error_mm`` (x, y; photo frame, x right, y up) and the fraction
+    ``distortion_error`` of every distortion coefficient (prior = truth × (1 − fraction)).
+    The errors of a printed prior must be 0.
+    """
+
+    kind: str = "printed"
+    c_error_mm: float = 0.0
+    principal_point_error_mm: tuple[float, float] = (0.0, 0.0)
+    distortion_error: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in PRIOR_KINDS:
+            raise ValueError(f"PriorCalibration.kind must be one of {PRIOR_KINDS}, got {self.kind!r}")
+        if self.kind == "printed" and (self.c_error_mm or any(self.principal_point_error_mm)
+                                       or self.distortion_error):
+            raise ValueError("a printed prior has no calibration errors (use kind = \"calibrated\")")
+
+
+#: Kinds of :class:`PriorCalibration`.
+PRIOR_KINDS = ("printed", "calibrated")
+
+
+@dataclass(frozen=True)
 class Camera:
-    """Sensor format + lens model. ``lens`` is a registered model of :mod:`scenes.lens`."""
+    """Sensor format + lens model. ``lens`` is a registered model of :mod:`scenes.lens`;
+    ``prior`` what the user knows of it before the adjustment."""
 
     name: str
     width_px: int
@@ -137,6 +168,7 @@ class Camera:
     f_number: float = 0.0  # 0: pinhole (no defocus)
     focus_distance_m: float = 0.0
     imaging: Imaging = field(default_factory=Imaging)
+    prior: PriorCalibration = field(default_factory=PriorCalibration)
 
     @property
     def sensor(self):
@@ -320,7 +352,10 @@ def scene_to_dict(scene: Scene) -> dict:
               "pixel_pitch_mm": cam.pixel_pitch_mm, "nominal_focal_mm": cam.nominal_focal_mm,
               "lens": cam.lens.name, "f_number": cam.f_number,
               "focus_distance_m": cam.focus_distance_m, "params": cam.lens.to_dict(),
-              "imaging": dataclasses.asdict(cam.imaging)}
+              "imaging": dataclasses.asdict(cam.imaging),
+              "prior": {"kind": cam.prior.kind, "c_error_mm": cam.prior.c_error_mm,
+                        "principal_point_error_mm": list(cam.prior.principal_point_error_mm),
+                        "distortion_error": cam.prior.distortion_error}}
     stations = []
     for st in scene.stations:
         d = {"name": st.name, "azimuth_deg": st.azimuth_deg, "distance_m": st.distance_m,
@@ -514,10 +549,24 @@ def _parse_camera(t: Table) -> Camera:
         white_fraction=im_t.number("white_fraction", 0.8, min=0.01, max=1),
     )
     im_t.done()
+    pr_t = t.table("prior", {})
+    kind = pr_t.string("kind", "printed", choices=PRIOR_KINDS)
+    c_err = pr_t.number("c_error_mm", 0.0)
+    pp_err = pr_t.numbers("principal_point_error_mm", [0.0, 0.0], length=2)
+    d_err = pr_t.number("distortion_error", 0.0, min=0, max=1)
+    if kind == "printed":
+        for key, v in (("c_error_mm", c_err), ("principal_point_error_mm", any(pp_err)), ("distortion_error", d_err)):
+            if v:
+                raise pr_t.error(key, 'a printed prior has no calibration errors; set kind = "calibrated"')
+    if abs(c_err) >= nominal:
+        raise pr_t.error("c_error_mm", f"must be smaller than the focal length ({nominal} mm)")
+    pr_t.done()
     t.done()
     return Camera(name=name, width_px=width, height_px=height, pixel_pitch_mm=pitch, lens=lens,
                   nominal_focal_mm=nominal, f_number=f_number, focus_distance_m=focus,
-                  imaging=imaging)
+                  imaging=imaging, prior=PriorCalibration(kind=kind, c_error_mm=c_err,
+                                                          principal_point_error_mm=tuple(pp_err),
+                                                          distortion_error=d_err))
 
 
 def _parse_stations(top: Table, slope: Slope) -> tuple[Station, ...]:

@@ -108,6 +108,15 @@ def test_manifest_resume_and_refusal(quick, tmp_path):
     m = json.loads((out / "manifest.json").read_text())
     for rel, digest in m["files"].items():
         assert sha256_file(out / rel) == digest
+    # an earlier calibration as the prior instead of the printed focal length: no new images
+    from scenes.scene import PriorCalibration
+
+    calibrated = resurveyed.replace(camera=dataclasses.replace(
+        resurveyed.camera, prior=PriorCalibration("calibrated", c_error_mm=0.02, distortion_error=0.1)))
+    r4 = render_image_set(calibrated, out, stations=["ST3"], spp=4, resolution_scale=0.25, progress=False)
+    assert r4.rendered == () and r4.survey_updated
+    nominal = json.loads((out / "camera_nominal.json").read_text())
+    assert nominal["params"]["k1_per_mm2"] == pytest.approx(0.9 * quick.camera.lens.k1_per_mm2)
 
 
 def test_interrupted_render_leaves_no_manifest_and_resumes(quick, tmp_path, monkeypatch):

@@ -128,3 +128,39 @@ def test_resolution_scale_keeps_rays(quick):
         got = o.sensor.photo_from_pixel(o.lens.project(d, sensor=o.sensor))
         np.testing.assert_allclose(got, mm, atol=1e-9)
     assert colmap_camera(quick).max_error_px < 0.05
+
+
+@pytest.mark.parametrize("model", ["brown", "opencv"])
+def test_calibrated_prior_is_the_truth_off_by_its_errors(quick, model):
+    """The prior of an earlier calibration: the principal point, principal distance and
+    distortion of the true lens, off by exactly the stated errors (exact arithmetic on the
+    parameters, so the checks are to rounding)."""
+    from render.truth_files import prior_lens
+    from scenes.lens import distortion_px
+    from scenes.scene import PriorCalibration
+
+    scene = quick if model == "brown" else _opencv_scene(quick)
+    cam = scene.camera
+    exact = dataclasses.replace(cam, prior=PriorCalibration("calibrated"))
+    assert prior_lens(exact) == cam.lens  # no errors: the truth itself
+    pr = PriorCalibration("calibrated", c_error_mm=0.03, principal_point_error_mm=(0.01, -0.02), distortion_error=0.25)
+    lens = prior_lens(dataclasses.replace(cam, prior=pr))
+    assert type(lens) is type(cam.lens)
+    sensor = cam.sensor
+    # the principal point moves by the error (photo frame: x right, y up); the pinhole image of
+    # the optical axis is the principal point
+    axis = np.array([0.0, 0.0, -1.0])
+    shift = lens.project_pinhole(axis, sensor=sensor) - cam.lens.project_pinhole(axis, sensor=sensor)
+    np.testing.assert_allclose(shift * cam.pixel_pitch_mm, [0.01, 0.02], atol=1e-12)  # rows point down
+    # the principal distance: pinhole image scale grows by (c + δc) / c
+    off = np.array([0.1, 0.05, -1.0])
+    c_mm = cam.lens.c_mm if model == "brown" else cam.lens.fx_px * cam.pixel_pitch_mm
+    d_true = cam.lens.project_pinhole(off, sensor=sensor) - cam.lens.project_pinhole(axis, sensor=sensor)
+    d_prior = lens.project_pinhole(off, sensor=sensor) - lens.project_pinhole(axis, sensor=sensor)
+    np.testing.assert_allclose(d_prior[0] / d_true[0], (c_mm + 0.03) / c_mm, rtol=1e-12)
+    # a quarter of the distortion is missing: the distortion is linear in its coefficients, so
+    # at the same pixel the prior's is 0.75 of the truth's, up to the shifted principal point
+    # and scale (observed 0.757 brown, 0.750 opencv; bound ±0.03)
+    pix = np.array([[cam.width_px * 0.3, cam.height_px * 0.3]])
+    ratio = np.linalg.norm(distortion_px(lens, pix, sensor=sensor)) / np.linalg.norm(distortion_px(cam.lens, pix, sensor=sensor))
+    assert abs(ratio - 0.75) < 0.03

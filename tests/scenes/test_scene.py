@@ -8,7 +8,7 @@ import pytest
 
 from scenes import frames
 from scenes.scene import (
-    SceneError, Station, convergence_angle_deg, load_scene, parse_scene, preset_names, preset_path,
+    SceneError, Station, convergence_angle_deg, load_scene, parse_scene, preset_names, preset_path, scene_to_dict,
     station_orientation,
 )
 from scenes.truth import corner_distortion_px, image_points
@@ -200,6 +200,24 @@ def test_lens_parameter_errors_name_the_parameter():
     doc = _quick_doc()
     del doc["camera"]["params"]["c_mm"]
     assert "c_mm" in _error(doc)
+
+
+def test_prior_calibration_parses_round_trips_and_refuses_nonsense(tmp_path):
+    doc = _quick_doc()
+    doc["camera"]["prior"] = {"kind": "calibrated", "c_error_mm": 0.02, "principal_point_error_mm": [0.01, -0.005],
+                              "distortion_error": 0.1}
+    sc = parse_scene(doc, file="t.toml")
+    assert sc.camera.prior.kind == "calibrated" and sc.camera.prior.principal_point_error_mm == (0.01, -0.005)
+    assert parse_scene(scene_to_dict(sc), file="t.toml") == sc
+    assert load_scene("quick").camera.prior.kind == "printed"  # the default
+    doc["camera"]["prior"]["kind"] = "guessed"
+    assert "camera.prior.kind: unknown value 'guessed'" in _error(doc)
+    doc["camera"]["prior"] = {"kind": "printed", "c_error_mm": 0.02}
+    assert "camera.prior.c_error_mm: a printed prior has no calibration errors" in _error(doc)
+    doc["camera"]["prior"] = {"kind": "calibrated", "distortion_error": 1.5}
+    assert "camera.prior.distortion_error: must be <= 1" in _error(doc)
+    doc["camera"]["prior"] = {"kind": "calibrated", "offset": 1.0}
+    assert "camera.prior" in (m := _error(doc)) and "offset" in m
 
 
 def test_station_errors():
