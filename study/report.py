@@ -58,8 +58,17 @@ def conclusions(scene, rows) -> list[dict]:
         means = {c: _mean(r[m] for r in front if r["case"] == c) for c in cases}
         best = min(means, key=lambda c: means[c] if math.isfinite(means[c]) else np.inf)
         ok = best == "case1"
+        note = ""
+        if not ok and m != "sp_m" and "case1" in means:
+            # the true error is one noise realisation: is case 1's excess over the best case
+            # resolved? paired over the front pairs (the same images, another control layout)
+            t, rel, se, n = _paired_excess(front, m, "case1", best)
+            if math.isfinite(t) and t < 2.0:
+                ok = "unresolved"
+                note = (f"; case1 exceeds {best} by {100 * rel:.0f} % ± {100 * se:.0f} % (paired over {n} "
+                        "pairs): within the noise of one realisation")
         c1["verdicts"].append((label, ok, "mean over the front pairs, 10⁻⁴ m: " + ", ".join(
-            f"{c} {1e4 * v:.3f}" for c, v in means.items()) + f"; smallest: {best}"))
+            f"{c} {1e4 * v:.3f}" for c, v in means.items()) + f"; smallest: {best}" + note))
     out.append(c1)
 
     # 2. side pairs: the layout matters little; case 4 slightly better
@@ -139,8 +148,27 @@ def conclusions(scene, rows) -> list[dict]:
 
 
 def verdict_word(v) -> str:
-    """True -> reproduced, "partly" -> partly reproduced, False -> not reproduced."""
+    """True -> reproduced, "partly" -> partly reproduced, "unresolved" -> not resolved (the
+    difference is within the noise of one realisation), False -> not reproduced."""
+    if v == "unresolved":
+        return "not resolved"
     return "partly reproduced" if v == "partly" else ("reproduced" if v else "not reproduced")
+
+
+def _paired_excess(rows, metric, a, b):
+    """``(t, relative excess, its standard error, n)`` of ``metric`` of case ``a`` over case ``b``,
+    paired by station pair: mean of the per-pair differences over their standard error."""
+    by = {}
+    for r in rows:
+        by.setdefault((r["fixed"], r["other"]), {})[r["case"]] = float(r[metric])
+    d = [v[a] - v[b] for v in by.values() if a in v and b in v and math.isfinite(v[a] - v[b])]
+    base = [v[b] for v in by.values() if a in v and b in v]
+    if len(d) < 3:
+        return float("nan"), float("nan"), float("nan"), len(d)
+    d = np.asarray(d)
+    se = float(np.std(d, ddof=1) / math.sqrt(len(d)))
+    ref = float(np.mean(base))
+    return (float(np.mean(d)) / se if se > 0 else float("inf")), float(np.mean(d)) / ref, se / ref, len(d)
 
 
 def _spearman(x, y) -> float:
