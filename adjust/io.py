@@ -485,6 +485,12 @@ def _report_md(res, info) -> str:
             L.append(f"| {pr.images.names[o.image[i]]} | {int(pr.points.ids[o.point[i]])} | {res.w[n, 0]:+.2f} | "
                      f"{res.w[n, 1]:+.2f} |")
         L.append("")
+    if res.removed:
+        L.append("## Observations removed as blunders (w-test, one at a time, re-adjusted each time)\n")
+        L.append("| # | image | target | col px | row px |\n|---|---|---|---|---|")
+        for k, r in enumerate(res.removed_observations(), start=1):
+            L.append(f"| {k} | {r['image']} | {r['target_id']} | {r['col_px']:.3f} | {r['row_px']:.3f} |")
+        L.append("")
     if res.warnings:
         L.append("## Warnings\n")
         L += [f"- {w}" for w in res.warnings]

@@ -188,6 +188,12 @@ class AdjustmentResult:
         a = np.where(self.flagged, a, -np.inf)
         return int(self.obs_index[int(np.argmax(a))])
 
+    def removed_observations(self) -> list[dict]:
+        """The observations removed as blunders, in removal order: image, target, pixel."""
+        o, pr = self.problem.observations, self.problem
+        return [{"image": pr.images.names[int(o.image[i])], "target_id": int(pr.points.ids[int(o.point[i])]),
+                 "col_px": float(o.pixel[i, 0]), "row_px": float(o.pixel[i, 1])} for i in self.removed]
+
     def summary(self) -> dict:
         """A JSON-ready summary (no per-point or per-observation arrays)."""
         d: dict[str, Any] = {"ok": self.ok, "reason": self.reason, "warnings": list(self.warnings),
@@ -204,7 +210,7 @@ class AdjustmentResult:
                        "lower": self.chi2.lower, "upper": self.chi2.upper, "p_value": self.chi2.p_value,
                        "passed": self.chi2.passed} if self.chi2 else None,
             n_flagged=int(np.sum(self.flagged)) if self.flagged is not None else 0,
-            critical_w=self.critical_w, removed_observations=list(self.removed),
+            critical_w=self.critical_w, removed_observations=self.removed_observations(),
             high_correlations=[{"a": a, "b": b, "corr": r} for a, b, r in self.high_correlations()]
             if self.camera_cov else [],
         )

@@ -124,13 +124,23 @@ def cmd_adjust(args) -> int:
     from rich.console import Console
 
     from adjust.io import run_adjustment
+    from adjust.solver import SolverOptions
 
+    if args.remove_blunders < 0:
+        raise CLIError(f"--remove-blunders: a count >= 0, got {args.remove_blunders}")
+    if not args.critical_w > 0:
+        raise CLIError(f"--critical-w: a positive number, got {args.critical_w}")
+    options = SolverOptions(weak=args.weak, critical_w=args.critical_w,
+                            remove_blunders=args.remove_blunders > 0,
+                            max_blunder_removals=max(args.remove_blunders, 1))
     console = Console(stderr=True)
     say = None if args.quiet else (lambda m: console.print(m, highlight=False))
     res = run_adjustment(args.dir, images=args.images, control=args.control,
                          control_points=args.control_points, ap=args.ap, out=args.output,
-                         datum=args.datum, progress=say)
+                         datum=args.datum, options=options, progress=say)
     if not args.quiet:
+        for r in res.removed_observations():
+            console.print(f"removed as a blunder: {r['image']} target {r['target_id']}", highlight=False)
         console.print(f"σ0 = {res.sigma0:.4f}, redundancy {res.redundancy}")
     return 0
 
@@ -292,6 +302,14 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--ap", default="brown", help="additional parameters: none, brown, brown_full, opencv, "
                                                  "all, or group names like c,radial (default brown)")
     a.add_argument("--datum", default="control", choices=("control", "free"))
+    a.add_argument("--remove-blunders", type=int, default=0, metavar="N",
+                   help="remove up to N observations flagged by Baarda's w-test, the worst first, "
+                        "adjusting again after each (default 0: flag only)")
+    a.add_argument("--critical-w", type=float, default=3.29,
+                   help="critical value of the w-test (default 3.29: α0 = 0.001 two-sided)")
+    a.add_argument("--weak", default="fail", choices=("fail", "drop"),
+                   help="a point seen by one image or an image with too few points: fail (default) "
+                        "or drop it with a warning")
     a.add_argument("-o", "--output", help="output folder (default DIR/adjustment)")
     a.add_argument("-q", "--quiet", action="store_true")
     a.set_defaults(func=cmd_adjust)

@@ -186,3 +186,34 @@ def test_three_control_points_relative_orientation_then_similarity(image_set, tm
     messages = []
     res = run_adjustment(d, ap="none", out=tmp_path / "o", progress=messages.append)
     assert res.ok and any("3D similarity" in m for m in messages)
+
+
+def test_cli_removes_a_blunder_and_names_it(image_set, tmp_path, capsys):
+    """A 5 px error on one measurement (25 σ): flagged by the w-test, removed by
+    ``--remove-blunders``, listed by image and target in adjustment.json and report.md."""
+    from study.cli import main
+
+    d = _copy(image_set[0], tmp_path / "set")
+    rows = list(csv.reader(open(d / "observations.csv")))
+    header, body = rows[0], rows[1:]
+    k = 17
+    body[k][header.index("col_px")] = repr(float(body[k][header.index("col_px")]) + 5.0)
+    with open(d / "observations.csv", "w", newline="") as f:
+        csv.writer(f).writerows([header] + body)
+    bad = (body[k][header.index("image")], int(body[k][header.index("target_id")]))
+
+    assert main(["adjust", str(d), "--control", "case1", "-o", str(tmp_path / "flag"), "-q"]) == 0
+    flagged = json.load(open(tmp_path / "flag" / "adjustment.json"))
+    assert flagged["n_flagged"] >= 1 and flagged["removed_observations"] == []
+    assert not flagged["chi2_test"]["passed"]  # one 25 σ error inflates σ0
+
+    assert main(["adjust", str(d), "--control", "case1", "--remove-blunders", "3", "-o", str(tmp_path / "clean")]) == 0
+    assert f"removed as a blunder: {bad[0]} target {bad[1]}" in capsys.readouterr().err
+    clean = json.load(open(tmp_path / "clean" / "adjustment.json"))
+    removed = clean["removed_observations"]
+    # the blunder first, and after it nothing more beyond the critical value (σ 0.2 px noise,
+    # ~200 observations: P(any |w| > 3.29) ≈ 0.2, so at most one more removal may follow)
+    assert (removed[0]["image"], removed[0]["target_id"]) == bad and len(removed) <= 2
+    assert clean["chi2_test"]["passed"]
+    assert f"| 1 | {bad[0]} | {bad[1]} |" in (tmp_path / "clean" / "report.md").read_text()
+    assert main(["adjust", str(d), "--remove-blunders", "-1", "-q"]) == 2
