@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["accumulate", "schur_lower", "wt_times", "point_covariances", "point_csr"]
+__all__ = ["accumulate", "schur_lower", "wt_times", "point_covariances", "point_csr", "warm_up"]
 
 
 def point_csr(pt: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -261,3 +261,25 @@ def point_covariances(Wb, gidx, pt_ptr, pt_obs, Vinv, ext, Qa, Jc, JX, nc):
     """
     return _point_covariances(Wb, gidx, pt_ptr, pt_obs, Vinv, ext, Qa, Jc, JX, nc,
                               _max_rows(gidx, pt_ptr, ext))
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel on a tiny layout: call it in a parent
+    process before starting workers, so that they load the cache instead of compiling at once."""
+    n, q, K, nc = 4, 8, 2, 16
+    pt = np.array([0, 1, 0, 1], dtype=np.int64)
+    gidx = np.tile(np.arange(q, dtype=np.int64), (n, 1))
+    gidx[2:, :6] += 8
+    gidx[:, 7] = -1
+    r, JX = np.ones((n, 2)), np.ones((n, 2, 3))
+    Jeo, Jp = np.ones((n, 2, 6)), np.ones((n, 2, q - 6))
+    out = (np.empty((n, 2)), np.empty((n, 2, q)), np.empty((n, 2, 3)), np.empty((n, q, 3)),
+           np.zeros(nc), np.zeros((K, 3, 3)), np.zeros((K, 3)))
+    accumulate(np.arange(n, dtype=np.int64), r, JX, Jeo, Jp, np.ones(n), pt, np.ones((K, 3), bool), gidx, *out)
+    ptr, order = point_csr(pt, K)
+    Vinv = np.tile(np.eye(3), (K, 1, 1))
+    for e in (0, 7):
+        ext = np.zeros((K, e, 3))
+        schur_lower(out[3], gidx, ptr, order, Vinv, np.zeros((K, 3)), ext, nc)
+        point_covariances(out[3], gidx, ptr, order, Vinv, ext, np.eye(nc + e), out[1], out[2], nc)
+    wt_times(out[3], gidx, pt, np.zeros(nc), K)

@@ -261,6 +261,10 @@ def run_paper_study(config: StudyConfig, out_dir, *, progress: bool = True,
     jobs = paper_jobs(resolved, imageset, out / "adjustments", config)
     t0 = time.perf_counter()
     own = executor is None
+    if jobs:
+        from adjust.kernels import warm_up
+
+        warm_up()  # compiled once here (or loaded from the cache), not by every worker at once
     ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
     try:
         rows = ex.map(adjust_job, jobs, label="adjust", progress=progress)
