@@ -77,9 +77,13 @@ def _image_point_rows(scene: Scene, stations):
                    float(ip.dot_minor_px[i]), float(ip.range_m[i])]
 
 
-def survey_control_points(scene: Scene, *, rng: np.random.Generator) -> list[list]:
+def survey_control_points(scene: Scene) -> list[list]:
     """Rows ``target_id, x, y, z, sx, sy, sz`` (m): every control target of any case, its truth
-    plus Gaussian survey noise of the case's σ (the smallest σ where cases share a target)."""
+    plus Gaussian survey noise of the case's σ (the smallest σ where cases share a target).
+
+    Each target's noise comes from its own generator, seeded by ``(render.survey_seed, target
+    id)``: a target's surveyed coordinates depend on its σ only, not on which other targets
+    the control cases hold (changing one case leaves the others' control where it was)."""
     sigma: dict[int, np.ndarray] = {}
     for case in scene.control_cases:
         for tid in case.target_ids:
@@ -89,6 +93,7 @@ def survey_control_points(scene: Scene, *, rng: np.random.Generator) -> list[lis
     rows = []
     for tid in sorted(sigma):
         s = sigma[tid]
+        rng = np.random.default_rng([scene.render.survey_seed, tid])
         noisy = X[tid] + rng.normal(size=3) * s
         rows.append([tid, *map(float, noisy), *map(float, s)])
     return rows
@@ -245,10 +250,9 @@ def write_truth(scene: Scene, stations, out_dir) -> dict:
                      ["image", "target_id", "col_px", "row_px", "visible", "incidence_deg",
                       "dot_radius_px", "dot_minor_px", "range_m"],
                      _image_point_rows(scene, stations))
-    rng = np.random.default_rng(scene.render.survey_seed)
     atomic_write_csv(out / "survey" / "control_points.csv",
                      ["target_id", "x_m", "y_m", "z_m", "sigma_x_m", "sigma_y_m", "sigma_z_m"],
-                     survey_control_points(scene, rng=rng))
+                     survey_control_points(scene))
     atomic_write_json(out / "camera_nominal.json", nominal_camera(scene))
     cc = write_colmap(scene, stations, out / "colmap")
     return {"colmap_camera_exact": cc.exact, "colmap_camera_max_error_px": cc.max_error_px,

@@ -34,7 +34,7 @@ __all__ = [
     "CONTROL_RULES", "SceneError", "scene_to_dict", "scene_to_toml",
 ]
 
-CONTROL_RULES = ("perimeter", "top_bottom", "diagonal", "corners", "ids")
+CONTROL_RULES = ("perimeter", "top_bottom", "diagonal", "diagonals", "corners", "ids")
 TEXTURES = ("concrete", "uniform")
 
 
@@ -644,14 +644,25 @@ def _select_grid(targets: Targets, rule: str, count: int, t: Table) -> tuple[int
             raise t.error("count", "must be even for rule 'top_bottom' (half top, half bottom)")
         cells = spread([(i, 0) for i in range(cols)], count // 2) + \
             spread([(i, rows - 1) for i in range(cols)], count // 2)
-    elif rule == "diagonal":
+    elif rule in ("diagonal", "diagonals"):
         n = max(cols, rows)
-        diag = []
-        for k in range(n):
-            c = (round(k * (cols - 1) / (n - 1)), round(k * (rows - 1) / (n - 1)))
-            if c not in diag:
-                diag.append(c)
-        cells = spread(diag, count)
+
+        def line(flip):  # grid cells along a diagonal, bottom to top (flip: right to left)
+            out = []
+            for k in range(n):
+                i = round(k * (cols - 1) / (n - 1))
+                c = (cols - 1 - i if flip else i, round(k * (rows - 1) / (n - 1)))
+                if c not in out:
+                    out.append(c)
+            return out
+
+        if rule == "diagonal":
+            cells = spread(line(False), count)
+        else:  # both diagonals (an X), half the points on each
+            if count % 2:
+                raise t.error("count", "must be even for rule 'diagonals' (half on each diagonal)")
+            first = spread(line(False), count // 2)
+            cells = first + spread([c for c in line(True) if c not in first], count // 2)
     elif rule == "corners":
         if count % 4:
             raise t.error("count", "must be a multiple of 4 for rule 'corners'")

@@ -69,6 +69,16 @@ def test_survey_noise_matches_its_sigma(quick, tmp_path):
     write_truth(quick, quick.station_names, tmp_path / "again")
     assert (tmp_path / "again" / "survey" / "control_points.csv").read_bytes() == \
         (tmp_path / "survey" / "control_points.csv").read_bytes()
+    # a target's survey does not depend on the other cases: drop the last case, the rest stay
+    fewer = quick.replace(control_cases=quick.control_cases[:-1])
+    write_truth(fewer, fewer.station_names, tmp_path / "fewer")
+    kept = {r["target_id"]: r for r in _read_csv(tmp_path / "fewer" / "survey" / "control_points.csv")}
+    sigma_of = {}  # the σ each target gets from the remaining cases (the smallest)
+    for c in fewer.control_cases:
+        for tid in c.target_ids:
+            sigma_of[str(tid)] = min(sigma_of.get(str(tid), np.inf), c.sigma_m[0])
+    same = [r for r in rows if r["target_id"] in kept and float(r["sigma_x_m"]) == sigma_of[r["target_id"]]]
+    assert same and all(kept[r["target_id"]] == r for r in same)
 
 
 def _reproject_colmap(folder):
