@@ -67,6 +67,9 @@ def conclusions(scene, rows) -> list[dict]:
                 ok = "unresolved"
                 note = (f"; case1 exceeds {best} by {100 * rel:.0f} % ± {100 * se:.0f} % (paired over {n} "
                         "pairs): within the noise of one realisation")
+            elif math.isfinite(t):
+                note = (f"; case1 exceeds {best} by {100 * rel:.0f} % ± {100 * se:.0f} % (paired over {n} "
+                        "pairs; the survey noise, common to all pairs of a case, is not in this ±)")
         c1["verdicts"].append((label, ok, "mean over the front pairs, 10⁻⁴ m: " + ", ".join(
             f"{c} {1e4 * v:.3f}" for c, v in means.items()) + f"; smallest: {best}" + note))
     out.append(c1)
@@ -157,7 +160,11 @@ def verdict_word(v) -> str:
 
 def _paired_excess(rows, metric, a, b):
     """``(t, relative excess, its standard error, n)`` of ``metric`` of case ``a`` over case ``b``,
-    paired by station pair: mean of the per-pair differences over their standard error."""
+    paired by station pair: mean of the per-pair differences over their standard error.
+
+    The pairs share one image set and one control survey: the image noise varies between
+    pairs, a case's survey error does not, so this standard error leaves out the survey's
+    part (a lower bound; only several survey realisations would give all of it)."""
     by = {}
     for r in rows:
         by.setdefault((r["fixed"], r["other"]), {})[r["case"]] = float(r[metric])
