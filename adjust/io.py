@@ -246,8 +246,6 @@ def build_problem(directory, *, images=None, control=None, control_points=None, 
     # control
     cp_path = Path(control_points) if control_points is not None else d / "survey" / "control_points.csv"
     ctrl_ids = None
-    if control is not None and control_points is not None:
-        raise AdjustError("give either a control case or a control-points file, not both")
     cp = None
     # a free network uses the control only for initial values (when there is a file)
     if datum == "control" or control is not None or control_points is not None or cp_path.is_file():
@@ -519,7 +517,8 @@ def run_adjustment(directory, *, images=None, control=None, control_points=None,
     ``images``: names (a list or ``"ST1,ST3"``), default all in observations.csv.
     ``control``: a control case name of ``directory/scene.toml`` (its points, with the
     coordinates and σ of the control-points file); ``control_points``: a control-points CSV
-    (default ``directory/survey/control_points.csv``, all its points).  ``ap``: ``none``,
+    (default ``directory/survey/control_points.csv``; all its points, or with ``control`` the
+    case's points from it, e.g. another survey of the same targets).  ``ap``: ``none``,
     ``brown``, ``brown_full``, ``opencv``, ``all`` or group names.  ``datum``: ``control`` or
     ``free``.  ``out``: output folder (default ``directory/adjustment``).  ``progress``:
     called with one-line messages.  Returns the :class:`~adjust.results.AdjustmentResult`;

@@ -77,13 +77,15 @@ def _image_point_rows(scene: Scene, stations):
                    float(ip.dot_minor_px[i]), float(ip.range_m[i])]
 
 
-def survey_control_points(scene: Scene) -> list[list]:
+def survey_control_points(scene: Scene, *, realization: int = 0) -> list[list]:
     """Rows ``target_id, x, y, z, sx, sy, sz`` (m): every control target of any case, its truth
     plus Gaussian survey noise of the case's σ (the smallest σ where cases share a target).
 
     Each target's noise comes from its own generator, seeded by ``(render.survey_seed, target
     id)``: a target's surveyed coordinates depend on its σ only, not on which other targets
-    the control cases hold (changing one case leaves the others' control where it was)."""
+    the control cases hold (changing one case leaves the others' control where it was).
+    ``realization`` k > 0: another survey of the same targets (seeded by ``(survey_seed, id,
+    k)``), for studies that average over the survey noise; 0 is the image set's own."""
     sigma: dict[int, np.ndarray] = {}
     for case in scene.control_cases:
         for tid in case.target_ids:
@@ -93,7 +95,8 @@ def survey_control_points(scene: Scene) -> list[list]:
     rows = []
     for tid in sorted(sigma):
         s = sigma[tid]
-        rng = np.random.default_rng([scene.render.survey_seed, tid])
+        seed = [scene.render.survey_seed, tid] + ([realization] if realization else [])
+        rng = np.random.default_rng(seed)
         noisy = X[tid] + rng.normal(size=3) * s
         rows.append([tid, *map(float, noisy), *map(float, s)])
     return rows

@@ -205,6 +205,7 @@ DEMO_SPP = 16
 def _study_summary(result, console) -> None:
     from rich.table import Table
 
+    from study.paper import aggregate_surveys
     from study.report import conclusions, verdict_word
     from scenes.scene import load_scene
 
@@ -214,7 +215,7 @@ def _study_summary(result, console) -> None:
     t.add_column("claim")
     t.add_column("precision")
     t.add_column("accuracy")
-    for c in conclusions(scene, list(result.rows)):
+    for c in conclusions(scene, aggregate_surveys(list(result.rows))):
         v = {label.split(" ")[0]: ok for label, ok, _ in c["verdicts"]}
         t.add_row(str(c["n"]), c["claim"][:70] + ("…" if len(c["claim"]) > 70 else ""),
                   verdict_word(v.get("precision")), verdict_word(v.get("accuracy")))
@@ -232,10 +233,12 @@ def cmd_study(args) -> int:
 
     if args.name not in STUDIES:
         raise CLIError(f"study {args.name!r}: unknown study; choose one of {', '.join(STUDIES)}")
+    if args.surveys < 1:
+        raise CLIError(f"--surveys: at least 1, got {args.surveys}")
     cfg = StudyConfig(scene=args.scene, resolution_scale=args.scale, spp=args.spp,
                       cases=tuple(args.cases.split(",")) if args.cases else None,
                       ap_modes=tuple(args.ap.split(",")), workers=args.workers,
-                      scheduler=args.scheduler, min_partners=args.min_partners)
+                      scheduler=args.scheduler, min_partners=args.min_partners, surveys=args.surveys)
     console = Console()
     res = run_paper_study(cfg, args.output, progress=not args.quiet)
     _study_summary(res, console)
@@ -298,7 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("dir", help="image set folder with observations.csv, camera_nominal.json, survey/")
     a.add_argument("--images", help="comma-separated image names (default: all observed)")
     a.add_argument("--control", help="named control case of DIR/scene.toml (e.g. case1)")
-    a.add_argument("--control-points", help="control-points CSV instead (default: DIR/survey/control_points.csv)")
+    a.add_argument("--control-points", help="control-points CSV (default: DIR/survey/control_points.csv); "
+                                            "with --control, the case's points are taken from it")
     a.add_argument("--ap", default="brown", help="additional parameters: none, brown, brown_full, opencv, "
                                                  "all, or group names like c,radial (default brown)")
     a.add_argument("--datum", default="control", choices=("control", "free"))
@@ -330,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--ap", default="none,brown", help="AP modes, comma-separated (default none,brown)")
     st.add_argument("--min-partners", type=int, default=3,
                     help="a fixed station needs this many partners >= 10 deg further to the side")
+    st.add_argument("--surveys", type=int, default=1,
+                    help="control surveys per adjustment: the image set's own and N-1 other draws of the "
+                         "survey noise; accuracy is averaged over them (default 1)")
     st.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     st.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786): run the sweep there")
     st.add_argument("-q", "--quiet", action="store_true")

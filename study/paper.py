@@ -28,13 +28,14 @@ import numpy as np
 from scenes.io import atomic_write_csv, atomic_write_json, atomic_write_text
 from scenes.scene import Scene, convergence_angle_deg, load_scene
 
-__all__ = ["StudyConfig", "StudyResult", "run_paper_study", "paper_jobs", "adjust_job",
+__all__ = ["StudyConfig", "StudyResult", "run_paper_study", "paper_jobs", "survey_files", "adjust_job",
+           "aggregate_surveys",
            "read_paper_tables", "STUDY_COLUMNS"]
 
 STUDY_COLUMNS = (
     "fixed", "other", "azimuth_difference_deg", "convergence_deg", "case", "ap", "ok", "reason",
     "sigma0", "n_check", "sx_m", "sy_m", "sz_m", "sp_m", "rmse_x_m", "rmse_y_m", "rmse_z_m",
-    "rmse_3d_m", "mean_nees", "iterations",
+    "rmse_3d_m", "mean_nees", "iterations", "survey",
 )
 
 
@@ -51,6 +52,11 @@ class StudyConfig:
     pairs: tuple[tuple[str, str], ...] | None = None  # default: the paper's rule
     workers: int | None = None
     scheduler: str | None = None
+    surveys: int = 1  # control surveys per adjustment: the image set's own, then other realisations
+
+    def __post_init__(self):
+        if self.surveys < 1:
+            raise ValueError(f"StudyConfig.surveys must be >= 1, got {self.surveys}")
 
 
 @dataclass(frozen=True)
@@ -64,8 +70,26 @@ class StudyResult:
 # ------------------------------------------------------------------------------- jobs
 
 
-def paper_jobs(scene: Scene, imageset: Path, out: Path, config: StudyConfig) -> list[dict]:
-    """One picklable job (a dict) per (pair, control case, AP mode)."""
+def survey_files(scene: Scene, out: Path, n: int) -> list[Path | None]:
+    """The control-points file of each survey realisation: None (the image set's own) for 0,
+    ``out/surveys/control_points_r{k}.csv`` (written here, the study simulating the surveyor
+    again: truth plus another draw of the noise) for k = 1 .. n − 1."""
+    from render.truth_files import survey_control_points
+
+    files: list[Path | None] = [None]
+    for k in range(1, n):
+        path = out / "surveys" / f"control_points_r{k}.csv"
+        atomic_write_csv(path, ["target_id", "x_m", "y_m", "z_m", "sigma_x_m", "sigma_y_m", "sigma_z_m"],
+                         survey_control_points(scene, realization=k))
+        files.append(path)
+    return files
+
+
+def paper_jobs(scene: Scene, imageset: Path, out: Path, config: StudyConfig,
+               surveys: list[Path | None] | None = None) -> list[dict]:
+    """One picklable job (a dict) per (pair, control case, AP mode, survey realisation);
+    ``surveys``: the control-points file per realisation (:func:`survey_files`; default the
+    image set's own only)."""
     from study.summary import station_pairs
 
     pairs = config.pairs or tuple(station_pairs(scene, min_partners=config.min_partners))
@@ -76,11 +100,13 @@ def paper_jobs(scene: Scene, imageset: Path, out: Path, config: StudyConfig) -> 
         daz = abs(scene.station(a).azimuth_deg - scene.station(b).azimuth_deg)
         for case in cases:
             for ap in config.ap_modes:
-                jobs.append({
-                    "imageset": str(imageset), "out": str(out / f"{a}-{b}_{case}_{ap}"),
-                    "fixed": a, "other": b, "case": case, "ap": ap,
-                    "azimuth_difference_deg": round(daz, 6), "convergence_deg": conv,
-                })
+                for k, cp in enumerate(surveys or [None]):
+                    jobs.append({
+                        "imageset": str(imageset), "out": str(out / (f"{a}-{b}_{case}_{ap}" + (f"_r{k}" if k else ""))),
+                        "fixed": a, "other": b, "case": case, "ap": ap, "survey": k,
+                        "control_points": str(cp) if cp is not None else None,
+                        "azimuth_difference_deg": round(daz, 6), "convergence_deg": conv,
+                    })
     return jobs
 
 
@@ -94,7 +120,9 @@ def _current(out: Path, job: dict) -> bool:
         recorded = meta["inputs"]["sha256"]
     except (OSError, ValueError, KeyError, TypeError):
         return False
-    cp = meta["inputs"].get("control_points")
+    cp = job.get("control_points") or str(Path(job["imageset"]) / "survey" / "control_points.csv")
+    if meta["inputs"].get("control_points") != cp:
+        return False
     return recorded == input_hashes(job["imageset"], control=job["case"], control_points=cp)
 
 
@@ -106,6 +134,7 @@ def adjust_job(job: dict) -> dict:
 
     row = {k: job[k] for k in ("fixed", "other", "azimuth_difference_deg", "convergence_deg",
                                "case", "ap")}
+    row["survey"] = job.get("survey", 0)
     out = Path(job["out"])
     if not _current(out, job):
         for name in ("adjustment.json", "points.csv", "residuals.csv", "report.md"):
@@ -114,8 +143,8 @@ def adjust_job(job: dict) -> dict:
             # a point the detector found in one image only is dropped (with a warning in the
             # report), not a failure: a two-image network has nothing else to offer it
             run_adjustment(job["imageset"], images=[job["fixed"], job["other"]],
-                           control=job["case"], ap=job["ap"], out=out,
-                           options=SolverOptions(weak="drop"))
+                           control=job["case"], control_points=job.get("control_points"), ap=job["ap"],
+                           out=out, options=SolverOptions(weak="drop"))
         except AdjustError as e:
             return {**row, "ok": False, "reason": str(e)}
     meta = json.loads((out / "adjustment.json").read_text())
@@ -125,6 +154,41 @@ def adjust_job(job: dict) -> dict:
             "sz_m": ev.mean_sigma_m[2], "sp_m": ev.mean_sp_m, "rmse_x_m": ev.rmse_m[0],
             "rmse_y_m": ev.rmse_m[1], "rmse_z_m": ev.rmse_m[2], "rmse_3d_m": ev.rmse_3d_m,
             "mean_nees": ev.mean_nees, "iterations": meta.get("iterations")}
+
+
+def aggregate_surveys(rows: list[dict]) -> list[dict]:
+    """One row per (pair, case, AP mode) from the rows of several survey realisations.
+
+    Precision (σ), σ0, NEES and iterations: the mean; accuracy (``rmse_*``): the root mean
+    square (the RMSE over the check points of every realisation); ``ok`` only when every
+    realisation is.  Each metric's per-realisation values are kept as ``<metric>_surveys``
+    (for standard errors across realisations); ``surveys``: their number.  Rows of one
+    realisation come back unchanged but for those two additions.
+    """
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["fixed"], r["other"], r["case"], r["ap"]), []).append(r)
+    out = []
+    for group in groups.values():
+        first = dict(group[0])
+        ok = [r for r in group if r.get("ok")]
+        first["ok"] = len(ok) == len(group)
+        if not first["ok"]:
+            first["reason"] = next(r.get("reason", "") for r in group if not r.get("ok"))
+        first["surveys"] = len(group)
+        first.pop("survey", None)
+        for m in ("sigma0", "n_check", "sx_m", "sy_m", "sz_m", "sp_m", "rmse_x_m", "rmse_y_m", "rmse_z_m",
+                  "rmse_3d_m", "mean_nees", "iterations"):
+            vals = [float(r[m]) for r in ok if r.get(m) is not None and math.isfinite(float(r[m]))]
+            first[f"{m}_surveys"] = vals
+            if not vals:
+                first[m] = None
+            elif m.startswith("rmse"):
+                first[m] = float(np.sqrt(np.mean(np.square(vals))))
+            else:
+                first[m] = float(np.mean(vals))
+        out.append(first)
+    return out
 
 
 # ------------------------------------------------------------------------------- paper data
@@ -258,7 +322,8 @@ def run_paper_study(config: StudyConfig, out_dir, *, progress: bool = True,
         detect_folder(imageset, family=scene.targets.family, progress=progress)
     seconds["detect"] = time.perf_counter() - t0
     resolved = load_scene(str(imageset / "scene.toml"))
-    jobs = paper_jobs(resolved, imageset, out / "adjustments", config)
+    jobs = paper_jobs(resolved, imageset, out / "adjustments", config,
+                      surveys=survey_files(resolved, out, config.surveys))
     t0 = time.perf_counter()
     own = executor is None
     if jobs:
@@ -277,9 +342,10 @@ def run_paper_study(config: StudyConfig, out_dir, *, progress: bool = True,
                      [[r.get(c, "") if r.get(c) is not None else "" for c in STUDY_COLUMNS]
                       for r in rows])
     cases = config.cases or tuple(c.name for c in resolved.control_cases)
-    tables = build_tables(rows, cases, config.ap_modes)
+    merged = aggregate_surveys(rows)
+    tables = build_tables(merged, cases, config.ap_modes)
     write_tables(tables, out / "tables")
-    report = write_report(out, resolved, rows, tables, config=config, seconds=seconds)
+    report = write_report(out, resolved, merged, tables, config=config, seconds=seconds)
     seconds["report"] = time.perf_counter() - t0
     atomic_write_json(out / "study.json", {"config": dataclasses.asdict(config),
                                            "seconds": seconds, "n_adjustments": len(rows),

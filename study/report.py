@@ -62,14 +62,14 @@ def conclusions(scene, rows) -> list[dict]:
         if not ok and m != "sp_m" and "case1" in means:
             # the true error is one noise realisation: is case 1's excess over the best case
             # resolved? paired over the front pairs (the same images, another control layout)
-            t, rel, se, n = _paired_excess(front, m, "case1", best)
+            t, rel, se, n, k = _paired_excess(front, m, "case1", best)
+            over = f"paired over {n} pairs" + (f" and {k} surveys" if k >= 2 else
+                                               "; one survey: its noise, common to all pairs, is not in this ±")
             if math.isfinite(t) and t < 2.0:
                 ok = "unresolved"
-                note = (f"; case1 exceeds {best} by {100 * rel:.0f} % ± {100 * se:.0f} % (paired over {n} "
-                        "pairs): within the noise of one realisation")
+                note = f"; case1 exceeds {best} by {100 * rel:.0f} % ± {100 * se:.0f} % ({over}): within the noise"
             elif math.isfinite(t):
-                note = (f"; case1 exceeds {best} by {100 * rel:.0f} % ± {100 * se:.0f} % (paired over {n} "
-                        "pairs; the survey noise, common to all pairs of a case, is not in this ±)")
+                note = f"; case1 exceeds {best} by {100 * rel:.0f} % ± {100 * se:.0f} % ({over})"
         c1["verdicts"].append((label, ok, "mean over the front pairs, 10⁻⁴ m: " + ", ".join(
             f"{c} {1e4 * v:.3f}" for c, v in means.items()) + f"; smallest: {best}" + note))
     out.append(c1)
@@ -159,23 +159,31 @@ def verdict_word(v) -> str:
 
 
 def _paired_excess(rows, metric, a, b):
-    """``(t, relative excess, its standard error, n)`` of ``metric`` of case ``a`` over case ``b``,
-    paired by station pair: mean of the per-pair differences over their standard error.
+    """``(t, relative excess, its standard error, n pairs, n surveys)`` of ``metric`` of case
+    ``a`` over case ``b``, paired by station pair.
 
-    The pairs share one image set and one control survey: the image noise varies between
-    pairs, a case's survey error does not, so this standard error leaves out the survey's
-    part (a lower bound; only several survey realisations would give all of it)."""
+    Rows from :func:`study.paper.aggregate_surveys` carry each metric per survey realisation
+    (``<metric>_surveys``).  The standard error adds two parts: the spread over the pairs of
+    the per-pair difference (the image noise, which differs between pairs) and, with two or
+    more realisations, the spread over the realisations of the pair-mean difference (the
+    survey noise, common to all pairs of a case).  With one realisation the second part is
+    missing and the standard error a lower bound."""
     by = {}
     for r in rows:
-        by.setdefault((r["fixed"], r["other"]), {})[r["case"]] = float(r[metric])
-    d = [v[a] - v[b] for v in by.values() if a in v and b in v and math.isfinite(v[a] - v[b])]
-    base = [v[b] for v in by.values() if a in v and b in v]
-    if len(d) < 3:
-        return float("nan"), float("nan"), float("nan"), len(d)
-    d = np.asarray(d)
-    se = float(np.std(d, ddof=1) / math.sqrt(len(d)))
-    ref = float(np.mean(base))
-    return (float(np.mean(d)) / se if se > 0 else float("inf")), float(np.mean(d)) / ref, se / ref, len(d)
+        vals = r.get(f"{metric}_surveys") or ([float(r[metric])] if r.get(metric) is not None else [])
+        by.setdefault((r["fixed"], r["other"]), {})[r["case"]] = [float(v) for v in vals]
+    pairs = [v for v in by.values() if a in v and b in v and v[a] and v[b]]
+    if len(pairs) < 3:
+        return float("nan"), float("nan"), float("nan"), len(pairs), 0
+    k = min(min(len(v[a]), len(v[b])) for v in pairs)
+    d = np.array([[v[a][j] - v[b][j] for j in range(k)] for v in pairs])  # (pairs, surveys)
+    ref = float(np.mean([np.mean(v[b][:k]) for v in pairs]))
+    se2 = np.var(d.mean(axis=1), ddof=1) / len(pairs)
+    if k >= 2:
+        se2 += np.var(d.mean(axis=0), ddof=1) / k
+    se = float(np.sqrt(se2))
+    mean = float(d.mean())
+    return (mean / se if se > 0 else float("inf")), mean / ref, se / ref, len(pairs), k
 
 
 def _spearman(x, y) -> float:
@@ -373,10 +381,13 @@ def write_report(out: Path, scene, rows, tables, *, config, seconds) -> Path:
                                   width_px=scene.camera.width_px, height_px=scene.camera.height_px)
     concl = conclusions(scene, rows)
     n_fail = sum(1 for r in rows if not r.get("ok"))
+    n_surveys = max((int(r.get("surveys", 1)) for r in rows), default=1)
     L = [f"# The paper study on `{scene.name}`\n",
-         f"{len(rows)} adjustments ({n_fail} failed): "
+         f"{len(rows) * n_surveys} adjustments ({n_fail} of the {len(rows)} combinations failed): "
          f"{len({(r['fixed'], r['other']) for r in rows})} station pairs × "
-         f"{len({r['case'] for r in rows})} control cases × {len({r['ap'] for r in rows})} AP modes; "
+         f"{len({r['case'] for r in rows})} control cases × {len({r['ap'] for r in rows})} AP modes"
+         + (f" × {n_surveys} control surveys (precision averaged, accuracy the RMS over them)" if n_surveys > 1 else "")
+         + "; "
          f"images {scene.camera.width_px} × {scene.camera.height_px} px "
          f"(resolution scale {config.resolution_scale:g}), {scene.render.spp} spp. "
          "Precision: the adjustment's a-posteriori σ at the check points (RMS of Sx, Sy, Sz, Sp). "

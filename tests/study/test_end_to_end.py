@@ -2,6 +2,7 @@
 truth the renderer knows; and the study machinery on a reduced grid through both executors."""
 
 import csv
+import dataclasses
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from render.imageset import render_image_set
 from scenes.scene import load_scene
 from study.evaluate import evaluate_observations, evaluate_points, read_points_csv, read_truth_targets
 from study.executor import DaskExecutor, LocalExecutor
-from study.paper import StudyConfig, run_paper_study
+from study.paper import StudyConfig, aggregate_surveys, run_paper_study
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +86,24 @@ def test_study_machinery_on_a_reduced_grid_both_executors(tmp_path):
     # a rerun resumes: nothing is rendered or adjusted again, the results are the same
     again = run_paper_study(cfg, tmp_path / "local", progress=False, executor=LocalExecutor(workers=1))
     assert [r.get("sp_m") for r in again.rows] == [r.get("sp_m") for r in local.rows]
+    # a second control survey: the first one's adjustments are reused, the second's added
+    two = run_paper_study(dataclasses.replace(cfg, surveys=2), tmp_path / "local", progress=False,
+                          executor=LocalExecutor(workers=1))
+    assert len(two.rows) == 8 and sorted({r["survey"] for r in two.rows}) == [0, 1]
+    first = {(r["case"], r["ap"]): r for r in two.rows if r["survey"] == 0}
+    assert all(first[(r["case"], r["ap"])]["sp_m"] == r["sp_m"] for r in local.rows)
+    other = tmp_path / "local" / "surveys" / "control_points_r1.csv"
+    own = tmp_path / "local" / "imageset" / "survey" / "control_points.csv"
+    assert other.read_text() != own.read_text()  # another draw of the survey noise ...
+    assert [ln.split(",")[0] for ln in other.read_text().splitlines()] == \
+        [ln.split(",")[0] for ln in own.read_text().splitlines()]  # ... of the same targets
+    assert (tmp_path / "local" / "adjustments" / "ST1-ST5_case1_brown_r1" / "adjustment.json").is_file()
+    merged = aggregate_surveys(list(two.rows))
+    assert len(merged) == 4 and all(m["surveys"] == 2 for m in merged)
+    m = next(m for m in merged if m["case"] == "case1" and m["ap"] == "brown")
+    pair = [r["rmse_3d_m"] for r in two.rows if r["case"] == "case1" and r["ap"] == "brown"]
+    assert m["rmse_3d_m"] == pytest.approx(np.sqrt(np.mean(np.square(pair))), rel=1e-12)
+    assert "× 2 control surveys" in (tmp_path / "local" / "report.md").read_text()
 
 
 def test_self_calibration_recovers_the_truth_lens(chain):
