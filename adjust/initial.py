@@ -77,8 +77,10 @@ def _refine_eo(lens, sensor, pixel, X, X0, opk, iterations):
     """Gauss–Newton on the 6 EO elements (points and lens fixed), with step halving."""
     eo = np.r_[X0, opk]
 
-    def cost_of(e):
-        r = observation_jacobians(lens, pixel, X, X0=e[:3], omega=e[3], phi=e[4], kappa=e[5], sensor=sensor)[0]
+    def cost_of(e):  # the residuals alone (no Jacobians)
+        p = frames.camera_from_world(X, X0=e[:3], R_wc=frames.rotation_from_opk(e[3], e[4], e[5]))
+        with np.errstate(all="ignore"):
+            r = lens.residual(pixel, p, sensor=sensor)
         return float(np.sum(r * r)) if np.all(np.isfinite(r)) else math.inf
 
     cost = cost_of(eo)

@@ -599,6 +599,20 @@ class BrownLens(_LensModel):
         v = -self.c_mm * y / z
         return sensor.pixel_from_photo_xy(u + self.xp_mm, v + self.yp_mm)
 
+    def _residual_from(self, xb, yb, dx, dy, X, Y, Z, pitch):
+        """Eq. 2.3 in px: the corrected measured point minus the ideal projection."""
+        c = self.c_mm
+        return _stack2((xb + dx + c * X / Z) / pitch, (yb + dy + c * Y / Z) / pitch)
+
+    def residual(self, pixel_measured, p_cam, *, sensor: Sensor) -> np.ndarray:
+        """The residual of :meth:`residual_jacobians` without the Jacobians (..., 2) px."""
+        col, row = _split_pixels(pixel_measured)
+        X, Y, Z = _split_points(p_cam)
+        x, y = sensor.photo_xy_from_pixel(col, row)
+        xb, yb = x - self.xp_mm, y - self.yp_mm
+        dx, dy = _brown_correction(xb, yb, self)
+        return self._residual_from(xb, yb, dx, dy, X, Y, Z, sensor.pixel_pitch_mm)
+
     def residual_jacobians(self, pixel_measured, p_cam, *, sensor: Sensor):
         """Residual and its analytic Jacobians (float64).
 
@@ -615,7 +629,7 @@ class BrownLens(_LensModel):
         r2, radial, scale, tx, ty = _brown_terms(xb, yb, self)
         dx, dy, dxx, dxy, dyx, dyy = _brown_correction_jacobian(xb, yb, self)
         c = self.c_mm
-        r = _stack2((xb + dx + c * X / Z) / pitch, (yb + dy + c * Y / Z) / pitch)
+        r = self._residual_from(xb, yb, dx, dy, X, Y, Z, pitch)
         zero = np.zeros(np.broadcast_shapes(np.shape(xb), np.shape(X)))
         inv = 1.0 / pitch
         J_pcam = _stack_jacobian(
@@ -823,6 +837,18 @@ class OpenCVLens(_LensModel):
         inv_z = 1.0 / z
         return self.fx_px * (-x * inv_z) + self.cx_px + 0.5, self.fy_px * (y * inv_z) + self.cy_px + 0.5
 
+    def _residual_from(self, ad, bd, col, row):
+        """Projection of the distorted normalised point minus the measurement, px."""
+        return _stack2(self.fx_px * ad + self.cx_px + 0.5 - col, self.fy_px * bd + self.cy_px + 0.5 - row)
+
+    def residual(self, pixel_measured, p_cam, *, sensor: Sensor) -> np.ndarray:
+        """The residual of :meth:`residual_jacobians` without the Jacobians (..., 2) px."""
+        col, row = _split_pixels(pixel_measured)
+        X, Y, Z = _split_points(p_cam)
+        inv_z = 1.0 / Z
+        ad, bd = _opencv_distort(-X * inv_z, Y * inv_z, self)
+        return self._residual_from(ad, bd, col, row)
+
     def residual_jacobians(self, pixel_measured, p_cam, *, sensor: Sensor):
         """Residual ``project(p_cam) − pixel_measured`` and its analytic Jacobians (float64).
 
@@ -837,7 +863,7 @@ class OpenCVLens(_LensModel):
         r2, num, den = _opencv_terms(a, b, self)
         ad, bd, daa, dab, dba, dbb = _opencv_distort_jacobian(a, b, self)
         fx, fy = self.fx_px, self.fy_px
-        r = _stack2(fx * ad + self.cx_px + 0.5 - col, fy * bd + self.cy_px + 0.5 - row)
+        r = self._residual_from(ad, bd, col, row)
         shape = np.broadcast_shapes(np.shape(col), np.shape(X))
         zero = np.zeros(shape)
         # d(a, b)/d(X, Y, Z)
