@@ -17,8 +17,10 @@ observations of point ``k`` are ``pt_obs[pt_ptr[k]:pt_ptr[k + 1]]`` (CSR by poin
 ``nc .. nc + e − 1`` (the free network's inner constraints ``Gᵀ``: ``B = [W; Gᵀ]``); ``e = 0``
 for a control datum.
 
-Every kernel is a pure function of its arguments (outputs are new arrays), compiled on first
-use and cached next to this file (``cache=True``).
+Every kernel but :func:`accumulate` returns new arrays and leaves its arguments alone;
+``accumulate`` writes into and adds to the arrays it is given (the solver calls it once per
+run of observations into one set of normal equations).  Compiled on first use and cached next
+to this file (``cache=True``); :func:`warm_up` compiles them all at once.
 """
 
 from __future__ import annotations
