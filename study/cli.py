@@ -205,7 +205,7 @@ DEMO_SPP = 16
 def _study_summary(result, console) -> None:
     from rich.table import Table
 
-    from study.paper import aggregate_surveys
+    from study.paper import aggregate_draws
     from study.report import conclusions, verdict_word
     from scenes.scene import load_scene
 
@@ -215,7 +215,7 @@ def _study_summary(result, console) -> None:
     t.add_column("claim")
     t.add_column("precision")
     t.add_column("accuracy")
-    for c in conclusions(scene, aggregate_surveys(list(result.rows))):
+    for c in conclusions(scene, aggregate_draws(list(result.rows))):
         v = {label.split(" ")[0]: ok for label, ok, _ in c["verdicts"]}
         t.add_row(str(c["n"]), c["claim"][:70] + ("…" if len(c["claim"]) > 70 else ""),
                   verdict_word(v.get("precision")), verdict_word(v.get("accuracy")))
@@ -235,10 +235,13 @@ def cmd_study(args) -> int:
         raise CLIError(f"study {args.name!r}: unknown study; choose one of {', '.join(STUDIES)}")
     if args.surveys < 1:
         raise CLIError(f"--surveys: at least 1, got {args.surveys}")
+    if args.replicates < 1:
+        raise CLIError(f"--replicates: at least 1, got {args.replicates}")
     cfg = StudyConfig(scene=args.scene, resolution_scale=args.scale, spp=args.spp,
                       cases=tuple(args.cases.split(",")) if args.cases else None,
                       ap_modes=tuple(args.ap.split(",")), workers=args.workers,
-                      scheduler=args.scheduler, min_partners=args.min_partners, surveys=args.surveys)
+                      scheduler=args.scheduler, min_partners=args.min_partners, surveys=args.surveys,
+                      replicates=args.replicates)
     console = Console()
     res = run_paper_study(cfg, args.output, progress=not args.quiet)
     _study_summary(res, console)
@@ -337,6 +340,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--surveys", type=int, default=1,
                     help="control surveys per adjustment: the image set's own and N-1 other draws of the "
                          "survey noise; accuracy is averaged over them (default 1)")
+    st.add_argument("--replicates", type=int, default=1,
+                    help="independent image sets: the measurement again with other sampler, sensor-noise and "
+                         "survey seeds (rendered and detected each); accuracy is averaged over them (default 1)")
     st.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     st.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786): run the sweep there")
     st.add_argument("-q", "--quiet", action="store_true")

@@ -29,13 +29,13 @@ from scenes.io import atomic_write_csv, atomic_write_json, atomic_write_text
 from scenes.scene import Scene, convergence_angle_deg, load_scene
 
 __all__ = ["StudyConfig", "StudyResult", "run_paper_study", "paper_jobs", "survey_files", "adjust_job",
-           "aggregate_surveys",
+           "aggregate_draws", "replicate_scene",
            "read_paper_tables", "STUDY_COLUMNS"]
 
 STUDY_COLUMNS = (
     "fixed", "other", "azimuth_difference_deg", "convergence_deg", "case", "ap", "ok", "reason",
     "sigma0", "n_check", "sx_m", "sy_m", "sz_m", "sp_m", "rmse_x_m", "rmse_y_m", "rmse_z_m",
-    "rmse_3d_m", "mean_nees", "iterations", "survey",
+    "rmse_3d_m", "mean_nees", "iterations", "replicate", "survey",
 )
 
 
@@ -52,11 +52,14 @@ class StudyConfig:
     pairs: tuple[tuple[str, str], ...] | None = None  # default: the paper's rule
     workers: int | None = None
     scheduler: str | None = None
-    surveys: int = 1  # control surveys per adjustment: the image set's own, then other realisations
+    surveys: int = 1  # control surveys per adjustment: the image set's own, then other draws
+    replicates: int = 1  # independent image sets: other sampler, sensor-noise and survey seeds
 
     def __post_init__(self):
         if self.surveys < 1:
             raise ValueError(f"StudyConfig.surveys must be >= 1, got {self.surveys}")
+        if self.replicates < 1:
+            raise ValueError(f"StudyConfig.replicates must be >= 1, got {self.replicates}")
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,18 @@ class StudyResult:
 
 
 # ------------------------------------------------------------------------------- jobs
+
+
+def replicate_scene(scene: Scene, k: int) -> Scene:
+    """Replicate ``k`` of the measurement: the same scene with the sampler, sensor-noise and
+    survey seeds moved by ``1009 k`` (0: the scene itself).  Its image set has the same truth
+    and new draws of every noise: render (Monte Carlo), sensor, survey."""
+    if k == 0:
+        return scene
+    r = scene.render
+    step = 1009 * k
+    return scene.replace(render=dataclasses.replace(r, seed=r.seed + step, noise_seed=r.noise_seed + step,
+                                                    survey_seed=r.survey_seed + step))
 
 
 def survey_files(scene: Scene, out: Path, n: int) -> list[Path | None]:
@@ -135,6 +150,7 @@ def adjust_job(job: dict) -> dict:
     row = {k: job[k] for k in ("fixed", "other", "azimuth_difference_deg", "convergence_deg",
                                "case", "ap")}
     row["survey"] = job.get("survey", 0)
+    row["replicate"] = job.get("replicate", 0)
     out = Path(job["out"])
     if not _current(out, job):
         for name in ("adjustment.json", "points.csv", "residuals.csv", "report.md"):
@@ -156,14 +172,15 @@ def adjust_job(job: dict) -> dict:
             "mean_nees": ev.mean_nees, "iterations": meta.get("iterations")}
 
 
-def aggregate_surveys(rows: list[dict]) -> list[dict]:
-    """One row per (pair, case, AP mode) from the rows of several survey realisations.
+def aggregate_draws(rows: list[dict]) -> list[dict]:
+    """One row per (pair, case, AP mode) from the rows of several draws of the noise
+    (replicates of the whole measurement and/or other control surveys).
 
     Precision (σ), σ0, NEES and iterations: the mean; accuracy (``rmse_*``): the root mean
-    square (the RMSE over the check points of every realisation); ``ok`` only when every
-    realisation is.  Each metric's per-realisation values are kept as ``<metric>_surveys``
-    (for standard errors across realisations); ``surveys``: their number.  Rows of one
-    realisation come back unchanged but for those two additions.
+    square (the RMSE over the check points of every draw); ``ok`` only when every draw is.
+    Each metric's per-draw values are kept as ``<metric>_draws`` (for standard errors across
+    draws); ``draws``: their number.  A row of one draw comes back unchanged but for those
+    additions.
     """
     groups: dict = {}
     for r in rows:
@@ -175,12 +192,13 @@ def aggregate_surveys(rows: list[dict]) -> list[dict]:
         first["ok"] = len(ok) == len(group)
         if not first["ok"]:
             first["reason"] = next(r.get("reason", "") for r in group if not r.get("ok"))
-        first["surveys"] = len(group)
+        first["draws"] = len(group)
         first.pop("survey", None)
+        first.pop("replicate", None)
         for m in ("sigma0", "n_check", "sx_m", "sy_m", "sz_m", "sp_m", "rmse_x_m", "rmse_y_m", "rmse_z_m",
                   "rmse_3d_m", "mean_nees", "iterations"):
             vals = [float(r[m]) for r in ok if r.get(m) is not None and math.isfinite(float(r[m]))]
-            first[f"{m}_surveys"] = vals
+            first[f"{m}_draws"] = vals
             if not vals:
                 first[m] = None
             elif m.startswith("rmse"):
@@ -310,20 +328,26 @@ def run_paper_study(config: StudyConfig, out_dir, *, progress: bool = True,
 
     out = Path(out_dir)
     scene = load_scene(config.scene)
-    seconds = {}
-    t0 = time.perf_counter()
-    imageset = out / "imageset"
-    render_image_set(scene, imageset, spp=config.spp, resolution_scale=config.resolution_scale,
-                     progress=progress)
-    seconds["render"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    obs = imageset / "observations.csv"
-    if not obs.is_file():
-        detect_folder(imageset, family=scene.targets.family, progress=progress)
-    seconds["detect"] = time.perf_counter() - t0
-    resolved = load_scene(str(imageset / "scene.toml"))
-    jobs = paper_jobs(resolved, imageset, out / "adjustments", config,
-                      surveys=survey_files(resolved, out, config.surveys))
+    seconds = {"render": 0.0, "detect": 0.0}
+    jobs = []
+    resolved = None
+    for k in range(config.replicates):
+        # replicate k: the whole measurement again (sampler, sensor noise, survey), same scene
+        base = out if k == 0 else out / "replicates" / f"r{k}"
+        imageset = base / "imageset"
+        t0 = time.perf_counter()
+        render_image_set(replicate_scene(scene, k), imageset, spp=config.spp,
+                         resolution_scale=config.resolution_scale, progress=progress)
+        seconds["render"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if not (imageset / "observations.csv").is_file():
+            detect_folder(imageset, family=scene.targets.family, progress=progress)
+        seconds["detect"] += time.perf_counter() - t0
+        res_k = load_scene(str(imageset / "scene.toml"))
+        resolved = resolved or res_k
+        for job in paper_jobs(res_k, imageset, base / "adjustments", config,
+                              surveys=survey_files(res_k, base, config.surveys)):
+            jobs.append(dict(job, replicate=k))
     t0 = time.perf_counter()
     own = executor is None
     if jobs:
@@ -342,7 +366,7 @@ def run_paper_study(config: StudyConfig, out_dir, *, progress: bool = True,
                      [[r.get(c, "") if r.get(c) is not None else "" for c in STUDY_COLUMNS]
                       for r in rows])
     cases = config.cases or tuple(c.name for c in resolved.control_cases)
-    merged = aggregate_surveys(rows)
+    merged = aggregate_draws(rows)
     tables = build_tables(merged, cases, config.ap_modes)
     write_tables(tables, out / "tables")
     report = write_report(out, resolved, merged, tables, config=config, seconds=seconds)

@@ -63,8 +63,8 @@ def conclusions(scene, rows) -> list[dict]:
             # the true error is one noise realisation: is case 1's excess over the best case
             # resolved? paired over the front pairs (the same images, another control layout)
             t, rel, se, n, k = _paired_excess(front, m, "case1", best)
-            over = f"paired over {n} pairs" + (f" and {k} surveys" if k >= 2 else
-                                               "; one survey: its noise, common to all pairs, is not in this ±")
+            over = f"paired over {n} pairs" + (f" and {k} draws of the noise" if k >= 2 else
+                                               "; one draw: the survey noise, common to all pairs, is not in this ±")
             if math.isfinite(t) and t < 2.0:
                 ok = "unresolved"
                 note = f"; case1 exceeds {best} by {100 * rel:.0f} % ± {100 * se:.0f} % ({over}): within the noise"
@@ -162,15 +162,15 @@ def _paired_excess(rows, metric, a, b):
     """``(t, relative excess, its standard error, n pairs, n surveys)`` of ``metric`` of case
     ``a`` over case ``b``, paired by station pair.
 
-    Rows from :func:`study.paper.aggregate_surveys` carry each metric per survey realisation
-    (``<metric>_surveys``).  The standard error adds two parts: the spread over the pairs of
-    the per-pair difference (the image noise, which differs between pairs) and, with two or
-    more realisations, the spread over the realisations of the pair-mean difference (the
-    survey noise, common to all pairs of a case).  With one realisation the second part is
-    missing and the standard error a lower bound."""
+    Rows from :func:`study.paper.aggregate_draws` carry each metric per draw of the noise
+    (``<metric>_draws``: replicates of the measurement and/or control surveys).  The standard
+    error adds two parts: the spread over the pairs of the per-pair difference and, with two
+    or more draws, the spread over the draws of the pair-mean difference (noise common to all
+    pairs of a draw, e.g. the survey).  With one draw the second part is missing and the
+    standard error a lower bound."""
     by = {}
     for r in rows:
-        vals = r.get(f"{metric}_surveys") or ([float(r[metric])] if r.get(metric) is not None else [])
+        vals = r.get(f"{metric}_draws") or ([float(r[metric])] if r.get(metric) is not None else [])
         by.setdefault((r["fixed"], r["other"]), {})[r["case"]] = [float(v) for v in vals]
     pairs = [v for v in by.values() if a in v and b in v and v[a] and v[b]]
     if len(pairs) < 3:
@@ -381,12 +381,15 @@ def write_report(out: Path, scene, rows, tables, *, config, seconds) -> Path:
                                   width_px=scene.camera.width_px, height_px=scene.camera.height_px)
     concl = conclusions(scene, rows)
     n_fail = sum(1 for r in rows if not r.get("ok"))
-    n_surveys = max((int(r.get("surveys", 1)) for r in rows), default=1)
+    n_draws = max((int(r.get("draws", 1)) for r in rows), default=1)
+    reps, surveys = getattr(config, "replicates", 1), getattr(config, "surveys", 1)
+    draws = " × ".join(t for t in ((f"{reps} replicates of the measurement" if reps > 1 else ""),
+                                    (f"{surveys} control surveys" if surveys > 1 else "")) if t)
     L = [f"# The paper study on `{scene.name}`\n",
-         f"{len(rows) * n_surveys} adjustments ({n_fail} of the {len(rows)} combinations failed): "
+         f"{len(rows) * n_draws} adjustments ({n_fail} of the {len(rows)} combinations failed): "
          f"{len({(r['fixed'], r['other']) for r in rows})} station pairs × "
          f"{len({r['case'] for r in rows})} control cases × {len({r['ap'] for r in rows})} AP modes"
-         + (f" × {n_surveys} control surveys (precision averaged, accuracy the RMS over them)" if n_surveys > 1 else "")
+         + (f" × {draws} (precision averaged, accuracy the RMS over the draws)" if n_draws > 1 else "")
          + "; "
          f"images {scene.camera.width_px} × {scene.camera.height_px} px "
          f"(resolution scale {config.resolution_scale:g}), {scene.render.spp} spp. "

@@ -13,7 +13,7 @@ from render.imageset import render_image_set
 from scenes.scene import load_scene
 from study.evaluate import evaluate_observations, evaluate_points, read_points_csv, read_truth_targets
 from study.executor import DaskExecutor, LocalExecutor
-from study.paper import StudyConfig, aggregate_surveys, run_paper_study
+from study.paper import StudyConfig, aggregate_draws, run_paper_study
 
 
 @pytest.fixture(scope="module")
@@ -98,12 +98,24 @@ def test_study_machinery_on_a_reduced_grid_both_executors(tmp_path):
     assert [ln.split(",")[0] for ln in other.read_text().splitlines()] == \
         [ln.split(",")[0] for ln in own.read_text().splitlines()]  # ... of the same targets
     assert (tmp_path / "local" / "adjustments" / "ST1-ST5_case1_brown_r1" / "adjustment.json").is_file()
-    merged = aggregate_surveys(list(two.rows))
-    assert len(merged) == 4 and all(m["surveys"] == 2 for m in merged)
+    merged = aggregate_draws(list(two.rows))
+    assert len(merged) == 4 and all(m["draws"] == 2 for m in merged)
     m = next(m for m in merged if m["case"] == "case1" and m["ap"] == "brown")
     pair = [r["rmse_3d_m"] for r in two.rows if r["case"] == "case1" and r["ap"] == "brown"]
     assert m["rmse_3d_m"] == pytest.approx(np.sqrt(np.mean(np.square(pair))), rel=1e-12)
     assert "× 2 control surveys" in (tmp_path / "local" / "report.md").read_text()
+    # a second replicate of the whole measurement: its own image set (same truth, new noise)
+    rep = run_paper_study(dataclasses.replace(cfg, replicates=2), tmp_path / "local", progress=False,
+                          executor=LocalExecutor(workers=1))
+    assert len(rep.rows) == 8 and sorted({r["replicate"] for r in rep.rows}) == [0, 1]
+    r1 = tmp_path / "local" / "replicates" / "r1" / "imageset"
+    r0 = tmp_path / "local" / "imageset"
+    assert (r1 / "truth" / "targets.csv").read_bytes() == (r0 / "truth" / "targets.csv").read_bytes()
+    assert (r1 / "images" / "ST1.png").read_bytes() != (r0 / "images" / "ST1.png").read_bytes()
+    assert (r1 / "survey" / "control_points.csv").read_text() != (r0 / "survey" / "control_points.csv").read_text()
+    again0 = {(r["case"], r["ap"]): r["sp_m"] for r in rep.rows if r["replicate"] == 0}
+    assert all(again0[(r["case"], r["ap"])] == r["sp_m"] for r in local.rows)  # replicate 0 reused
+    assert "× 2 replicates of the measurement" in (tmp_path / "local" / "report.md").read_text()
 
 
 def test_self_calibration_recovers_the_truth_lens(chain):

@@ -46,7 +46,7 @@ def test_claim_1_accuracy_is_unresolved_within_noise_and_refuted_beyond_it():
 def test_survey_realisations_enter_the_standard_error():
     """Case 4 lower than case 1 by 10 % in every pair of one survey, by 0 % ... 20 % between
     surveys: resolved with one survey, not with both (the survey noise is common to the pairs)."""
-    from study.paper import aggregate_surveys
+    from study.paper import aggregate_draws
 
     one = _rows(lambda k: 0.9)
     assert _claim1_accuracy(one) is False  # t = ∞: every pair says the same
@@ -54,6 +54,6 @@ def test_survey_realisations_enter_the_standard_error():
     for survey, f4 in ((0, 0.80), (1, 1.00)):  # mean 0.9, but the surveys disagree
         for r in _rows(lambda k: f4):
             rows.append(dict(r, survey=survey))
-    merged = aggregate_surveys(rows)
-    assert all(m["surveys"] == 2 for m in merged)
+    merged = aggregate_draws(rows)
+    assert all(m["draws"] == 2 for m in merged)
     assert _claim1_accuracy(merged) == "unresolved"
