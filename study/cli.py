@@ -141,7 +141,7 @@ def cmd_adjust(args) -> int:
     if not args.quiet:
         for r in res.removed_observations():
             console.print(f"removed as a blunder: {r['image']} target {r['target_id']}", highlight=False)
-        console.print(f"σ0 = {res.sigma0:.4f}, redundancy {res.redundancy}")
+        console.print(f"σ0 = {res.sigma0:.4f}, redundancy {res.redundancy_total}")
     return 0
 
 

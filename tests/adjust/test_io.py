@@ -208,7 +208,11 @@ def test_cli_removes_a_blunder_and_names_it(image_set, tmp_path, capsys):
     assert not flagged["chi2_test"]["passed"]  # one 25 σ error inflates σ0
 
     assert main(["adjust", str(d), "--control", "case1", "--remove-blunders", "3", "-o", str(tmp_path / "clean")]) == 0
-    assert f"removed as a blunder: {bad[0]} target {bad[1]}" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"removed as a blunder: {bad[0]} target {bad[1]}" in err
+    import re
+
+    assert re.search(r"^σ0 = [0-9.]+, redundancy \d+$", err, re.M)  # the total, one line
     clean = json.load(open(tmp_path / "clean" / "adjustment.json"))
     removed = clean["removed_observations"]
     # the blunder first, and after it nothing more beyond the critical value (σ 0.2 px noise,
