@@ -134,14 +134,8 @@ def nominal_camera(scene: Scene) -> dict:
     """``camera_nominal.json``: the sensor and :func:`prior_lens` of the scene's camera."""
     cam = scene.camera
     lens = prior_lens(cam)
-    if cam.prior.kind == "printed":
-        what = "nominal: the focal length printed on the lens, principal point at the image centre, no distortion"
-    else:
-        what = (f"an earlier calibration: c off by {cam.prior.c_error_mm:g} mm, principal point by "
-                f"({cam.prior.principal_point_error_mm[0]:g}, {cam.prior.principal_point_error_mm[1]:g}) mm, "
-                f"distortion by {100 * cam.prior.distortion_error:g} %")
     return {
-        "name": f"{cam.name} ({what})",
+        "name": f"{cam.name} (prior: {cam.prior.describe()})",
         "model": lens.name,
         "width_px": cam.width_px,
         "height_px": cam.height_px,

@@ -149,6 +149,14 @@ class PriorCalibration:
                                        or self.distortion_error):
             raise ValueError("a printed prior has no calibration errors (use kind = \"calibrated\")")
 
+    def describe(self) -> str:
+        """One line for reports and ``camera_nominal.json``: what the user knows of the camera."""
+        if self.kind == "printed":
+            return "the focal length printed on the lens, principal point at the image centre, no distortion"
+        ex, ey = self.principal_point_error_mm
+        return (f"an earlier calibration, off by {self.c_error_mm:g} mm in c, ({ex:g}, {ey:g}) mm in the "
+                f"principal point and {100 * self.distortion_error:g} % of the distortion")
+
 
 #: Kinds of :class:`PriorCalibration`.
 PRIOR_KINDS = ("printed", "calibrated")

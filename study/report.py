@@ -356,15 +356,6 @@ def residual_figure(adjustment_dirs: dict[str, Path], path: Path, *, width_px, h
 # ------------------------------------------------------------------------------ report
 
 
-def _prior_text(scene) -> str:
-    pr = scene.camera.prior
-    if pr.kind == "printed":
-        return "the focal length printed on the lens, principal point at the image centre, no distortion"
-    ex, ey = pr.principal_point_error_mm
-    return (f"an earlier calibration, off by {pr.c_error_mm:g} mm in c, ({ex:g}, {ey:g}) mm in the principal "
-            f"point and {100 * pr.distortion_error:g} % of the distortion")
-
-
 def write_report(out: Path, scene, rows, tables, *, config, seconds) -> Path:
     from study.paper import _md_table
 
@@ -395,7 +386,7 @@ def write_report(out: Path, scene, rows, tables, *, config, seconds) -> Path:
          f"(resolution scale {config.resolution_scale:g}), {scene.render.spp} spp. "
          "Precision: the adjustment's a-posteriori σ at the check points (RMS of Sx, Sy, Sz, Sp). "
          "Accuracy: the true error at the same check points (RMSE). Units 10⁻⁴ m unless stated.\n",
-         f"Without APs the interior orientation is the prior the user has ({_prior_text(scene)}); "
+         f"Without APs the interior orientation is the prior the user has ({scene.camera.prior.describe()}); "
          "with APs it is self-calibrated from there.\n",
          "## The paper's conclusions\n"]
     for c in concl:
