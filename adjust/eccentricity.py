@@ -17,7 +17,6 @@ z backward); pixels ``(col, row)`` of the real image.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -170,14 +169,5 @@ def adjust_with_eccentricity(
     o = problem.observations
     sigma = sigma_without_eccentricity_px(o.sigma_px, eccentricity_px=ecc)
     obs = Observations(o.image, o.point, o.pixel + corr, sigma)
-    # fixed orientations (σ 0) stay at their initial value
-    eo_ok = np.all(np.isfinite(first.eo), axis=1) & np.all(problem.images.eo_sigma != 0, axis=1)
-    xyz_ok = np.all(np.isfinite(first.xyz), axis=1)
-    images = dataclasses.replace(
-        problem.images,
-        X0=np.where(eo_ok[:, None], first.eo[:, :3], problem.images.X0),
-        opk=np.where(eo_ok[:, None], first.eo[:, 3:], problem.images.opk),
-    )
-    points = dataclasses.replace(problem.points, xyz=np.where(xyz_ok[:, None], first.xyz, problem.points.xyz))
-    second = solve(problem.replace(observations=obs, images=images, points=points))
+    second = solve(first.warm_start(problem).replace(observations=obs))
     return EccentricityPass(result=second, first=first, correction_px=corr, sigma_px=sigma)

@@ -20,6 +20,7 @@ own observation equation (``residual_px``, see facadebench.camera).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -200,6 +201,24 @@ class AdjustmentResult:
         a = np.nanmax(np.abs(self.w), axis=1)
         a = np.where(self.flagged, a, -np.inf)
         return int(self.obs_index[int(np.argmax(a))])
+
+    def warm_start(self, problem: Problem | None = None) -> Problem:
+        """``problem`` (default: this result's own) with this result's exterior orientations and
+        object points as initial values, where they are finite; orientations the problem fixes
+        (σ 0) keep their values.  The cameras keep theirs: they are the a-priori values and the
+        t-tests' reference.  A new problem; nothing is changed in place."""
+        pr = self.problem if problem is None else problem
+        im, pts = pr.images, pr.points
+        eo_ok = np.all(np.isfinite(self.eo), axis=1) & np.all(im.eo_sigma != 0, axis=1)
+        xyz_ok = np.all(np.isfinite(self.xyz), axis=1)
+        return pr.replace(
+            images=dataclasses.replace(
+                im,
+                X0=np.where(eo_ok[:, None], self.eo[:, :3], im.X0),
+                opk=np.where(eo_ok[:, None], self.eo[:, 3:], im.opk),
+            ),
+            points=dataclasses.replace(pts, xyz=np.where(xyz_ok[:, None], self.xyz, pts.xyz)),
+        )
 
     def removed_observations(self) -> list[dict]:
         """The observations removed as blunders, in removal order: image, target, pixel."""

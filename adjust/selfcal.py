@@ -55,19 +55,6 @@ def _fix(problem: Problem, c: int, name: str) -> Problem:
     return problem.replace(cameras=tuple(cams))
 
 
-def _warm_start(problem: Problem, res: AdjustmentResult) -> Problem:
-    """``problem`` with the exterior orientations and object points of the converged ``res`` as
-    initial values (the camera keeps its nominal values: they are the a-priori values and the
-    t-tests' reference)."""
-    im, pts = problem.images, problem.points
-    eo = np.where(np.isfinite(res.eo), res.eo, im.eo)
-    xyz = np.where(np.isfinite(res.xyz), res.xyz, pts.xyz)
-    return problem.replace(
-        images=dataclasses.replace(im, X0=eo[:, :3], opk=eo[:, 3:]),
-        points=dataclasses.replace(pts, xyz=xyz),
-    )
-
-
 def _weakest(res: AdjustmentResult, correlation_limit: float) -> tuple[int, str, str] | None:
     """The camera parameter to remove next from a converged result: ``(camera, name, reason)``,
     or None when every remaining one is significant and none is correlated above the limit.
@@ -112,22 +99,18 @@ def _correlated_in_failure(problem: Problem, cause: dict, correlation_limit: flo
     no camera parameter."""
     if "stop_rule" not in cause:
         return []
-
-    def parameter(full: str):
-        for c, cam in enumerate(problem.cameras):
-            head = f"camera {cam.name!r} "
-            if full.startswith(head) and full[len(head) :] in cam.param_names:
-                return c, full[len(head) :]
-        return None
-
-    rows = [(parameter(a), b, r) for a, b, r in cause.get("correlated_camera", ()) if parameter(a)]
+    rows = [
+        (e["camera"], e["param"], e["partner"], e["r"])
+        for e in cause.get("correlated_camera", ())
+        if e["param"] in problem.cameras[e["camera"]].param_names
+    ]
     if not rows:
         return []
-    above = [row for row in rows if abs(row[2]) > correlation_limit]
+    above = [row for row in rows if abs(row[3]) > correlation_limit]
     if above:
-        (c, n), b, r = max(above, key=lambda row: problem.cameras[row[0][0]].param_names.index(row[0][1]))
+        c, n, b, r = max(above, key=lambda row: problem.cameras[row[0]].param_names.index(row[1]))
     else:
-        (c, n), b, r = rows[0]
+        c, n, b, r = rows[0]
     other = b.removeprefix(f"camera {problem.cameras[c].name!r} ")
     how = f"|r| > {correlation_limit:g}" if abs(r) > correlation_limit else "the most correlated"
     return [(c, n, f"correlated {r:+.4f} with {other} ({how}) where the adjustment did not converge")]
@@ -167,7 +150,7 @@ def adjust_auto(
             w = _weakest(res, correlation_limit)
             if w is not None:
                 drop.append(w)
-                problem = _warm_start(problem, res)
+                problem = res.warm_start(problem)
         if not drop or len(removals) >= max_removals:
             break
         for c, n, why in drop:

@@ -1305,7 +1305,9 @@ def failure_cause(
 
     ``damping``: λ of every accepted step (the damping history); ``correlated``: the three
     most correlated pairs of camera-side unknowns ``[name a, name b, r]`` from the reduced
-    system at the last estimates (its pseudo-inverse where singular)."""
+    system at the last estimates (its pseudo-inverse where singular); ``correlated_camera``:
+    each free camera parameter with its most correlated partner, the strongest first, as
+    ``{"camera": index, "param": name, "partner": unknown's name, "r": correlation}``."""
     damping = [float(h["lambda"]) for h in history if "rel_decrease" in h]
     correlated: list = []
     camera_pairs: list = []
@@ -1327,9 +1329,23 @@ def failure_cause(
             # each free camera parameter with its most correlated partner, the strongest first
             Ra = np.abs(np.nan_to_num(R))
             np.fill_diagonal(Ra, 0.0)
+            owner = {
+                int(i): (c, model.problem.cameras[c].param_names[k])
+                for c, idx in enumerate(model.cam_index)
+                for k, i in enumerate(idx)
+                if i >= 0
+            }
             for i in sorted(np.flatnonzero(is_cam), key=lambda i: -Ra[i].max()):
                 j = int(np.argmax(Ra[i]))
-                camera_pairs.append([model.c_names[i], model.c_names[j], float(np.nan_to_num(R[i, j]))])
+                c, name = owner[int(i)]
+                camera_pairs.append(
+                    {
+                        "camera": c,
+                        "param": name,
+                        "partner": model.c_names[j],
+                        "r": float(np.nan_to_num(R[i, j])),
+                    }
+                )
     except (np.linalg.LinAlgError, ValueError):
         pass
     return {

@@ -175,3 +175,33 @@ def test_the_issue_case_on_real_detections_is_judged_by_the_check(tmp_path, caps
         # check points at the mm level (measured 0.64 mm RMS), three orders below the 0.67 m of
         # the false convergence
         assert rmse_m < 0.005
+
+
+def test_a_warm_start_from_a_converged_result_is_that_result(network):
+    """``AdjustmentResult.warm_start``: the orientations and points of a converged run as initial
+    values; adjusted again, the run starts at its minimum (the same estimates to far below
+    their σ, in fewer iterations), and the problem it came from is unchanged."""
+    problem, _ = network
+    before = problem.images.X0.copy()
+    first = adjust(problem)
+    assert first.ok
+    warm = first.warm_start()
+    assert np.array_equal(problem.images.X0, before)  # a new problem, nothing changed in place
+    np.testing.assert_array_equal(warm.images.X0, first.eo[:, :3])
+    np.testing.assert_array_equal(warm.points.xyz, first.xyz)
+    again = adjust(warm)
+    assert again.ok
+    # the camera restarts from its nominal values, the rest from the minimum: the estimates
+    # agree to 1e-3 of their σ (the solver's own tolerance is far below that)
+    dx = np.abs(again.xyz - first.xyz) / first.point_sigma()
+    assert np.nanmax(dx) < 1e-3
+    assert again.iterations < first.iterations
+
+
+def test_a_failure_names_its_correlated_camera_parameters_by_camera_and_name(network):
+    problem, _ = network
+    res = adjust(problem, SolverOptions(**STALLS["xtol-at-huge-damping"]))
+    pairs = res.cause["correlated_camera"]
+    assert pairs and all(set(e) == {"camera", "param", "partner", "r"} for e in pairs)
+    names = problem.cameras[0].param_names
+    assert all(e["camera"] == 0 and e["param"] in names and abs(e["r"]) <= 1 + 1e-9 for e in pairs)
