@@ -47,20 +47,15 @@ __all__ = [
     "aggregate_draws",
     "replicate_scene",
     "read_paper_tables",
+    "METRIC_COLUMNS",
     "STUDY_COLUMNS",
     "StudyConfigError",
     "check_config",
 ]
 
-STUDY_COLUMNS = (
-    "fixed",
-    "other",
-    "azimuth_difference_deg",
-    "convergence_deg",
-    "case",
-    "ap",
-    "ok",
-    "reason",
+#: The figures of one adjustment that several draws of the noise average
+#: (:func:`aggregate_draws`): ``rmse_*`` as a root mean square, the rest as a mean.
+METRIC_COLUMNS = (
     "sigma0",
     "n_check",
     "sx_m",
@@ -73,6 +68,18 @@ STUDY_COLUMNS = (
     "rmse_3d_m",
     "mean_nees",
     "iterations",
+)
+
+STUDY_COLUMNS = (
+    "fixed",
+    "other",
+    "azimuth_difference_deg",
+    "convergence_deg",
+    "case",
+    "ap",
+    "ok",
+    "reason",
+    *METRIC_COLUMNS,
     "replicate",
     "survey",
 )
@@ -330,20 +337,7 @@ def aggregate_draws(rows: list[dict]) -> list[dict]:
         first["draws"] = len(group)
         first.pop("survey", None)
         first.pop("replicate", None)
-        for m in (
-            "sigma0",
-            "n_check",
-            "sx_m",
-            "sy_m",
-            "sz_m",
-            "sp_m",
-            "rmse_x_m",
-            "rmse_y_m",
-            "rmse_z_m",
-            "rmse_3d_m",
-            "mean_nees",
-            "iterations",
-        ):
+        for m in METRIC_COLUMNS:
             vals = [float(r[m]) for r in ok if r.get(m) is not None and math.isfinite(float(r[m]))]
             first[f"{m}_draws"] = vals
             if not vals:
