@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from facadebench.camera import distortion_px
+from facadebench.formats.figures import pyplot, write_figure
 
 if TYPE_CHECKING:
     from facadebench.camera import LensModel, Sensor
@@ -54,25 +55,8 @@ class Plotted:
     values: dict = field(default_factory=dict)
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _save(fig, path: Path) -> Path:
-    import io
-
-    from facadebench.scenes.io import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    _pyplot().close(fig)
-    atomic_write_bytes(Path(path), buf.getvalue())
-    return Path(path)
+    return write_figure(fig, path)
 
 
 def nice_length(x: float) -> float:
@@ -94,7 +78,7 @@ def residual_vectors_plot(
     magnified by ``magnification`` (image px per residual px) so that the largest is 8 % of the
     width; the scale arrow is ``arrow_px`` residual px long (drawn ``arrow_px × magnification``).
     Values: ``magnification``, ``arrow_px``, ``arrow_drawn_px``, ``arrow_label``, ``rms_px`` per image."""
-    plt = _pyplot()
+    plt = pyplot()
     images = list(dict.fromkeys(residuals.image))
     v = np.stack([residuals.v_col_px, residuals.v_row_px], axis=1)
     ok = np.isfinite(v).all(axis=1)
@@ -179,7 +163,7 @@ def point_ellipses_plot(
     (default: the largest semi-axis 4 % of the facade's extent) and, with ``truth_xyz_m`` (N, 3,
     the same order), the true-error vectors magnified by the same factor. Values:
     ``magnification``, ``semi_axes_m`` (N, 2, major first), ``true_error_in_plane_m`` (N, 2) or None."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.patches import Ellipse
 
     xyz = np.asarray(points.xyz_m, float)
@@ -256,7 +240,7 @@ def w_histogram_plot(residuals: Residuals, path: str | Path, *, critical_w: floa
     """Histogram of Baarda's w of every residual component (``w_col``, ``w_row``; NaN left out)
     as a density, with ±``critical_w`` and the N(0, 1) density. Values: ``counts`` (per bin),
     ``edges``, ``n`` (components), ``n_beyond`` (|w| > critical_w)."""
-    plt = _pyplot()
+    plt = pyplot()
     w = np.concatenate([np.asarray(residuals.w_col, float), np.asarray(residuals.w_row, float)])
     w = w[np.isfinite(w)]
     lim = max(float(np.abs(w).max()) if w.size else 0.0, critical_w) * 1.1
@@ -285,7 +269,7 @@ def distortion_curve_plot(
     the image centre to the corner (the radius in px, and in mm with the sensor's pitch) of each
     lens in ``lenses`` (label -> model on ``sensor``). Values: ``radius_px`` (n,),
     ``distortion_px`` {label: (n,)}."""
-    plt = _pyplot()
+    plt = pyplot()
     w, h = sensor.width_px, sensor.height_px
     centre = np.array([w / 2.0, h / 2.0])
     corner = np.array([w - 0.5, h - 0.5])

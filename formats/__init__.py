@@ -14,6 +14,7 @@ COLMAP text model          :mod:`.colmap`                  :class:`ColmapModel`
 ``manifest.json``          :mod:`.manifest`                :class:`Manifest`
 ``settings.json``          :mod:`.manifest`                :class:`Settings`
 ``*.inputs.json``          :mod:`.manifest`                :class:`ObservationInputs`
+plots (``*.png``)          :mod:`.figures`                 a matplotlib figure
 =========================  ==============================  ================================
 
 Readers are strict and raise :class:`FormatError` (a ``ValueError``) with one line naming

@@ -15,26 +15,20 @@ from pathlib import Path
 import numpy as np
 
 from facadebench.camera.lens_fit import LensReport
+from facadebench.formats.figures import png_bytes, pyplot
 from facadebench.formats.lens_report import write_lens_fit, write_lens_json
 
 __all__ = ["write_lens_report"]
 
 
 def _plots(report: LensReport) -> list[tuple[str, bytes]]:
-    import io
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     files = []
 
     def save(fig, name):
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        plt.close(fig)
-        files.append((name, buf.getvalue()))
+        files.append((name, png_bytes(fig, tight=False)))
 
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(report.field_deg, report.distortion_percent, "o-", label="radial")

@@ -19,7 +19,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from facadebench.scenes.io import atomic_write_bytes, atomic_write_text
+from facadebench.formats.figures import pyplot, write_figure
+from facadebench.scenes.io import atomic_write_text
 from facadebench.scenes.scene import CONTROL_RULES, ControlCase, Scene
 from facadebench.study.markdown import md_table
 
@@ -504,19 +505,11 @@ def _spearman(x, y) -> float:
 
 
 def _save(fig, path: Path) -> Path:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return write_figure(fig, path)
 
 
 def write_figures(folder: Path, scene: Scene, rows: list[dict[str, Any]]) -> dict[str, Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     folder = Path(folder)
     good = _ok(rows)
@@ -648,10 +641,7 @@ def residual_figure(
     adjustment_dirs: dict[str, Path], path: Path, *, width_px: int, height_px: int
 ) -> Path | None:
     """Image residual vectors of a few adjustments (one panel each), magnified."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from facadebench.formats.residuals import read_residuals
 
