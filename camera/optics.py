@@ -43,6 +43,10 @@ __all__ = [
     "design_names",
     "CHIEF_RAY_TOL_MM",
     "TRACED_CHIEF_ITERATIONS",
+    "PointChiefRay",
+    "PointImage",
+    "POINT_RADIUS_NODES",
+    "POINT_AZIMUTH_NODES",
 ]
 
 #: The chief ray must pass the stop centre to this (mm) on the numpy path.
@@ -52,6 +56,15 @@ CHIEF_RAY_TOL_MM = 1e-9
 #: superlinearly; 10 steps leave a wide margin.
 TRACED_CHIEF_ITERATIONS = 10
 _MAX_ITERATIONS = 60
+#: Quadrature of :meth:`Design.point_image`: Gauss–Legendre nodes in radius, uniform azimuths
+#: over the half pupil (tests/camera/test_point_image.py: doubling both changes the centroid by
+#: < 1e-4 px on every shipped design).
+POINT_RADIUS_NODES = 16
+POINT_AZIMUTH_NODES = 16
+_PUPIL_SCAN_STEPS = 16
+_PUPIL_BISECTIONS = 36
+_PUPIL_COARSE_AZIMUTHS = 32
+_CORNER_BISECTIONS = 16
 
 
 class OpticsError(ValueError):
@@ -364,7 +377,7 @@ class Design:
                 return self._trace(ox, oy, oz, dx, dy, dz, alive=alive, film_z_mm=film_z_mm, clip=clip)
         return self._trace(ox, oy, oz, dx, dy, dz, alive=alive, film_z_mm=film_z_mm, clip=clip)
 
-    def _trace(self, ox, oy, oz, dx, dy, dz, *, alive, film_z_mm, clip):
+    def _trace(self, ox, oy, oz, dx, dy, dz, *, alive, film_z_mm, clip, masks=None):
         c_all, z_v = self.curvature_per_mm, self.vertex_z_mm
         n1_all, n2_all = self.ior_before, self.ior_after
         x, y, z = ox, oy, oz
@@ -399,6 +412,8 @@ class Design:
                 g = eta * cos_i - _sqrt(_maximum(k, 0.0))
                 dx, dy, dz = eta * dx + g * nx, eta * dy + g * ny, eta * dz + g * nz
             x, y, z = qx, qy, qz + float(z_v[i])
+            if masks is not None:  # numpy only: which surface lost a ray
+                masks.append(alive)
         if film_z_mm is not None:
             t = (float(film_z_mm) - z) / dz
             x, y, z = x + t * dx, y + t * dy, z + t * dz
@@ -525,3 +540,213 @@ class Design:
         ok = np.asarray(ray.alive)
         first_bad = np.argmin(ok) if not ok.all() else len(ok)
         return float(np.degrees(theta[max(first_bad - 1, 0)]))
+
+    # ---- a point at a finite distance ---------------------------------------------------------
+
+    def point_chief_ray(self, rho_mm: ArrayLike, z_mm: ArrayLike, *, film_z_mm: float) -> PointChiefRay:
+        """The chief ray of object points at a finite distance: the ray from the point through
+        the stop centre, aimed by a secant iteration on its height in the (paraxial) entrance
+        pupil plane, started from :attr:`chief_aim_table`.
+
+        The points (...) lie in the meridional plane at ``(0, −rho_mm, z_mm)`` in the lens frame
+        (``rho_mm`` ≥ 0 their distance from the axis, ``z_mm`` < 0: in front of the first
+        vertex), so their rays travel toward +y; a rotationally symmetric lens maps any point to
+        this plane by a rotation about the axis.  Returns a :class:`PointChiefRay` (film height
+        on the plane ``z = film_z_mm``, aim, ``alive``: it converged and passes every clear
+        aperture; NaN film height where not).
+        """
+        rho, z = np.broadcast_arrays(np.asarray(rho_mm, np.float64), np.asarray(z_mm, np.float64))
+        z_ep = self.entrance_pupil_z_mm
+        front = np.isfinite(rho) & np.isfinite(z) & (z < 0)
+        rho = np.where(front, rho, 0.0)
+        z = np.where(front, z, -1.0)
+
+        def ray(a, clip, film=None):
+            dy, dz = a + rho, z_ep - z
+            n = np.hypot(dy, dz)
+            # from the aim point (far points: no cancellation in the intersections)
+            return self.trace(0.0 * a, a, z_ep + 0.0 * a, 0.0 * a, dy / n, dz / n, clip=clip, film_z_mm=film)
+
+        with np.errstate(all="ignore"):
+            a0 = np.interp(rho / np.hypot(rho, z_ep - z), *self.chief_aim_table)
+            out = ray(a0, False)
+            f0, m0 = out[7], out[6]
+            f0 = np.where(m0, f0, np.nan)
+            a1 = a0 - f0 / self.stop_magnification
+            for _ in range(_MAX_ITERATIONS):
+                out = ray(a1, False)
+                f1, met = out[7], out[6]
+                lost = ~(met & np.isfinite(f1))
+                den = f1 - f0
+                flat = (den == 0.0) | lost | ~np.isfinite(den)
+                step = np.where(flat, 0.0, f1 * (a1 - a0) / np.where(flat, 1.0, den))
+                a_next = np.where(lost, 0.5 * (a0 + a1), a1 - step)
+                a0, f0 = np.where(lost, a0, a1), np.where(lost, f0, f1)
+                step = a_next - a1
+                a1 = a_next
+                if np.all(~np.isfinite(step) | (np.abs(step) < 1e-13)):
+                    break
+            _, y, _, _, _, _, alive, y_stop, _ = ray(a1, True, film_z_mm)
+            alive = front & np.asarray(alive) & np.isfinite(y) & (np.abs(y_stop) < CHIEF_RAY_TOL_MM)
+        return PointChiefRay(
+            height_mm=np.where(alive, y, np.nan), aim_mm=np.where(alive, a1, np.nan), alive=alive
+        )
+
+    def lost_surface(self, ox, oy, oz, dx, dy, dz) -> np.ndarray:
+        """numpy only: the index of the surface where each ray (as :meth:`trace`) is lost, ``len(self)``
+        for a ray that passes."""
+        masks: list = []
+        with np.errstate(all="ignore"):
+            self._trace(ox, oy, oz, dx, dy, dz, alive=True, film_z_mm=None, clip=True, masks=masks)
+        shape = np.broadcast_shapes(*(np.shape(v) for v in (ox, oy, oz, dx, dy, dz)))
+        alive = np.stack([np.broadcast_to(m, shape) for m in masks])
+        return np.where(alive.all(axis=0), len(self), np.argmin(alive, axis=0))
+
+    def point_image(
+        self,
+        rho_mm: ArrayLike,
+        z_mm: ArrayLike,
+        *,
+        film_z_mm: float,
+        n_radius: int = POINT_RADIUS_NODES,
+        n_azimuth: int = POINT_AZIMUTH_NODES,
+    ) -> PointImage:
+        """The image of object points (n,) at a finite distance (lens frame ``(0, −rho_mm,
+        z_mm)``, as :meth:`point_chief_ray`) on the film plane ``z = film_z_mm``: its chief ray
+        and the energy centroid of all its rays that pass (docs/lenses.md, "The image of a point").
+
+        The real (vignetted) entrance pupil of each point is found in the paraxial entrance
+        pupil plane, in polar coordinates about the chief ray's aim point over the half plane
+        x ≥ 0 (the image is mirror-symmetric about the meridional plane): along an azimuth, the
+        first radius where a ray is lost is bracketed by a scan and bisected.  Where the
+        aperture that limits the pupil changes between two of :data:`_PUPIL_COARSE_AZIMUTHS`
+        azimuths, the boundary has a corner; it is located by bisection in azimuth.  The
+        centroid is a product quadrature: Gauss–Legendre with ``n_azimuth`` nodes on each
+        azimuth interval between corners, and ``n_radius`` nodes in radius from the aim point
+        to the boundary, each ray weighted by the solid angle its pupil-plane area element
+        subtends at the point, ``cos α dA / s²`` (``s`` the distance from the point to the
+        node, ``α`` the ray's angle to the axis): the energy of a point of uniform intensity.
+        Points whose chief ray does not pass have NaN figures.
+        """
+        chief = self.point_chief_ray(rho_mm, z_mm, film_z_mm=film_z_mm)
+        shape = np.shape(chief.alive)
+        alive = np.asarray(chief.alive).ravel()
+        rho, z = np.broadcast_arrays(np.asarray(rho_mm, np.float64), np.asarray(z_mm, np.float64))
+        rho = np.where(alive, rho.ravel(), 0.0)
+        z = np.where(alive, z.ravel(), -1.0)
+        aim = np.where(alive, np.asarray(chief.aim_mm).ravel(), 0.0)
+        z_ep = self.entrance_pupil_z_mm
+        n = len(rho)
+
+        def rays(k, phi, r):
+            """Rays from point(s) ``k`` through the pupil-plane node at azimuth ``phi``, radius ``r``."""
+            qx, qy = r * np.cos(phi), aim[k] + r * np.sin(phi)
+            dx, dy, dz = qx, qy + rho[k], z_ep - z[k] + 0.0 * r
+            s = np.sqrt(dx * dx + dy * dy + dz * dz)
+            return (qx, qy, z_ep + 0.0 * r, dx / s, dy / s, dz / s), s
+
+        def passes(k, phi, r):
+            return np.asarray(self.trace(*rays(k, phi, r)[0])[6])
+
+        with np.errstate(all="ignore"):
+            # an outer radius where every ray is lost: the paraxial pupil's diameter, doubled as needed
+            probe = -0.5 * math.pi + (np.arange(64) + 0.5) * math.pi / 64
+            r_out = np.full(n, self.entrance_pupil_diameter_mm) + 2 * np.abs(aim)
+            for _ in range(12):
+                still = passes(np.arange(n)[:, None], probe, r_out[:, None]).any(axis=1)
+                if not still.any():
+                    break
+                r_out = np.where(still, 2 * r_out, r_out)
+
+            def boundary(k, phi, bisections=_PUPIL_BISECTIONS):
+                """The boundary radius along azimuths ``phi`` of points ``k`` (flat arrays) and the
+                surface that limits it there."""
+                lo, hi = np.zeros(len(k)), r_out[k].copy()
+                found = np.zeros(len(k), bool)
+                for j in range(1, _PUPIL_SCAN_STEPS + 1):
+                    r = r_out[k] * (j / _PUPIL_SCAN_STEPS)
+                    ok = passes(k, phi, r)
+                    hi = np.where(~found & ~ok, r, hi)
+                    found |= ~ok
+                    lo = np.where(~found, r, lo)
+                for _ in range(bisections):
+                    mid = 0.5 * (lo + hi)
+                    ok = passes(k, phi, mid)
+                    lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+                return 0.5 * (lo + hi), self.lost_surface(*rays(k, phi, hi)[0])
+
+            # corners: where the limiting surface changes between coarse azimuths
+            m0 = _PUPIL_COARSE_AZIMUTHS
+            coarse = -0.5 * math.pi + np.arange(m0 + 1) * math.pi / m0
+            kk = np.repeat(np.arange(n), m0 + 1)
+            _, limit = boundary(kk, np.tile(coarse, n), _CORNER_BISECTIONS)
+            limit = limit.reshape(n, m0 + 1)
+            pk, pj = np.nonzero(limit[:, 1:] != limit[:, :-1])
+            lo, hi = coarse[pj], coarse[pj + 1]
+            lim_lo = limit[pk, pj]
+            for _ in range(_CORNER_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                _, lm = boundary(pk, mid, _CORNER_BISECTIONS)
+                same = lm == lim_lo
+                lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
+            corners = 0.5 * (lo + hi)
+            n_seg = 1 + (np.bincount(pk, minlength=n).max() if len(pk) else 0)
+            edges = np.full((n, n_seg + 1), 0.5 * math.pi)
+            edges[:, 0] = -0.5 * math.pi
+            slot = np.zeros(n, int)
+            for p, c in zip(pk, corners):  # pk is sorted by point, corners by azimuth within it
+                slot[p] += 1
+                edges[p, slot[p]] = c
+            # the product quadrature
+            u, v = np.polynomial.legendre.leggauss(n_azimuth)
+            u, v = 0.5 * (u + 1.0), 0.5 * v
+            a, b = edges[:, :-1, None], edges[:, 1:, None]
+            phi = (a + (b - a) * u).reshape(n, -1)  # (n, m)
+            dphi = ((b - a) * v).reshape(n, -1)
+            m = phi.shape[1]
+            radius, _ = boundary(np.repeat(np.arange(n), m), phi.ravel())
+            radius = radius.reshape(n, m)
+            t, w = np.polynomial.legendre.leggauss(n_radius)
+            t, w = 0.5 * (t + 1.0), 0.5 * w
+            r = radius[..., None] * t  # (n, m, k)
+            ray, s = rays(np.arange(n)[:, None, None], phi[..., None], r)
+            _, fy, _, _, _, _, ok, _, _ = self.trace(*ray, film_z_mm=film_z_mm)
+            ok = np.asarray(ok) & np.isfinite(fy)
+            # cos α dA / s²: dA = r dr dφ (the radius times the Gauss weights)
+            weight = np.where(ok, ray[5] / s**2 * radius[..., None] ** 2 * t * w * dphi[..., None], 0.0)
+            total = weight.sum(axis=(1, 2))
+            centroid = (weight * np.where(ok, fy, 0.0)).sum(axis=(1, 2)) / total
+        nan = np.where(alive, 1.0, np.nan)
+        return PointImage(
+            centroid_mm=(centroid * nan).reshape(shape),
+            chief=chief,
+            solid_angle_sr=(2 * total * nan).reshape(shape),
+            azimuth_rad=phi.reshape(shape + (m,)),
+            pupil_radius_mm=(radius * nan[:, None]).reshape(shape + (m,)),
+        )
+
+
+@dataclass(frozen=True)
+class PointChiefRay:
+    """The chief ray of object points at a finite distance (:meth:`Design.point_chief_ray`):
+    ``height_mm`` on the film (lens frame y, NaN where it does not pass), ``aim_mm`` its height
+    in the paraxial entrance pupil plane, ``alive`` whether it passes (shape of the points)."""
+
+    height_mm: np.ndarray
+    aim_mm: np.ndarray
+    alive: np.ndarray
+
+
+@dataclass(frozen=True)
+class PointImage:
+    """The image of object points (:meth:`Design.point_image`), shape of the points:
+    ``centroid_mm`` the energy centroid's film height (lens frame y; x is 0 by symmetry),
+    ``chief`` the chief ray, ``solid_angle_sr`` the solid angle of the real pupil seen from the
+    point, ``pupil_radius_mm`` (..., m) the real pupil's boundary radius from the chief ray's
+    aim point at the azimuths ``azimuth_rad`` (m,) (from +x toward +y, x ≥ 0)."""
+
+    centroid_mm: np.ndarray
+    chief: PointChiefRay
+    solid_angle_sr: np.ndarray
+    azimuth_rad: np.ndarray
+    pupil_radius_mm: np.ndarray

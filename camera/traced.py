@@ -12,8 +12,9 @@ focus distance); the image is inverted on it, so the photo frame is the film mir
 the optical axis, shifted by the principal point ``sensor_offset_mm`` (where the axis meets the
 sensor, from its centre).  :meth:`TracedLens.project_components` maps a *direction* (an object
 at infinity along it): for an object at a finite distance the chief ray differs by the pupil
-aberration; the energy centroid of a point's image (the truth of a rendered dot) is the next
-step, not here.  Only the numpy path exists so far (the render integration is the next step).
+aberration: :meth:`TracedLens.chief_ray_point` and :meth:`TracedLens.energy_centroid` image
+camera-frame *points* (m) through the point's own rays (:meth:`Design.point_image`); the energy
+centroid is the truth of a dot centre (truth/image_points.csv).  numpy only.
 """
 
 from __future__ import annotations
@@ -30,12 +31,22 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .base import ColmapCamera, Components, LensInverseError, LensModel, Sensor
-from .optics import Design, OpticsError
+from .optics import POINT_AZIMUTH_NODES, POINT_RADIUS_NODES, Design, OpticsError
 from .registry import register_lens_model
 
-__all__ = ["TracedLens"]
+__all__ = ["TracedLens", "PointPixels"]
 
 _STATE = {"param": False}
+
+
+@dataclass(frozen=True)
+class PointPixels:
+    """The images of camera-frame points: ``pixel_px`` (n, 2) ``(col, row)``, NaN where
+    ``covered`` (n,) is False: the point is not in front of the lens or its chief ray does not
+    pass (beyond the lens's coverage)."""
+
+    pixel_px: np.ndarray
+    covered: np.ndarray
 
 
 @register_lens_model
@@ -166,7 +177,62 @@ class TracedLens(LensModel):
             "film_distance_mm": float(self.film_z_mm - d.length_mm),
         }
 
-    # ---- the chief ray ---------------------------------------------------------------------
+    # ---- points at a finite distance -------------------------------------------------------
+
+    def _meridional(self, p_cam_m: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera-frame points (n, 3) m -> ``(rho_mm, z_mm, v)``: the lens-frame meridional
+        coordinates of :meth:`Design.point_chief_ray` and the unit lateral direction (n, 2) of
+        each point from the axis (x right, y up; (1, 0) on the axis)."""
+        p = np.asarray(p_cam_m, np.float64).reshape(-1, 3) * 1000.0
+        rho = np.hypot(p[:, 0], p[:, 1])
+        on_axis = rho == 0
+        v = np.where(on_axis[:, None], [1.0, 0.0], p[:, :2] / np.where(on_axis, 1.0, rho)[:, None])
+        return rho, p[:, 2] + self.design.entrance_pupil_z_mm, v
+
+    def _pixels(self, h_mm: np.ndarray, v: np.ndarray, sensor: Sensor) -> PointPixels:
+        # the film point is -h v (the point's rays cross the axis); the photo frame mirrors it
+        covered = np.isfinite(h_mm)
+        px = h_mm * v[:, 0] + self.sensor_offset_mm[0]
+        py = h_mm * v[:, 1] + self.sensor_offset_mm[1]
+        col, row = sensor.pixel_from_photo_xy(px, py)
+        return PointPixels(pixel_px=np.stack([col, row], -1), covered=covered)
+
+    def chief_ray_point(self, p_cam_m: ArrayLike, *, sensor: Sensor) -> PointPixels:
+        """Camera-frame points (n, 3) m at a finite distance -> the pixel where each one's chief
+        ray (from the point through the stop centre) meets the film."""
+        rho, z, v = self._meridional(p_cam_m)
+        ray = self.design.point_chief_ray(rho, z, film_z_mm=self.film_z_mm)
+        return self._pixels(ray.height_mm, v, sensor)
+
+    def point_images(
+        self,
+        p_cam_m: ArrayLike,
+        *,
+        sensor: Sensor,
+        n_radius: int = POINT_RADIUS_NODES,
+        n_azimuth: int = POINT_AZIMUTH_NODES,
+    ) -> tuple[PointPixels, PointPixels]:
+        """Camera-frame points (n, 3) m -> ``(energy centroid, chief ray point)`` pixels of each
+        point's image (:meth:`energy_centroid`, :meth:`chief_ray_point`, one trace for both)."""
+        rho, z, v = self._meridional(p_cam_m)
+        im = self.design.point_image(rho, z, film_z_mm=self.film_z_mm, n_radius=n_radius, n_azimuth=n_azimuth)
+        return self._pixels(im.centroid_mm, v, sensor), self._pixels(im.chief.height_mm, v, sensor)
+
+    def energy_centroid(
+        self,
+        p_cam_m: ArrayLike,
+        *,
+        sensor: Sensor,
+        n_radius: int = POINT_RADIUS_NODES,
+        n_azimuth: int = POINT_AZIMUTH_NODES,
+    ) -> PointPixels:
+        """Camera-frame points (n, 3) m at a finite distance -> the energy centroid (pixels) of
+        each one's image on the film: every ray from the point through the real entrance pupil
+        that passes the lens, weighted by the solid angle it carries (docs/lenses.md, "The image
+        of a point"; the quadrature orders as :meth:`Design.point_image`)."""
+        return self.point_images(p_cam_m, sensor=sensor, n_radius=n_radius, n_azimuth=n_azimuth)[0]
+
+    # ---- the chief ray of a direction ------------------------------------------------------
 
     def _film_height(self, sin_theta, cos_theta):
         ray = self.design.chief_ray_film_height(sin_theta, cos_theta, film_z_mm=self.film_z_mm)
