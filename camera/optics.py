@@ -592,7 +592,9 @@ class Design:
             height_mm=np.where(alive, y, np.nan), aim_mm=np.where(alive, a1, np.nan), alive=alive
         )
 
-    def lost_surface(self, ox, oy, oz, dx, dy, dz) -> np.ndarray:
+    def lost_surface(
+        self, ox: ArrayLike, oy: ArrayLike, oz: ArrayLike, dx: ArrayLike, dy: ArrayLike, dz: ArrayLike
+    ) -> np.ndarray:
         """numpy only: the index of the surface where each ray (as :meth:`trace`) is lost, ``len(self)``
         for a ray that passes."""
         masks: list = []
