@@ -345,7 +345,12 @@ class LensModel:
         model's own scene table ``[camera.NAME]``, read by the classmethod
         ``from_scene_table(table, *, read_design)`` (``table`` a
         :class:`facadebench.scenes.loader.Table`; ``read_design`` the lens-design reader of
-        :mod:`facadebench.formats.prescription`: the lens layer reads no files itself).
+        :mod:`facadebench.formats.prescription`: the lens layer reads no files itself).  Such a
+        model's camera JSON holds ``record()`` under the same name, read back by the classmethod
+        ``from_record(rec, *, where)``.  A truth-only one (``adjustable`` False) also images
+        camera-frame points (m) with ``point_images(p_cam_m, *, sensor)`` -> ``(energy
+        centroid, chief ray point)`` and names the model fitted to it, ``nominal_model``
+        (render/truth_files.py).
     ``perturbation_floor``
         ``{parameter: value}``: absolute floor (parameter unit) of the random perturbation of
         free initial values in synthetic networks (default none: 1 % of the value).

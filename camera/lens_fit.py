@@ -16,11 +16,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .base import LensModel, Sensor
-from .optics import Design
+from .optics import Design, OpticsError
 from .registry import LENS_MODELS
 from .traced import TracedLens
 
-__all__ = ["LensFitRow", "LensReport", "lens_report", "fit_model", "relative_illumination", "GRID_COLUMNS"]
+__all__ = [
+    "LensFitRow",
+    "LensReport",
+    "NominalFit",
+    "lens_report",
+    "fit_model",
+    "fit_nominal",
+    "relative_illumination",
+    "GRID_COLUMNS",
+]
 
 #: The pixel grid the models are fitted on: this many columns (rows in proportion), corners included.
 GRID_COLUMNS = 61
@@ -218,6 +227,72 @@ def fit_model(
     return lens, err
 
 
+def _fit_presets(name: str, *, pixels: np.ndarray, rays: np.ndarray, sensor: Sensor, focal_mm: float):
+    """Yield ``(LensFitRow, lens)`` of the model ``name`` fitted to ``rays`` imaged at ``pixels``,
+    once per preset (``none`` first), each preset starting from the previous one's fit (a
+    model's presets free more and more)."""
+    cls = LENS_MODELS[name]
+    presets = {"none": (), **{p: tuple(gr) for p, gr in cls.ap_presets.items()}}
+    fitted = None
+    for preset, groups in presets.items():
+        fitted, err = fit_model(
+            name, groups, pixels=pixels, rays=rays, sensor=sensor, focal_mm=focal_mm, start=fitted
+        )
+        e = np.hypot(err[:, 0], err[:, 1])
+        n_free = len(cls.group_indices(*groups)) if groups else 0
+        row = LensFitRow(
+            model=name,
+            ap=preset,
+            n_params=n_free,
+            rms_px=float(np.sqrt(np.mean(e**2))) if np.all(np.isfinite(e)) else math.nan,
+            max_px=float(np.max(e)) if np.all(np.isfinite(e)) else math.nan,
+        )
+        yield row, fitted
+
+
+@dataclass(frozen=True)
+class NominalFit:
+    """The parametric model fitted to a traced lens (:func:`fit_nominal`): ``lens`` (of model
+    ``fit.model``), ``fit`` the preset fitted and its noise-free RMS and maximum error (px),
+    over ``n_grid`` pixels."""
+
+    lens: LensModel
+    fit: LensFitRow
+    n_grid: int
+
+    def record(self) -> dict[str, object]:
+        """``camera_nominal.json``'s ``fit`` and the manifest's ``truth.nominal_fit``."""
+        return {
+            "model": self.fit.model,
+            "ap": self.fit.ap,
+            "n_params": self.fit.n_params,
+            "rms_px": self.fit.rms_px,
+            "max_px": self.fit.max_px,
+            "grid_pixels": self.n_grid,
+        }
+
+
+def fit_nominal(lens: TracedLens, sensor: Sensor, *, model: str | None = None) -> NominalFit:
+    """The nominal camera of a traced lens: the adjustable lens model ``model`` (default the
+    lens's ``nominal_model``) fitted, noise-free, to the lens's chief rays over the grid of
+    pixels :func:`lens_report` uses (the lens's own film distance and principal point), preset
+    by preset as there, keeping the preset with the most free parameters (the first of those):
+    the best that model can follow the design.  With the film at the infinity focus and the
+    axis at the sensor centre its error is ``facadebench lens``'s lens_fit.csv row.  Raises
+    :class:`~facadebench.camera.optics.OpticsError` when the lens does not cover the sensor."""
+    name = lens.nominal_model if model is None else model
+    problem = lens.fold_over(sensor=sensor)
+    if problem:
+        raise OpticsError(problem)
+    grid = _grid(sensor)
+    rays = lens.unproject(grid, sensor=sensor)
+    best = None
+    for row, fitted in _fit_presets(name, pixels=grid, rays=rays, sensor=sensor, focal_mm=lens.design.efl_mm):
+        if best is None or row.n_params > best[0].n_params:
+            best = (row, fitted)
+    return NominalFit(lens=best[1], fit=best[0], n_grid=len(grid))
+
+
 def lens_report(design: Design, sensor: Sensor, *, field_step_deg: float = 5.0) -> LensReport:
     """The report of ``design`` on ``sensor`` (module docstring).  Pixels beyond the lens's
     coverage are left out of the fits (their number is not counted as error)."""
@@ -248,26 +323,10 @@ def lens_report(design: Design, sensor: Sensor, *, field_step_deg: float = 5.0) 
     pinhole = lens.project_pinhole(rays, sensor=sensor)
     rows = []
     for name, cls in LENS_MODELS.items():
-        if not cls.adjustable:
-            continue
-        presets = {"none": (), **{p: tuple(gr) for p, gr in cls.ap_presets.items()}}
-        fitted = None
-        for preset, groups in presets.items():
-            # each preset starts from the previous one's fit (a model's presets free more and more)
-            fitted, err = fit_model(
-                name, groups, pixels=g, rays=d, sensor=sensor, focal_mm=design.efl_mm, start=fitted
-            )
-            e = np.hypot(err[:, 0], err[:, 1])
-            n_free = len(cls.group_indices(*groups)) if groups else 0
-            rows.append(
-                LensFitRow(
-                    model=name,
-                    ap=preset,
-                    n_params=n_free,
-                    rms_px=float(np.sqrt(np.mean(e**2))) if np.all(np.isfinite(e)) else math.nan,
-                    max_px=float(np.max(e)) if np.all(np.isfinite(e)) else math.nan,
-                )
-            )
+        if cls.adjustable:
+            rows += [
+                row for row, _ in _fit_presets(name, pixels=g, rays=d, sensor=sensor, focal_mm=design.efl_mm)
+            ]
     return LensReport(
         design=design,
         sensor=sensor,

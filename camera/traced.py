@@ -177,6 +177,165 @@ class TracedLens(LensModel):
             "film_distance_mm": float(self.film_z_mm - d.length_mm),
         }
 
+    # ---- the record (truth/cameras.json) ---------------------------------------------------
+
+    _RECORD_KEYS: ClassVar[tuple[str, ...]] = (
+        "design",
+        "source",
+        "prescription",
+        "settings",
+        "efl_mm",
+        "f_number",
+        "entrance_pupil_z_mm",
+        "entrance_pupil_diameter_mm",
+        "exit_pupil_z_mm",
+        "exit_pupil_diameter_mm",
+        "film_distance_mm",
+        "max_field_deg",
+    )
+    _PRESCRIPTION_KEYS: ClassVar[tuple[str, ...]] = (
+        "radius_mm",
+        "thickness_mm",
+        "ior_after",
+        "aperture_diameter_mm",
+        "stop_index",
+    )
+    _SETTING_KEYS: ClassVar[tuple[str, ...]] = (
+        "focal_mm",
+        "f_number",
+        "focus_distance_m",
+        "sensor_offset_mm",
+        "nominal_model",
+    )
+
+    def record(self) -> dict[str, Any]:
+        """The lens as ``truth/cameras.json`` records it (docs/formats.md): the design's name,
+        source and prescription rows as traced (already scaled and stopped), the scene's
+        settings (``focal_mm`` / ``f_number`` null: as designed), and the figures: paraxial EFL,
+        f-number, entrance and exit pupil (z in the lens frame, diameter), film distance behind
+        the last vertex, the half field the chief ray passes."""
+        d = self.design
+        return {
+            "design": d.name,
+            "source": d.source,
+            "prescription": {
+                "radius_mm": [float(v) for v in d.radius_mm],
+                "thickness_mm": [float(v) for v in d.thickness_mm],
+                "ior_after": [float(v) for v in d.ior_after],
+                "aperture_diameter_mm": [float(v) for v in d.aperture_diameter_mm],
+                "stop_index": int(d.stop_index),
+            },
+            "settings": {
+                "focal_mm": self.focal_mm_setting or None,
+                "f_number": self.f_number or None,
+                "focus_distance_m": self.focus_distance_m,
+                "sensor_offset_mm": list(self.sensor_offset_mm),
+                "nominal_model": self.nominal_model,
+            },
+            "efl_mm": float(d.efl_mm),
+            "f_number": float(d.f_number()),
+            "entrance_pupil_z_mm": float(d.entrance_pupil_z_mm),
+            "entrance_pupil_diameter_mm": float(d.entrance_pupil_diameter_mm),
+            "exit_pupil_z_mm": float(d.exit_pupil_z_mm),
+            "exit_pupil_diameter_mm": float(d.exit_pupil_diameter_mm),
+            "film_distance_mm": float(self.film_z_mm - d.length_mm),
+            "max_field_deg": float(self.max_field_deg()),
+        }
+
+    @classmethod
+    def from_record(cls, rec: object, *, where: str) -> TracedLens:
+        """The lens of a :meth:`record` (parsed JSON), strictly: exactly its keys, the
+        prescription rebuilt and its figures recomputed, each of which must match the record to
+        1e-9 (relative; a record edited by hand or of another version is refused).  Raises
+        ``ValueError`` of one line starting with ``where`` and naming the field."""
+        from .registry import LENS_MODELS
+
+        def keys(obj, names, path):
+            if not isinstance(obj, dict):
+                raise ValueError(f"{where}{path}: expected a JSON object")
+            for k in obj:
+                if k not in names:
+                    raise ValueError(f"{where}{path}.{k}: unknown key; keys are {', '.join(names)}")
+            for k in names:
+                if k not in obj:
+                    raise ValueError(f"{where}{path}.{k}: missing")
+            return obj
+
+        rec = keys(rec, cls._RECORD_KEYS, "")
+        pr = keys(rec["prescription"], cls._PRESCRIPTION_KEYS, ".prescription")
+        st = keys(rec["settings"], cls._SETTING_KEYS, ".settings")
+        try:
+            rows = {k: np.array(pr[k], np.float64) for k in cls._PRESCRIPTION_KEYS[:-1]}
+            n = len(rows["radius_mm"])
+            if (
+                n == 0
+                or any(v.shape != (n,) for v in rows.values())
+                or not all(np.isfinite(v).all() for v in rows.values())
+            ):
+                raise ValueError
+            stop = pr["stop_index"]
+            if isinstance(stop, bool) or not isinstance(stop, int) or not 0 <= stop < n:
+                raise ValueError
+            design = Design(**rows, stop_index=stop, source=str(rec["source"]), name=str(rec["design"]))
+            offset = tuple(float(v) for v in st["sensor_offset_mm"])
+            if len(offset) != 2:
+                raise ValueError
+            lens = cls(
+                design=design,
+                film_z_mm=design.length_mm + float(rec["film_distance_mm"]),
+                sensor_offset_mm=offset,
+                focus_distance_m=float(st["focus_distance_m"]),
+                f_number=float(st["f_number"] or 0.0),
+                nominal_model=str(st["nominal_model"]),
+                focal_mm_setting=float(st["focal_mm"] or 0.0),
+            )
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{where}.prescription: not a lens (equal-length lists of finite numbers, a stop "
+                f"index among them; settings numbers); write it with facadebench render"
+            ) from None
+        if lens.nominal_model not in LENS_MODELS or not LENS_MODELS[lens.nominal_model].adjustable:
+            raise ValueError(
+                f"{where}.settings.nominal_model: {lens.nominal_model!r} is not an adjustable lens model"
+            )
+        again = lens.record()
+        for k in cls._RECORD_KEYS[4:]:
+            v = rec[k]
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not np.isclose(v, again[k], rtol=1e-9, atol=1e-12)
+            ):
+                raise ValueError(
+                    f"{where}.{k}: {v!r} is not the prescription's {again[k]!r}; the record was edited "
+                    f"or written by another version: render the image set again"
+                )
+        return lens
+
+    def fold_over(self, *, sensor: Sensor, grid: tuple[int, int] = (61, 41)) -> str | None:
+        """None when the lens covers ``sensor`` (every pixel has a chief ray and the chief ray's
+        film height grows with the field angle out to the farthest corner), else one sentence
+        saying what does not."""
+        theta, h = self._height_table
+        ok = np.isfinite(h)
+        corners = sensor.photo_from_pixel(sensor.corner_pixels()) - np.asarray(self.sensor_offset_mm)
+        need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
+        h_max = float(np.max(h[ok]))
+        if need > h_max:
+            return (
+                f"traced lens {self.design.name}: the {sensor.width_px} x {sensor.height_px} px sensor's "
+                f"farthest corner lies {need:.4g} mm from the optical axis, beyond the lens's coverage "
+                f"({h_max:.4g} mm, {self.max_field_deg():.3g} deg half field); use a longer focal_mm or a "
+                f"smaller sensor"
+            )
+        upto = ok & (np.concatenate([[0.0], h[:-1]]) <= need)
+        if np.any(np.diff(h[upto]) <= 0):
+            return (
+                f"traced lens {self.design.name}: the chief ray's film height turns back before the "
+                f"sensor's corner ({need:.4g} mm): two fields on one pixel; use a smaller sensor"
+            )
+        return None
+
     # ---- points at a finite distance -------------------------------------------------------
 
     def _meridional(self, p_cam_m: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

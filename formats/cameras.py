@@ -16,6 +16,12 @@ parameters or groups for the adjustment.  ``nominal_focal_mm`` and ``param_order
 informational (the truth files write them).  A file may instead hold ``{"cameras": {name:
 camera}}`` with exactly one camera (``truth/cameras.json``; its ``images`` are ignored).  Unknown keys are refused.
 
+A truth-only model described by its own table (``traced``: a real lens design) has no
+``params``: its record sits under the model's table name (``"traced": {...}``, the lens's
+``record()``, read back strictly by its ``from_record``).  ``fit`` (``camera_nominal.json`` of a
+traced image set, informational): the nominal model's fit to the design, ``model``, ``ap``,
+``n_params``, ``rms_px``, ``max_px``, ``grid_pixels``.
+
 :func:`read_camera_file` and :func:`write_camera_file` raise ``ValueError`` with one line
 naming the file, the field and what is wrong.
 """
@@ -46,7 +52,9 @@ _KEYS = (
     "sigma",
     "nominal_focal_mm",
     "param_order",
+    "fit",
 )
+_FIT_KEYS = ("model", "ap", "n_params", "rms_px", "max_px", "grid_pixels")
 
 
 @dataclass(frozen=True)
@@ -89,12 +97,18 @@ def parse_camera(doc: object, *, where: str, default_name: str = "camera") -> Ca
     """A :class:`CameraFile` from a parsed JSON object; ``where`` prefixes the messages."""
     if not isinstance(doc, dict):
         raise ValueError(f"{where}: expected a JSON object")
-    for k in doc:
-        if k not in _KEYS:
-            raise ValueError(f"{where}: {k}: unknown key; keys are {', '.join(_KEYS)}")
     model = doc.get("model")
+    own_table = LENS_MODELS[model].scene_table if model in LENS_MODELS else None
+    keys = _KEYS + ((own_table,) if own_table else ())
+    for k in doc:
+        if k not in keys:
+            raise ValueError(f"{where}: {k}: unknown key; keys are {', '.join(keys)}")
     if model not in LENS_MODELS:
         raise ValueError(f"{where}: model: must be one of {', '.join(LENS_MODELS)}, got {model!r}")
+    fit = doc.get("fit")
+    if fit is not None:
+        if not isinstance(fit, dict) or sorted(fit) != sorted(_FIT_KEYS):
+            raise ValueError(f"{where}: fit: expected an object of exactly {', '.join(_FIT_KEYS)}")
     try:
         sensor = Sensor(
             width_px=doc.get("width_px"),
@@ -103,6 +117,15 @@ def parse_camera(doc: object, *, where: str, default_name: str = "camera") -> Ca
         )
     except ValueError as e:
         raise ValueError(f"{where}: {e}") from None
+    if own_table:
+        if "params" in doc:
+            raise ValueError(
+                f"{where}: params: the {model} model has no parameters; it is described by {own_table!r}"
+            )
+        if own_table not in doc:
+            raise ValueError(f"{where}: {own_table}: missing (the {model} model's record)")
+        lens = LENS_MODELS[model].from_record(doc[own_table], where=f"{where}: {own_table}")
+        return CameraFile(name=str(doc.get("name", default_name)), lens=lens, sensor=sensor)
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ValueError(f"{where}: params: expected an object of parameter: number")
@@ -146,11 +169,14 @@ def camera_entry(
     nominal_focal_mm: float | None = None,
     param_order: bool = False,
     sigma: Mapping[str, float] | None = None,
+    fit: Mapping[str, object] | None = None,
 ) -> dict[str, Any]:
     """A camera object (module docstring) for ``lens`` (a :mod:`facadebench.camera` model) on a
     ``width_px`` x ``height_px`` sensor of ``pixel_pitch_mm``; ``nominal_focal_mm`` and
     ``param_order`` (the lens's parameter names in vector order) are informational, ``sigma``
-    the prior σ by parameter or group name."""
+    the prior σ by parameter or group name, ``fit`` the nominal model's fit to a traced lens
+    (module docstring).  A model with its own table writes its ``record()`` there instead of
+    ``params``."""
     doc: dict[str, Any] = {
         "name": name,
         "model": lens.name,
@@ -160,11 +186,17 @@ def camera_entry(
     }
     if nominal_focal_mm is not None:
         doc["nominal_focal_mm"] = nominal_focal_mm
-    doc["params"] = lens.to_dict()
-    if param_order:
+    own_table = type(lens).scene_table
+    if own_table:
+        doc[own_table] = lens.record()
+    else:
+        doc["params"] = lens.to_dict()
+    if param_order and not own_table:
         doc["param_order"] = list(lens.param_names)
     if sigma:
         doc["sigma"] = {str(k): float(v) for k, v in sigma.items()}
+    if fit is not None:
+        doc["fit"] = dict(fit)
     return doc
 
 

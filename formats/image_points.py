@@ -6,7 +6,11 @@ docs/conventions.md), ``visible`` (1: it faces the camera and its whole dot is i
 image), ``incidence_deg`` (angle between the view ray and the target normal),
 ``dot_radius_px``, ``dot_minor_px`` (the dot image's semi-axes, px) and ``range_m`` (distance
 from the projection centre, m). One row per target in front of the camera whose centre is
-inside the image. Floats are written with ``repr``; no other columns are allowed.
+inside the image. Optional, together (an image set of a traced lens writes them):
+``chief_col_px,chief_row_px``, where the target centre's chief ray (through the stop centre)
+meets the film; ``col_px,row_px`` are then the energy centroid of the centre's image.  A
+parametric lens has no separate chief ray: its files leave the two columns out.  Floats are
+written with ``repr``; no other columns are allowed.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 
 from .table import Column, FormatError, format_repr, header_names, read_table, write_table
 
-__all__ = ["COLUMNS", "ImagePoints", "read_image_points", "write_image_points"]
+__all__ = ["COLUMNS", "CHIEF_COLUMNS", "ImagePoints", "read_image_points", "write_image_points"]
 
 _SPEC = (
     Column("image", "str"),
@@ -31,9 +35,13 @@ _SPEC = (
     Column("dot_radius_px"),
     Column("dot_minor_px"),
     Column("range_m"),
+    Column("chief_col_px", required=False),
+    Column("chief_row_px", required=False),
 )
-#: Columns of image_points.csv, in order.
-COLUMNS = header_names(_SPEC)
+#: Columns of image_points.csv, in order (a traced lens's file adds :data:`CHIEF_COLUMNS`).
+COLUMNS = header_names(_SPEC[:-2])
+#: The optional chief-ray columns, after :data:`COLUMNS`.
+CHIEF_COLUMNS = header_names(_SPEC[-2:])
 _FLOATS = ("col_px", "row_px", "incidence_deg", "dot_radius_px", "dot_minor_px", "range_m")
 
 
@@ -41,7 +49,8 @@ _FLOATS = ("col_px", "row_px", "incidence_deg", "dot_radius_px", "dot_minor_px",
 class ImagePoints:
     """n rows: ``image`` (names), ``target_id`` (int64), ``col_px``, ``row_px``,
     ``incidence_deg``, ``dot_radius_px``, ``dot_minor_px``, ``range_m`` (float64) and
-    ``visible`` (bool); units as in the module docstring."""
+    ``visible`` (bool); units as in the module docstring; ``chief_col_px``, ``chief_row_px``
+    (float64, both or neither: None for a parametric lens)."""
 
     image: tuple[str, ...]
     target_id: np.ndarray
@@ -52,6 +61,12 @@ class ImagePoints:
     dot_radius_px: np.ndarray
     dot_minor_px: np.ndarray
     range_m: np.ndarray
+    chief_col_px: np.ndarray | None = None
+    chief_row_px: np.ndarray | None = None
+
+    def __post_init__(self):
+        if (self.chief_col_px is None) != (self.chief_row_px is None):
+            raise ValueError("ImagePoints: chief_col_px and chief_row_px go together; give both or neither")
 
     def __len__(self) -> int:
         return len(self.image)
@@ -68,17 +83,23 @@ def read_image_points(path: str | os.PathLike) -> ImagePoints:
                 f"{t.path}: line {n}: target {tid} in image {im} appears twice (first on line {first[im, tid]})"
             )
         first[im, tid] = n
+    chief = [c for c in ("chief_col_px", "chief_row_px") if c in v]
+    if len(chief) == 1:
+        other = ({"chief_col_px", "chief_row_px"} - set(chief)).pop()
+        raise FormatError(f"{t.path}: missing column {other!r}; {chief[0]} and {other} go together")
     return ImagePoints(
         image=tuple(v["image"]),
         target_id=np.array(v["target_id"], np.int64),
         visible=np.array(v["visible"], bool),
         **{c: np.array(v[c], float) for c in _FLOATS},
+        **{c: np.array(v[c], float) for c in chief},
     )
 
 
 def write_image_points(path: str | os.PathLike, points: ImagePoints) -> Path:
     """Write ``points`` to ``path`` atomically, in the given row order."""
     p = points
+    chief = p.chief_col_px is not None
     rows = (
         [
             p.image[i],
@@ -87,7 +108,12 @@ def write_image_points(path: str | os.PathLike, points: ImagePoints) -> Path:
             format_repr(float(p.row_px[i])),
             "1" if p.visible[i] else "0",
             *(format_repr(float(getattr(p, c)[i])) for c in _FLOATS[2:]),
+            *(
+                (format_repr(float(p.chief_col_px[i])), format_repr(float(p.chief_row_px[i])))
+                if chief
+                else ()
+            ),
         ]
         for i in range(len(p))
     )
-    return write_table(path, COLUMNS, rows)
+    return write_table(path, COLUMNS + CHIEF_COLUMNS if chief else COLUMNS, rows)

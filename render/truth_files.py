@@ -5,10 +5,18 @@ with their interior and exterior orientation, the exact image points, the survey
 coordinates (truth plus seeded survey noise), the nominal camera a user knows before
 calibration, and the truth as a COLMAP text model. Each file is written by its module of
 :mod:`facadebench.formats` (docs/formats.md names the columns).
+
+A truth-only lens (``traced``, a real lens design; docs/lenses.md) images each target centre
+through its own rays: the image point is the energy centroid of the centre's image, with its
+chief ray point beside it; a target whose centre lies beyond the lens's coverage is not seen
+(as one outside the image).  Its nominal camera is the scene's ``nominal_model`` fitted to the
+design over the sensor (:func:`facadebench.camera.lens_fit.fit_nominal`), which the prior, the
+COLMAP truth model and the manifest's ``truth.nominal_fit`` use.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from facadebench.camera import ColmapCamera, LensModel
+from facadebench.camera import LENS_MODELS, ColmapCamera, LensModel
+from facadebench.camera.lens_fit import NominalFit, fit_nominal
 from facadebench.formats.cameras import camera_entry, write_camera_file
 from facadebench.formats.colmap import ColmapModel, ColmapModelCamera, ColmapModelImage, write_colmap_model
 from facadebench.formats.control_points import ControlPoints, write_control_points
@@ -24,6 +33,7 @@ from facadebench.formats.image_points import ImagePoints, write_image_points
 from facadebench.formats.targets import Targets, write_targets
 from facadebench.scenes import frames
 from facadebench.scenes.scene import Camera, Scene
+from facadebench.scenes.truth import ImagePoints as StationPoints
 from facadebench.scenes.truth import image_points
 
 __all__ = [
@@ -35,6 +45,8 @@ __all__ = [
     "truth_colmap_model",
     "survey_control_points",
     "nominal_camera",
+    "nominal_fit",
+    "station_points",
     "prior_lens",
     "colmap_camera",
     "ColmapCamera",
@@ -84,17 +96,48 @@ def cameras_document(scene: Scene, stations: Sequence[str]) -> dict[str, Any]:
     return doc
 
 
+def _truth_only(scene: Scene) -> bool:
+    """Whether the scene's lens is a truth-only model (a traced design: no parametric twin)."""
+    return not type(scene.camera.lens).adjustable
+
+
+def station_points(scene: Scene, station: str) -> tuple[StationPoints, np.ndarray | None]:
+    """The truth image points of one station (:func:`facadebench.scenes.truth.image_points`)
+    and, for a truth-only lens, the chief ray points (n, 2) px: there ``col_px, row_px`` are
+    the energy centroid of each target centre's image (the lens's ``point_images``; the dot's
+    semi-axes and ``visible`` stay those of the outline's chief rays), NaN and not visible
+    where the centre lies beyond the lens's coverage.  None for a parametric lens."""
+    ip = image_points(scene, station)
+    if not _truth_only(scene):
+        return ip, None
+    eo = scene.orientation(station)
+    p = frames.camera_from_world(scene.target_points(), X0=eo.X0, R_wc=eo.R_wc)
+    centroid = np.full((len(p), 2), np.nan)
+    chief = np.full((len(p), 2), np.nan)
+    front = p[:, 2] < 0
+    if front.any():
+        c, ch = scene.camera.lens.point_images(p[front], sensor=scene.camera.sensor)
+        centroid[front], chief[front] = c.pixel_px, ch.pixel_px
+    covered = np.isfinite(centroid).all(axis=1)
+    ip = dataclasses.replace(
+        ip, col_px=centroid[:, 0], row_px=centroid[:, 1], visible=np.asarray(ip.visible) & covered
+    )
+    return ip, chief
+
+
 def truth_image_points(scene: Scene, stations: Sequence[str]) -> ImagePoints:
     """``truth/image_points.csv``: per station, every target in front of the camera whose
-    centre is inside the image."""
+    centre is inside the image (and, for a traced lens, within its coverage; with the chief
+    ray columns, :func:`station_points`)."""
     W, H = scene.camera.width_px, scene.camera.height_px
     cols: dict[str, list] = {k: [] for k in ImagePoints.__dataclass_fields__}
+    traced = _truth_only(scene)
     for st in stations:
-        ip = image_points(scene, st)
+        ip, chief = station_points(scene, st)
         for i in range(len(ip.target_id)):
             c, r = ip.col_px[i], ip.row_px[i]
             if not (np.isfinite(c) and 0 <= c <= W and 0 <= r <= H):
-                continue  # behind the camera or outside the image
+                continue  # behind the camera, outside the image or beyond the lens's coverage
             cols["image"].append(st)
             cols["target_id"].append(int(ip.target_id[i]))
             cols["col_px"].append(float(c))
@@ -104,11 +147,17 @@ def truth_image_points(scene: Scene, stations: Sequence[str]) -> ImagePoints:
             cols["dot_radius_px"].append(float(ip.dot_radius_px[i]))
             cols["dot_minor_px"].append(float(ip.dot_minor_px[i]))
             cols["range_m"].append(float(ip.range_m[i]))
+            if traced:
+                cols["chief_col_px"].append(float(chief[i, 0]))
+                cols["chief_row_px"].append(float(chief[i, 1]))
+    chief_cols = {k: cols.pop(k) for k in ("chief_col_px", "chief_row_px")}
+    chief_cols = {k: np.array(v, float) if traced else None for k, v in chief_cols.items()}
     return ImagePoints(
         image=tuple(cols.pop("image")),
         target_id=np.array(cols.pop("target_id"), np.int64),
         visible=np.array(cols.pop("visible"), bool),
         **{k: np.array(v, float) for k, v in cols.items()},
+        **chief_cols,
     )
 
 
@@ -141,7 +190,16 @@ def survey_control_points(scene: Scene, *, realization: int = 0) -> ControlPoint
     )
 
 
-def prior_lens(camera: Camera) -> LensModel:
+def nominal_fit(camera: Camera) -> NominalFit | None:
+    """For a truth-only lens (a traced design): its ``nominal_model`` fitted to it over the
+    camera's sensor (:func:`facadebench.camera.lens_fit.fit_nominal`); None for a parametric
+    lens (it is its own model).  Raises ``OpticsError`` where the lens does not cover the sensor."""
+    if type(camera.lens).adjustable:
+        return None
+    return fit_nominal(camera.lens, camera.sensor)
+
+
+def prior_lens(camera: Camera, *, fit: NominalFit | None = None) -> LensModel:
     """The lens the user knows before the adjustment (:class:`scenes.scene.PriorCalibration`).
 
     ``printed``: the model's ``printed_prior`` of the nominal focal length (brown and opencv:
@@ -149,9 +207,17 @@ def prior_lens(camera: Camera) -> LensModel:
     lens model and true parameters, off by the prior's errors (the model's ``perturbed_prior``:
     the principal distance, the principal point in photo-frame mm and the fraction
     ``distortion_error`` of every distortion coefficient).
+
+    A truth-only lens (a traced design) has no parameters: the model is its ``nominal_model``,
+    ``printed`` that model's printed prior of the nominal focal length, ``calibrated`` the
+    model fitted to the design (``fit``, :func:`nominal_fit` when None) off by the prior's errors.
     """
     pr = camera.prior
     lens = camera.lens
+    if not type(lens).adjustable:
+        if pr.kind == "printed":
+            return LENS_MODELS[lens.nominal_model].printed_prior(camera.nominal_focal_mm, camera.sensor)
+        lens = (fit or nominal_fit(camera)).lens
     if pr.kind == "printed":
         return lens.printed_prior(camera.nominal_focal_mm, camera.sensor)
     return lens.perturbed_prior(
@@ -162,19 +228,24 @@ def prior_lens(camera: Camera) -> LensModel:
     )
 
 
-def nominal_camera(scene: Scene) -> dict[str, Any]:
-    """``camera_nominal.json``: the sensor and :func:`prior_lens` of the scene's camera."""
+def nominal_camera(scene: Scene, *, fit: NominalFit | None = None) -> dict[str, Any]:
+    """``camera_nominal.json``: the sensor and :func:`prior_lens` of the scene's camera; for a
+    traced lens also the nominal model's ``fit`` to the design (``fit``, :func:`nominal_fit`
+    when None)."""
     cam = scene.camera
+    if fit is None:
+        fit = nominal_fit(cam)
     return camera_entry(
         name=f"{cam.name} (prior: {cam.prior.describe()})",
-        lens=prior_lens(cam),
+        lens=prior_lens(cam, fit=fit),
         width_px=cam.width_px,
         height_px=cam.height_px,
         pixel_pitch_mm=cam.pixel_pitch_mm,
+        fit=None if fit is None else fit.record(),
     )
 
 
-def colmap_camera(scene: Scene) -> ColmapCamera:
+def colmap_camera(scene: Scene, *, fit: NominalFit | None = None) -> ColmapCamera:
     """The scene's camera as a COLMAP camera (the lens model's ``colmap_camera``; its ``model``
     names COLMAP's camera model: FULL_OPENCV, or OPENCV_FISHEYE for an ``opencv_fisheye`` lens).
 
@@ -182,20 +253,40 @@ def colmap_camera(scene: Scene) -> ColmapCamera:
     ``brown`` correction model has no COLMAP equivalent: a FULL_OPENCV model is fitted to it
     by least squares over a 61 x 41 grid reaching the corners, and its maximum error over a
     dense grid is reported (a few hundredths of a pixel for the presets' strong distortion).
+    A traced lens has none either: the export is that of its fitted nominal camera (``fit``,
+    :func:`nominal_fit` when None), never exact.
     """
-    return scene.camera.lens.colmap_camera(scene.camera.sensor)
-
-
-def truth_colmap_model(scene: Scene, stations: Sequence[str]) -> tuple[ColmapModel, ColmapCamera]:
-    """The truth as a COLMAP text model (one camera, :func:`colmap_camera`; the
-    world-to-camera poses; the visible image points with their targets) and the camera fit."""
-    cc = colmap_camera(scene)
     cam = scene.camera
-    note = (
-        "exact"
-        if cc.exact
-        else f"{cc.model} fitted to the {cam.lens.name} lens, max error {cc.max_error_px:.4f} px"
-    )
+    if _truth_only(scene):
+        cc = (fit or nominal_fit(cam)).lens.colmap_camera(cam.sensor)
+        return dataclasses.replace(cc, exact=False)
+    return cam.lens.colmap_camera(cam.sensor)
+
+
+def truth_colmap_model(
+    scene: Scene, stations: Sequence[str], *, fit: NominalFit | None = None
+) -> tuple[ColmapModel, ColmapCamera]:
+    """The truth as a COLMAP text model (one camera, :func:`colmap_camera`; the
+    world-to-camera poses; the visible image points with their targets) and the camera fit.
+    For a traced lens the camera is its fitted nominal camera's export (``fit``) and the
+    image points are the energy centroids."""
+    cam = scene.camera
+    if fit is None and _truth_only(scene):
+        fit = nominal_fit(cam)
+    cc = colmap_camera(scene, fit=fit)
+    if fit is not None:
+        f = fit.fit
+        note = (
+            f"{cc.model} fitted to the {f.model} nominal camera (preset {f.ap}), itself fitted to the "
+            f"traced lens {cam.lens.design.name} (RMS {f.rms_px:.4f} px, max {f.max_px:.4f} px); "
+            f"COLMAP fit max error {cc.max_error_px:.4f} px"
+        )
+    else:
+        note = (
+            "exact"
+            if cc.exact
+            else f"{cc.model} fitted to the {cam.lens.name} lens, max error {cc.max_error_px:.4f} px"
+        )
     X = scene.target_points()
     ids = [int(i) for i in scene.targets.ids]
     tracks: dict[int, list[tuple[int, int]]] = {i: [] for i in ids}
@@ -204,7 +295,7 @@ def truth_colmap_model(scene: Scene, stations: Sequence[str]) -> tuple[ColmapMod
         eo = scene.orientation(st)
         R_cw, t = frames.colmap_pose_from_photo(X0=eo.X0, R_wc=eo.R_wc)
         q = frames.quaternion_from_rotation(R_cw)
-        ip = image_points(scene, st)
+        ip, _ = station_points(scene, st)
         xy, pid = [], []
         for j, tid in enumerate(ip.target_id):
             if ip.visible[j]:
@@ -238,18 +329,29 @@ def truth_colmap_model(scene: Scene, stations: Sequence[str]) -> tuple[ColmapMod
 def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLike) -> dict[str, Any]:
     """Write the truth, survey, nominal camera and COLMAP files of an image set.
 
-    ``stations``: names of the stations in the set. Returns facts for the manifest.
+    ``stations``: names of the stations in the set.  Everything is computed before the first
+    file is written (a lens that cannot cover the sensor raises first: nothing partial).
+    Returns facts for the manifest (a traced lens: ``nominal_fit``, the fit's record).
     """
     out = Path(out_dir)
-    write_targets(out / "truth" / "targets.csv", truth_targets(scene))
-    write_camera_file(out / "truth" / "cameras.json", cameras_document(scene, stations))
-    write_image_points(out / "truth" / "image_points.csv", truth_image_points(scene, stations))
-    write_control_points(out / "survey" / "control_points.csv", survey_control_points(scene))
-    write_camera_file(out / "camera_nominal.json", nominal_camera(scene))
-    model, cc = truth_colmap_model(scene, stations)
+    fit = nominal_fit(scene.camera)
+    targets = truth_targets(scene)
+    cameras = cameras_document(scene, stations)
+    points = truth_image_points(scene, stations)
+    control = survey_control_points(scene)
+    nominal = nominal_camera(scene, fit=fit)
+    model, cc = truth_colmap_model(scene, stations, fit=fit)
+    write_targets(out / "truth" / "targets.csv", targets)
+    write_camera_file(out / "truth" / "cameras.json", cameras)
+    write_image_points(out / "truth" / "image_points.csv", points)
+    write_control_points(out / "survey" / "control_points.csv", control)
+    write_camera_file(out / "camera_nominal.json", nominal)
     write_colmap_model(out / "colmap", model)
-    return {
+    facts = {
         "colmap_camera_exact": cc.exact,
         "colmap_camera_max_error_px": cc.max_error_px,
         "survey_seed": scene.render.survey_seed,
     }
+    if fit is not None:
+        facts["nominal_fit"] = fit.record()
+    return facts

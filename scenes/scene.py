@@ -658,6 +658,11 @@ def _parse_camera(t: Table) -> Camera:
         from facadebench.formats.prescription import read_design
 
         lens = LENS_MODELS[model].from_scene_table(t.table(own_table), read_design=read_design)
+        from facadebench.camera import Sensor
+
+        problem = lens.fold_over(sensor=Sensor(width_px=width, height_px=height, pixel_pitch_mm=pitch))
+        if problem:  # a design that cannot cover the sensor
+            raise t.error(own_table, problem)
     im_t = t.table("imaging", {})
     imaging = Imaging(
         noise=im_t.boolean("noise", True),
