@@ -101,39 +101,62 @@ def _truth_only(scene: Scene) -> bool:
     return not type(scene.camera.lens).adjustable
 
 
-def station_points(scene: Scene, station: str) -> tuple[StationPoints, np.ndarray | None]:
-    """The truth image points of one station (:func:`facadebench.scenes.truth.image_points`)
+def station_points(
+    scene: Scene, stations: Sequence[str]
+) -> dict[str, tuple[StationPoints, np.ndarray | None]]:
+    """Per station, the truth image points (:func:`facadebench.scenes.truth.image_points`)
     and, for a truth-only lens, the chief ray points (n, 2) px: there ``col_px, row_px`` are
-    the energy centroid of each target centre's image (the lens's ``point_images``; the dot's
-    semi-axes and ``visible`` stay those of the outline's chief rays), NaN and not visible
-    where the centre lies beyond the lens's coverage.  None for a parametric lens."""
-    ip = image_points(scene, station)
+    the energy centroid of each target centre's image (the lens's ``point_images``, every
+    station's points at once; the dot's semi-axes and ``visible`` stay those of the outline's
+    chief rays), NaN and not visible where the centre lies beyond the lens's coverage.  None
+    for a parametric lens."""
+    out: dict[str, tuple[StationPoints, np.ndarray | None]] = {}
+    ips = {st: image_points(scene, st) for st in stations}
     if not _truth_only(scene):
-        return ip, None
-    eo = scene.orientation(station)
-    p = frames.camera_from_world(scene.target_points(), X0=eo.X0, R_wc=eo.R_wc)
-    centroid = np.full((len(p), 2), np.nan)
-    chief = np.full((len(p), 2), np.nan)
-    front = p[:, 2] < 0
-    if front.any():
-        c, ch = scene.camera.lens.point_images(p[front], sensor=scene.camera.sensor)
-        centroid[front], chief[front] = c.pixel_px, ch.pixel_px
-    covered = np.isfinite(centroid).all(axis=1)
-    ip = dataclasses.replace(
-        ip, col_px=centroid[:, 0], row_px=centroid[:, 1], visible=np.asarray(ip.visible) & covered
-    )
-    return ip, chief
+        return {st: (ip, None) for st, ip in ips.items()}
+    X = scene.target_points()
+    p = {}
+    for st in stations:
+        eo = scene.orientation(st)
+        p[st] = frames.camera_from_world(X, X0=eo.X0, R_wc=eo.R_wc)
+    front = {st: v[:, 2] < 0 for st, v in p.items()}
+    todo = np.concatenate([p[st][front[st]] for st in stations]) if stations else np.zeros((0, 3))
+    centroid_all = chief_all = np.zeros((0, 2))
+    if len(todo):
+        c, ch = scene.camera.lens.point_images(todo, sensor=scene.camera.sensor)
+        centroid_all, chief_all = c.pixel_px, ch.pixel_px
+    k = 0
+    for st in stations:
+        n = int(front[st].sum())
+        centroid = np.full((len(X), 2), np.nan)
+        chief = np.full((len(X), 2), np.nan)
+        centroid[front[st]], chief[front[st]] = centroid_all[k : k + n], chief_all[k : k + n]
+        k += n
+        covered = np.isfinite(centroid).all(axis=1)
+        ip = ips[st]
+        ip = dataclasses.replace(
+            ip, col_px=centroid[:, 0], row_px=centroid[:, 1], visible=np.asarray(ip.visible) & covered
+        )
+        out[st] = (ip, chief)
+    return out
 
 
-def truth_image_points(scene: Scene, stations: Sequence[str]) -> ImagePoints:
+def truth_image_points(
+    scene: Scene,
+    stations: Sequence[str],
+    *,
+    points: dict[str, tuple[StationPoints, np.ndarray | None]] | None = None,
+) -> ImagePoints:
     """``truth/image_points.csv``: per station, every target in front of the camera whose
     centre is inside the image (and, for a traced lens, within its coverage; with the chief
-    ray columns, :func:`station_points`)."""
+    ray columns; ``points``: :func:`station_points`, computed when None)."""
+    if points is None:
+        points = station_points(scene, stations)
     W, H = scene.camera.width_px, scene.camera.height_px
     cols: dict[str, list] = {k: [] for k in ImagePoints.__dataclass_fields__}
     traced = _truth_only(scene)
     for st in stations:
-        ip, chief = station_points(scene, st)
+        ip, chief = points[st]
         for i in range(len(ip.target_id)):
             c, r = ip.col_px[i], ip.row_px[i]
             if not (np.isfinite(c) and 0 <= c <= W and 0 <= r <= H):
@@ -264,13 +287,19 @@ def colmap_camera(scene: Scene, *, fit: NominalFit | None = None) -> ColmapCamer
 
 
 def truth_colmap_model(
-    scene: Scene, stations: Sequence[str], *, fit: NominalFit | None = None
+    scene: Scene,
+    stations: Sequence[str],
+    *,
+    fit: NominalFit | None = None,
+    points: dict[str, tuple[StationPoints, np.ndarray | None]] | None = None,
 ) -> tuple[ColmapModel, ColmapCamera]:
     """The truth as a COLMAP text model (one camera, :func:`colmap_camera`; the
     world-to-camera poses; the visible image points with their targets) and the camera fit.
     For a traced lens the camera is its fitted nominal camera's export (``fit``) and the
-    image points are the energy centroids."""
+    image points are the energy centroids (``points``: :func:`station_points`, computed when None)."""
     cam = scene.camera
+    if points is None:
+        points = station_points(scene, stations)
     if fit is None and _truth_only(scene):
         fit = nominal_fit(cam)
     cc = colmap_camera(scene, fit=fit)
@@ -295,7 +324,7 @@ def truth_colmap_model(
         eo = scene.orientation(st)
         R_cw, t = frames.colmap_pose_from_photo(X0=eo.X0, R_wc=eo.R_wc)
         q = frames.quaternion_from_rotation(R_cw)
-        ip, _ = station_points(scene, st)
+        ip, _ = points[st]
         xy, pid = [], []
         for j, tid in enumerate(ip.target_id):
             if ip.visible[j]:
@@ -337,10 +366,11 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     fit = nominal_fit(scene.camera)
     targets = truth_targets(scene)
     cameras = cameras_document(scene, stations)
-    points = truth_image_points(scene, stations)
+    per_station = station_points(scene, stations)
+    points = truth_image_points(scene, stations, points=per_station)
     control = survey_control_points(scene)
     nominal = nominal_camera(scene, fit=fit)
-    model, cc = truth_colmap_model(scene, stations, fit=fit)
+    model, cc = truth_colmap_model(scene, stations, fit=fit, points=per_station)
     write_targets(out / "truth" / "targets.csv", targets)
     write_camera_file(out / "truth" / "cameras.json", cameras)
     write_image_points(out / "truth" / "image_points.csv", points)

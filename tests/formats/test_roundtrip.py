@@ -4,6 +4,7 @@ digits, what their writer keeps)."""
 
 from __future__ import annotations
 
+import dataclasses
 import string
 
 import numpy as np
@@ -190,12 +191,52 @@ def test_image_points(tmp_path_factory, data):
         dot_minor_px=_arr(data.draw, n, POSITIVE),
         range_m=_arr(data.draw, n, POSITIVE),
     )
+    traced = data.draw(st.booleans())  # a traced lens's file adds the chief ray columns
+    if traced:
+        ip = dataclasses.replace(
+            ip, chief_col_px=_arr(data.draw, n, FINITE), chief_row_px=_arr(data.draw, n, FINITE)
+        )
     p = _tmp(tmp_path_factory, "image_points.csv")
     write_image_points(p, ip)
     back = read_image_points(p)
     assert back.image == ip.image
     for f in ("target_id", "col_px", "row_px", "visible", "incidence_deg", "dot_radius_px", "range_m"):
         np.testing.assert_array_equal(getattr(back, f), getattr(ip, f))
+    if traced:
+        np.testing.assert_array_equal(back.chief_col_px, ip.chief_col_px)
+        np.testing.assert_array_equal(back.chief_row_px, ip.chief_row_px)
+    else:
+        assert back.chief_col_px is None and back.chief_row_px is None
+
+
+def test_image_points_chief_columns_go_together(tmp_path):
+    """One chief column without the other is refused in one line naming the file and the fix."""
+    from facadebench.formats import FormatError
+    from facadebench.formats.image_points import COLUMNS
+
+    p = tmp_path / "image_points.csv"
+    p.write_text(",".join((*COLUMNS, "chief_col_px")) + "\nST1,1,1.0,2.0,1,10.0,3.0,2.0,5.0,1.1\n")
+    with pytest.raises(
+        FormatError,
+        match=r"image_points.csv: missing column 'chief_row_px'; chief_col_px and chief_row_px go together$",
+    ):
+        read_image_points(p)
+    with pytest.raises(ValueError, match="give both or neither"):
+        dataclasses.replace(_one_row(), chief_col_px=np.zeros(1))
+
+
+def _one_row():
+    return ImagePoints(
+        image=("ST1",),
+        target_id=np.array([1]),
+        col_px=np.zeros(1),
+        row_px=np.zeros(1),
+        visible=np.array([True]),
+        incidence_deg=np.zeros(1),
+        dot_radius_px=np.ones(1),
+        dot_minor_px=np.ones(1),
+        range_m=np.ones(1),
+    )
 
 
 @given(data=st.data())
