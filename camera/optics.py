@@ -423,7 +423,8 @@ class Design:
     def chief_aim_table(self) -> tuple[np.ndarray, np.ndarray]:
         """The starting guess of the chief-ray aiming: ``(sin θ, a)`` (m,) each, sorted by
         ``sin θ``: exact chief rays traced backward from the stop centre through the front group,
-        ``a`` their height (mm) in the entrance pupil plane (the real pupil moves with the field,
+        ``a`` their height (mm) in the entrance pupil plane, each confirmed by tracing it forward
+        (it passes the stop centre to 1e-6 mm) (the real pupil moves with the field,
         pupil aberration; at wide fields the paraxial guess, 0, may miss a surface).  The numpy
         path interpolates it linearly; a Dr.Jit path would gather from it."""
         n = self.stop_index
@@ -450,6 +451,14 @@ class Design:
         lo = mid - np.argmin(ok[mid::-1]) if not ok[: mid + 1].all() else 0
         hi = mid + np.argmin(ok[mid:]) if not ok[mid:].all() else len(alpha)
         sl, al = sin_theta[lo:hi], aim[lo:hi]
+        # keep what the forward trace confirms: a backward ray that took an unphysical root at a
+        # steep surface gives a spike in the table (wide-22mm at 21.6 deg: -7.3 mm for 0.06)
+        with np.errstate(all="ignore"):
+            fwd = self.trace(
+                0 * sl, al, self.entrance_pupil_z_mm + 0 * sl, 0 * sl, sl, np.sqrt(1 - sl * sl), clip=False
+            )
+        good = np.asarray(fwd[6]) & (np.abs(fwd[7]) < 1e-6)
+        sl, al = sl[good], al[good]
         order = np.argsort(sl)
         return np.ascontiguousarray(sl[order]), np.ascontiguousarray(al[order])
 

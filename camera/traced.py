@@ -37,6 +37,8 @@ from .registry import register_lens_model
 __all__ = ["TracedLens", "PointPixels"]
 
 _STATE = {"param": False}
+#: points imaged per call of :meth:`Design.point_image` (some 100 MB of temporaries at most)
+_POINT_CHUNK = 256
 
 
 @dataclass(frozen=True)
@@ -374,8 +376,14 @@ class TracedLens(LensModel):
         """Camera-frame points (n, 3) m -> ``(energy centroid, chief ray point)`` pixels of each
         point's image (:meth:`energy_centroid`, :meth:`chief_ray_point`, one trace for both)."""
         rho, z, v = self._meridional(p_cam_m)
-        im = self.design.point_image(rho, z, film_z_mm=self.film_z_mm, n_radius=n_radius, n_azimuth=n_azimuth)
-        return self._pixels(im.centroid_mm, v, sensor), self._pixels(im.chief.height_mm, v, sensor)
+        centroid, chief = np.empty(len(rho)), np.empty(len(rho))
+        for k in range(0, len(rho), _POINT_CHUNK):  # bounded memory: (chunk, azimuths, radii) rays
+            sl = slice(k, k + _POINT_CHUNK)
+            im = self.design.point_image(
+                rho[sl], z[sl], film_z_mm=self.film_z_mm, n_radius=n_radius, n_azimuth=n_azimuth
+            )
+            centroid[sl], chief[sl] = im.centroid_mm, im.chief.height_mm
+        return self._pixels(centroid, v, sensor), self._pixels(chief, v, sensor)
 
     def energy_centroid(
         self,

@@ -139,3 +139,16 @@ def test_the_image_is_rotationally_symmetric_and_upright():
     photo = SENSOR.photo_from_pixel(q) - [0.1, -0.05]
     np.testing.assert_allclose(np.arctan2(photo[:, 1], photo[:, 0]), az, atol=1e-12)
     np.testing.assert_allclose(np.hypot(*photo.T), np.hypot(*photo[0]), rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", DESIGN_NAMES)
+def test_every_field_inside_the_coverage_has_a_chief_ray(name):
+    """A dense sweep of fields (every 0.01° to 99 % of the coverage), as directions and as
+    points at 3.3 m: every chief ray is found.  (The aim table once held a spike from an
+    unphysical backward ray, at 21.6° in wide-22mm, where the aiming then failed.)"""
+    d = read_design(name)
+    lens = TracedLens.from_settings(d, focus_distance_m=5.0)
+    th = np.radians(np.arange(0.0, 0.99 * d.max_field_deg(), 0.01))
+    directions = np.stack([0 * th, np.sin(th), -np.cos(th)], -1)
+    assert np.isfinite(lens.project(directions, sensor=SENSOR, on_failure="nan")).all()
+    assert lens.chief_ray_point(3.3 * directions, sensor=SENSOR).covered.all()
