@@ -12,8 +12,9 @@ focus distance); the image is inverted on it, so the photo frame is the film mir
 the optical axis, shifted by the principal point ``sensor_offset_mm`` (where the axis meets the
 sensor, from its centre).  :meth:`TracedLens.project_components` maps a *direction* (an object
 at infinity along it): for an object at a finite distance the chief ray differs by the pupil
-aberration; the energy centroid of a point's image (the truth of a rendered dot) is the next
-step, not here.  Only the numpy path exists so far (the render integration is the next step).
+aberration: :meth:`TracedLens.chief_ray_point` and :meth:`TracedLens.energy_centroid` image
+camera-frame *points* (m) through the point's own rays (:meth:`Design.point_image`); the energy
+centroid is the truth of a dot centre (truth/image_points.csv).  numpy only.
 """
 
 from __future__ import annotations
@@ -30,12 +31,24 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .base import ColmapCamera, Components, LensInverseError, LensModel, Sensor
-from .optics import Design, OpticsError
+from .optics import POINT_AZIMUTH_NODES, POINT_RADIUS_NODES, Design, OpticsError
 from .registry import register_lens_model
 
-__all__ = ["TracedLens"]
+__all__ = ["TracedLens", "PointPixels"]
 
 _STATE = {"param": False}
+#: points imaged per call of :meth:`Design.point_image` (some 100 MB of temporaries at most)
+_POINT_CHUNK = 256
+
+
+@dataclass(frozen=True)
+class PointPixels:
+    """The images of camera-frame points: ``pixel_px`` (n, 2) ``(col, row)``, NaN where
+    ``covered`` (n,) is False: the point is not in front of the lens or its chief ray does not
+    pass (beyond the lens's coverage)."""
+
+    pixel_px: np.ndarray
+    covered: np.ndarray
 
 
 @register_lens_model
@@ -166,7 +179,227 @@ class TracedLens(LensModel):
             "film_distance_mm": float(self.film_z_mm - d.length_mm),
         }
 
-    # ---- the chief ray ---------------------------------------------------------------------
+    # ---- the record (truth/cameras.json) ---------------------------------------------------
+
+    _RECORD_KEYS: ClassVar[tuple[str, ...]] = (
+        "design",
+        "source",
+        "prescription",
+        "settings",
+        "efl_mm",
+        "f_number",
+        "entrance_pupil_z_mm",
+        "entrance_pupil_diameter_mm",
+        "exit_pupil_z_mm",
+        "exit_pupil_diameter_mm",
+        "film_distance_mm",
+        "max_field_deg",
+    )
+    _PRESCRIPTION_KEYS: ClassVar[tuple[str, ...]] = (
+        "radius_mm",
+        "thickness_mm",
+        "ior_after",
+        "aperture_diameter_mm",
+        "stop_index",
+    )
+    _SETTING_KEYS: ClassVar[tuple[str, ...]] = (
+        "focal_mm",
+        "f_number",
+        "focus_distance_m",
+        "sensor_offset_mm",
+        "nominal_model",
+    )
+
+    def record(self) -> dict[str, Any]:
+        """The lens as ``truth/cameras.json`` records it (docs/formats.md): the design's name,
+        source and prescription rows as traced (already scaled and stopped), the scene's
+        settings (``focal_mm`` / ``f_number`` null: as designed), and the figures: paraxial EFL,
+        f-number, entrance and exit pupil (z in the lens frame, diameter), film distance behind
+        the last vertex, the half field the chief ray passes."""
+        d = self.design
+        return {
+            "design": d.name,
+            "source": d.source,
+            "prescription": {
+                "radius_mm": [float(v) for v in d.radius_mm],
+                "thickness_mm": [float(v) for v in d.thickness_mm],
+                "ior_after": [float(v) for v in d.ior_after],
+                "aperture_diameter_mm": [float(v) for v in d.aperture_diameter_mm],
+                "stop_index": int(d.stop_index),
+            },
+            "settings": {
+                "focal_mm": self.focal_mm_setting or None,
+                "f_number": self.f_number or None,
+                "focus_distance_m": self.focus_distance_m,
+                "sensor_offset_mm": list(self.sensor_offset_mm),
+                "nominal_model": self.nominal_model,
+            },
+            "efl_mm": float(d.efl_mm),
+            "f_number": float(d.f_number()),
+            "entrance_pupil_z_mm": float(d.entrance_pupil_z_mm),
+            "entrance_pupil_diameter_mm": float(d.entrance_pupil_diameter_mm),
+            "exit_pupil_z_mm": float(d.exit_pupil_z_mm),
+            "exit_pupil_diameter_mm": float(d.exit_pupil_diameter_mm),
+            "film_distance_mm": float(self.film_z_mm - d.length_mm),
+            "max_field_deg": float(self.max_field_deg()),
+        }
+
+    @classmethod
+    def from_record(cls, rec: object, *, where: str) -> TracedLens:
+        """The lens of a :meth:`record` (parsed JSON), strictly: exactly its keys, the
+        prescription rebuilt and its figures recomputed, each of which must match the record to
+        1e-9 (relative; a record edited by hand or of another version is refused).  Raises
+        ``ValueError`` of one line starting with ``where`` and naming the field."""
+        from .registry import LENS_MODELS
+
+        def keys(obj, names, path):
+            if not isinstance(obj, dict):
+                raise ValueError(f"{where}{path}: expected a JSON object")
+            for k in obj:
+                if k not in names:
+                    raise ValueError(f"{where}{path}.{k}: unknown key; keys are {', '.join(names)}")
+            for k in names:
+                if k not in obj:
+                    raise ValueError(f"{where}{path}.{k}: missing")
+            return obj
+
+        rec = keys(rec, cls._RECORD_KEYS, "")
+        pr = keys(rec["prescription"], cls._PRESCRIPTION_KEYS, ".prescription")
+        st = keys(rec["settings"], cls._SETTING_KEYS, ".settings")
+        try:
+            rows = {k: np.array(pr[k], np.float64) for k in cls._PRESCRIPTION_KEYS[:-1]}
+            n = len(rows["radius_mm"])
+            if (
+                n == 0
+                or any(v.shape != (n,) for v in rows.values())
+                or not all(np.isfinite(v).all() for v in rows.values())
+            ):
+                raise ValueError
+            stop = pr["stop_index"]
+            if isinstance(stop, bool) or not isinstance(stop, int) or not 0 <= stop < n:
+                raise ValueError
+            design = Design(**rows, stop_index=stop, source=str(rec["source"]), name=str(rec["design"]))
+            offset = tuple(float(v) for v in st["sensor_offset_mm"])
+            if len(offset) != 2:
+                raise ValueError
+            lens = cls(
+                design=design,
+                film_z_mm=design.length_mm + float(rec["film_distance_mm"]),
+                sensor_offset_mm=offset,
+                focus_distance_m=float(st["focus_distance_m"]),
+                f_number=float(st["f_number"] or 0.0),
+                nominal_model=str(st["nominal_model"]),
+                focal_mm_setting=float(st["focal_mm"] or 0.0),
+            )
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{where}.prescription: not a lens (equal-length lists of finite numbers, a stop "
+                f"index among them; settings numbers); write it with facadebench render"
+            ) from None
+        if lens.nominal_model not in LENS_MODELS or not LENS_MODELS[lens.nominal_model].adjustable:
+            raise ValueError(
+                f"{where}.settings.nominal_model: {lens.nominal_model!r} is not an adjustable lens model"
+            )
+        again = lens.record()
+        for k in cls._RECORD_KEYS[4:]:
+            v = rec[k]
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not np.isclose(v, again[k], rtol=1e-9, atol=1e-12)
+            ):
+                raise ValueError(
+                    f"{where}.{k}: {v!r} is not the prescription's {again[k]!r}; the record was edited "
+                    f"or written by another version: render the image set again"
+                )
+        return lens
+
+    def fold_over(self, *, sensor: Sensor, grid: tuple[int, int] = (61, 41)) -> str | None:
+        """None when the lens covers ``sensor`` (every pixel has a chief ray and the chief ray's
+        film height grows with the field angle out to the farthest corner), else one sentence
+        saying what does not."""
+        theta, h = self._height_table
+        ok = np.isfinite(h)
+        corners = sensor.photo_from_pixel(sensor.corner_pixels()) - np.asarray(self.sensor_offset_mm)
+        need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
+        h_max = float(np.max(h[ok]))
+        if need > h_max:
+            return (
+                f"traced lens {self.design.name}: the {sensor.width_px} x {sensor.height_px} px sensor's "
+                f"farthest corner lies {need:.4g} mm from the optical axis, beyond the lens's coverage "
+                f"({h_max:.4g} mm, {self.max_field_deg():.3g} deg half field); use a longer focal_mm or a "
+                f"smaller sensor"
+            )
+        upto = ok & (np.concatenate([[0.0], h[:-1]]) <= need)
+        if np.any(np.diff(h[upto]) <= 0):
+            return (
+                f"traced lens {self.design.name}: the chief ray's film height turns back before the "
+                f"sensor's corner ({need:.4g} mm): two fields on one pixel; use a smaller sensor"
+            )
+        return None
+
+    # ---- points at a finite distance -------------------------------------------------------
+
+    def _meridional(self, p_cam_m: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera-frame points (n, 3) m -> ``(rho_mm, z_mm, v)``: the lens-frame meridional
+        coordinates of :meth:`Design.point_chief_ray` and the unit lateral direction (n, 2) of
+        each point from the axis (x right, y up; (1, 0) on the axis)."""
+        p = np.asarray(p_cam_m, np.float64).reshape(-1, 3) * 1000.0
+        rho = np.hypot(p[:, 0], p[:, 1])
+        on_axis = rho == 0
+        v = np.where(on_axis[:, None], [1.0, 0.0], p[:, :2] / np.where(on_axis, 1.0, rho)[:, None])
+        return rho, p[:, 2] + self.design.entrance_pupil_z_mm, v
+
+    def _pixels(self, h_mm: np.ndarray, v: np.ndarray, sensor: Sensor) -> PointPixels:
+        # the film point is -h v (the point's rays cross the axis); the photo frame mirrors it
+        covered = np.isfinite(h_mm)
+        px = h_mm * v[:, 0] + self.sensor_offset_mm[0]
+        py = h_mm * v[:, 1] + self.sensor_offset_mm[1]
+        col, row = sensor.pixel_from_photo_xy(px, py)
+        return PointPixels(pixel_px=np.stack([col, row], -1), covered=covered)
+
+    def chief_ray_point(self, p_cam_m: ArrayLike, *, sensor: Sensor) -> PointPixels:
+        """Camera-frame points (n, 3) m at a finite distance -> the pixel where each one's chief
+        ray (from the point through the stop centre) meets the film."""
+        rho, z, v = self._meridional(p_cam_m)
+        ray = self.design.point_chief_ray(rho, z, film_z_mm=self.film_z_mm)
+        return self._pixels(ray.height_mm, v, sensor)
+
+    def point_images(
+        self,
+        p_cam_m: ArrayLike,
+        *,
+        sensor: Sensor,
+        n_radius: int = POINT_RADIUS_NODES,
+        n_azimuth: int = POINT_AZIMUTH_NODES,
+    ) -> tuple[PointPixels, PointPixels]:
+        """Camera-frame points (n, 3) m -> ``(energy centroid, chief ray point)`` pixels of each
+        point's image (:meth:`energy_centroid`, :meth:`chief_ray_point`, one trace for both)."""
+        rho, z, v = self._meridional(p_cam_m)
+        centroid, chief = np.empty(len(rho)), np.empty(len(rho))
+        for k in range(0, len(rho), _POINT_CHUNK):  # bounded memory: (chunk, azimuths, radii) rays
+            sl = slice(k, k + _POINT_CHUNK)
+            im = self.design.point_image(
+                rho[sl], z[sl], film_z_mm=self.film_z_mm, n_radius=n_radius, n_azimuth=n_azimuth
+            )
+            centroid[sl], chief[sl] = im.centroid_mm, im.chief.height_mm
+        return self._pixels(centroid, v, sensor), self._pixels(chief, v, sensor)
+
+    def energy_centroid(
+        self,
+        p_cam_m: ArrayLike,
+        *,
+        sensor: Sensor,
+        n_radius: int = POINT_RADIUS_NODES,
+        n_azimuth: int = POINT_AZIMUTH_NODES,
+    ) -> PointPixels:
+        """Camera-frame points (n, 3) m at a finite distance -> the energy centroid (pixels) of
+        each one's image on the film: every ray from the point through the real entrance pupil
+        that passes the lens, weighted by the solid angle it carries (docs/lenses.md, "The image
+        of a point"; the quadrature orders as :meth:`Design.point_image`)."""
+        return self.point_images(p_cam_m, sensor=sensor, n_radius=n_radius, n_azimuth=n_azimuth)[0]
+
+    # ---- the chief ray of a direction ------------------------------------------------------
 
     def _film_height(self, sin_theta, cos_theta):
         ray = self.design.chief_ray_film_height(sin_theta, cos_theta, film_z_mm=self.film_z_mm)
