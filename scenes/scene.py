@@ -237,13 +237,16 @@ class Camera:
 
 @dataclass(frozen=True)
 class Station:
-    """A camera station: azimuth (deg, at O from +X toward +Z), horizontal distance, height."""
+    """A camera station: azimuth (deg, at O from +X toward +Z), horizontal distance, height,
+    and the roll ``roll_deg`` about the viewing direction (docs/conventions.md, Stations:
+    positive turns the camera's x axis toward its y axis, the image content clockwise)."""
 
     name: str
     azimuth_deg: float
     distance_m: float
     height_m: float
     aim: tuple[float, float, float] | None = None  # object coordinates; None: slope centre
+    roll_deg: float = 0.0
 
     @property
     def position(self) -> np.ndarray:
@@ -360,10 +363,14 @@ class ExteriorOrientation:
 
 
 def station_orientation(station: Station, slope: Slope) -> ExteriorOrientation:
-    """Exterior orientation of a station aimed at its aim point with the image x horizontal."""
+    """Exterior orientation of a station aimed at its aim point with the image x horizontal,
+    then rolled by ``station.roll_deg`` about the viewing direction: ``R_wc = R_look · R_z(roll)``
+    (a roll of 0 leaves the rotation bit for bit as it is)."""
     X0 = station.position
     aim = np.asarray(station.aim, float) if station.aim is not None else slope.centre
     R = frames.look_at_rotation(X0, aim)
+    if station.roll_deg != 0.0:
+        R = R @ frames.rotation_from_opk(0.0, 0.0, math.radians(station.roll_deg))
     omega, phi, kappa = frames.opk_from_rotation(R)
     return ExteriorOrientation(X0=X0, omega=float(omega), phi=float(phi), kappa=float(kappa))
 
@@ -418,6 +425,8 @@ def scene_to_dict(scene: Scene) -> dict:
         }
         if st.aim is not None:
             d["aim"] = list(st.aim)
+        if st.roll_deg != 0.0:  # written only when set: an unrolled scene's file is unchanged
+            d["roll_deg"] = st.roll_deg
         stations.append(d)
     control = {}
     for c in scene.control_cases:
@@ -714,6 +723,7 @@ def _parse_stations(top: Table, slope: Slope) -> tuple[Station, ...]:
             distance_m=t.number("distance_m", min=0, min_open=True),
             height_m=t.number("height_m"),
             aim=t.numbers("aim", None, length=3),
+            roll_deg=t.number("roll_deg", 0.0, min=-180, max=180),
         )
         # a camera behind (or inside) the slope plane cannot see its face
         if float(np.dot(st.position, slope.normal)) <= 0.0:
