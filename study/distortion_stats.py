@@ -1,0 +1,324 @@
+"""The statistics of the distortion study (docs/distortion.md): pure functions, each tested.
+
+* :func:`proj_diff`: the fitted lens against the truth lens over a dense grid of rays (the
+  same exterior orientation: both in the camera frame), over the sensor and over the
+  observed region's convex hull, with its standard deviation predicted from the parameter
+  covariance;
+* :func:`pattern_p`: a χ² test of systematic residuals (cell means over a grid on the sensor
+  and radial / tangential means in rings about the centre against zero);
+* :func:`aic`, :func:`bic`: information criteria from the weighted cost vᵀPv;
+* :func:`resect`, :func:`cv_folds`: the pieces of the cross-validation by images;
+* :func:`max_abs_correlation`, :func:`insignificant_params`: from the camera covariance;
+* :func:`verdict`: the study's adequacy rule, tied to the observation noise σ.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.stats
+
+from facadebench.camera import LensModel, Sensor
+
+__all__ = [
+    "ProjDiff",
+    "proj_diff",
+    "sensor_grid",
+    "pattern_p",
+    "aic",
+    "bic",
+    "cv_folds",
+    "resect",
+    "max_abs_correlation",
+    "insignificant_params",
+    "verdict",
+    "T_MIN",
+    "PATTERN_ALPHA",
+    "PROJ_DIFF_FRACTION",
+]
+
+#: a free parameter with |t| below this is insignificant (about 95 % two-sided)
+T_MIN = 2.0
+#: the verdict's level of the pattern test
+PATTERN_ALPHA = 0.01
+#: the verdict's bound on proj_diff_rms_px, as a fraction of the observation noise σ
+PROJ_DIFF_FRACTION = 0.5
+
+
+def sensor_grid(sensor: Sensor, *, columns: int = 61) -> np.ndarray:
+    """Pixels (n, 2) ``(col, row)`` of a regular grid over the whole sensor, corners included:
+    ``columns`` across, rows in proportion to the aspect ratio."""
+    rows = max(3, round(columns * sensor.height_px / sensor.width_px))
+    g = np.meshgrid(np.linspace(0, sensor.width_px, columns), np.linspace(0, sensor.height_px, rows))
+    return np.stack(g, -1).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class ProjDiff:
+    """The fitted projection minus the truth's on a grid of rays.
+
+    ``pixels`` (n, 2): the grid (where the truth images each ray); ``diff_px`` (n, 2): fitted −
+    truth along (col, row), NaN where either lens cannot image the ray; ``rms_px`` / ``max_px``:
+    of the vector lengths over the finite grid points; ``hull_*``: the same over the grid
+    points inside the observations' convex hull (NaN without a hull); ``sigma_px``: the
+    predicted standard deviation of the difference (the RMS over the grid of the per-point σ of
+    the fitted projection from the parameter covariance, NaN without one), ``hull_sigma_px``
+    the same inside the hull."""
+
+    pixels: np.ndarray
+    diff_px: np.ndarray
+    rms_px: float
+    max_px: float
+    hull_rms_px: float
+    hull_max_px: float
+    sigma_px: float
+    hull_sigma_px: float
+
+
+def _inside_hull(points: np.ndarray, hull_of: np.ndarray) -> np.ndarray:
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        return Delaunay(hull_of).find_simplex(points) >= 0
+    except (QhullError, ValueError):  # fewer than three points or all on a line: no hull
+        return np.zeros(len(points), bool)
+
+
+def _rms_max(d: np.ndarray) -> tuple[float, float]:
+    n = np.hypot(d[:, 0], d[:, 1])
+    n = n[np.isfinite(n)]
+    if n.size == 0:
+        return math.nan, math.nan
+    return float(np.sqrt(np.mean(n * n))), float(np.max(n))
+
+
+def proj_diff(
+    fitted: LensModel,
+    truth: LensModel,
+    *,
+    sensor: Sensor,
+    observed_px: np.ndarray | None = None,
+    cov: np.ndarray | None = None,
+    columns: int = 61,
+) -> ProjDiff:
+    """Compare two lenses on the same camera-frame rays (module docstring).
+
+    The rays are the truth's: ``truth.unproject`` of a :func:`sensor_grid` (``columns``
+    across; any registry lens, a traced one included, projects and unprojects directions);
+    each is imaged through ``fitted`` and the difference taken against the grid pixel.
+    ``observed_px`` (m, 2): the observed image points, whose convex hull bounds the observed
+    region.  ``cov`` (P, P): the a-posteriori covariance of ``fitted``'s parameters (its
+    :attr:`param_names` order, zero rows for fixed ones): propagated through the projection's
+    parameter Jacobian ``J`` (2, P) per ray, the per-point variance is ``tr(J cov Jᵀ)``.
+    """
+    g = sensor_grid(sensor, columns=columns)
+    rays = truth.unproject(g, sensor=sensor, on_failure="nan")
+    ok = np.all(np.isfinite(rays), axis=1)
+    diff = np.full_like(g, np.nan)
+    var = np.full(len(g), np.nan)
+    with np.errstate(all="ignore"):
+        q = fitted.project(rays[ok], sensor=sensor, on_failure="nan")
+        diff[ok] = q - g[ok]
+        if cov is not None:
+            _, _, J = fitted.reprojection_jacobians(g[ok], rays[ok], sensor=sensor)
+            var[ok] = np.einsum("nip,pq,niq->n", J, np.asarray(cov, float), J)
+    inside = (
+        _inside_hull(g, np.asarray(observed_px, float)) if observed_px is not None else np.zeros(len(g), bool)
+    )
+    rms, mx = _rms_max(diff)
+    hrms, hmx = _rms_max(diff[inside])
+
+    def sig(mask):
+        v = var[mask]
+        v = v[np.isfinite(v)]
+        return float(np.sqrt(np.mean(v))) if v.size else math.nan
+
+    return ProjDiff(
+        pixels=g,
+        diff_px=diff,
+        rms_px=rms,
+        max_px=mx,
+        hull_rms_px=hrms,
+        hull_max_px=hmx,
+        sigma_px=sig(np.ones(len(g), bool)),
+        hull_sigma_px=sig(inside),
+    )
+
+
+def _design(pixels: np.ndarray, *, sensor: Sensor, grid: tuple[int, int], rings: int) -> list[np.ndarray]:
+    """Rows of the linear map from the stacked residuals (col_0, row_0, col_1, ...) to the
+    statistics whose means the pattern test checks: per sensor grid cell the sum of the col
+    and of the row residuals; per ring about the centre the sum of the radial and of the
+    tangential components."""
+    n = len(pixels)
+    nx, ny = grid
+    cx = np.clip((pixels[:, 0] / sensor.width_px * nx).astype(int), 0, nx - 1)
+    cy = np.clip((pixels[:, 1] / sensor.height_px * ny).astype(int), 0, ny - 1)
+    cell = cx * ny + cy
+    rows: list[np.ndarray] = []
+    for c in np.unique(cell):
+        m = cell == c
+        for comp in (0, 1):
+            r = np.zeros(2 * n)
+            r[2 * np.flatnonzero(m) + comp] = 1.0
+            rows.append(r)
+    d = pixels - [0.5 * sensor.width_px, 0.5 * sensor.height_px]
+    rad = np.hypot(d[:, 0], d[:, 1])
+    half_diag = 0.5 * math.hypot(sensor.width_px, sensor.height_px)
+    ring = np.clip((rad / half_diag * rings).astype(int), 0, rings - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(rad[:, None] > 0, d / rad[:, None], 0.0)
+    for k in np.unique(ring):
+        m = np.flatnonzero(ring == k)
+        for dirs in (u, np.stack([-u[:, 1], u[:, 0]], 1)):  # radial, tangential
+            r = np.zeros(2 * n)
+            r[2 * m] = dirs[m, 0]
+            r[2 * m + 1] = dirs[m, 1]
+            rows.append(r)
+    return rows
+
+
+def pattern_p(
+    pixels: np.ndarray,
+    residuals_px: np.ndarray,
+    sigma_px: np.ndarray,
+    *,
+    sensor: Sensor,
+    grid: tuple[int, int] = (6, 4),
+    rings: int = 5,
+) -> float:
+    """P-value of the hypothesis "no systematic residual pattern".
+
+    ``pixels`` (n, 2): where the residuals were observed (col, row); ``residuals_px`` (n, 2);
+    ``sigma_px`` (scalar, (n,) or (n, 2)): each residual's standard deviation under the hypothesis
+    (for adjustment residuals: the observation σ × σ0 × √redundancy).  The statistics are the
+    cell sums of the residuals over a ``grid`` (columns, rows) of cells on the sensor (col and
+    row components) and over ``rings`` rings about the sensor centre (radial and tangential
+    components); with the stacked statistic ``z = B v``, independent residuals give
+    ``cov(z) = B diag(σ²) Bᵀ`` and ``zᵀ cov(z)⁺ z ~ χ²(rank)``: exact for Gaussian white
+    noise, every cell mean tested against zero with its standard error, combined in one test.
+    NaN when nothing is observed."""
+    pixels = np.asarray(pixels, float).reshape(-1, 2)
+    v = np.asarray(residuals_px, float).reshape(-1, 2)
+    s = np.asarray(sigma_px, float)
+    s = np.broadcast_to(s[:, None] if s.ndim == 1 else s, v.shape)
+    ok = np.all(np.isfinite(v), 1) & np.all(np.isfinite(s), 1) & np.all(s > 0, 1)
+    pixels, v, s = pixels[ok], v[ok], s[ok]
+    if len(v) == 0:
+        return math.nan
+    B = np.array(_design(pixels, sensor=sensor, grid=grid, rings=rings))
+    z = B @ v.reshape(-1)
+    C = (B * (s.reshape(-1) ** 2)) @ B.T
+    w, U = np.linalg.eigh(C)
+    keep = w > w.max() * 1e-10
+    y = (U[:, keep].T @ z) / np.sqrt(w[keep])
+    return float(scipy.stats.chi2.sf(float(y @ y), int(keep.sum())))
+
+
+def aic(weighted_cost: float, n_params: int) -> float:
+    """Akaike's criterion ``vᵀPv + 2 k`` (``weighted_cost`` = vᵀPv, the −2 log-likelihood up to
+    a constant with the observation σ given); only differences between models fitted to the
+    same observations mean anything."""
+    return float(weighted_cost) + 2.0 * n_params
+
+
+def bic(weighted_cost: float, n_params: int, n_observations: int) -> float:
+    """Schwarz's criterion ``vᵀPv + k ln n`` (``n_observations``: the observation equations)."""
+    return float(weighted_cost) + n_params * math.log(max(int(n_observations), 1))
+
+
+def cv_folds(names: Sequence[str], k: int) -> list[tuple[str, ...]]:
+    """``k`` folds of the image names (``min(k, len(names))``, none empty): image ``i`` in fold
+    ``i mod k``, so a fold holds images spread over the network (rolled, near and far alike
+    when the names come in the network's order)."""
+    k = max(1, min(int(k), len(names)))
+    return [tuple(names[i] for i in range(f, len(names), k)) for f in range(k)]
+
+
+def resect(
+    lens: LensModel,
+    *,
+    sensor: Sensor,
+    xyz_m: np.ndarray,
+    pixels_px: np.ndarray,
+    start_eo: np.ndarray,
+) -> np.ndarray:
+    """The exterior orientation (6,) ``X0, Y0, Z0`` (m), ``ω, φ, κ`` (rad) of one image from
+    object points ``xyz_m`` (n, 3) imaged at ``pixels_px`` (n, 2) through the fixed ``lens``:
+    least squares on the reprojection error (px), from ``start_eo`` (6,).  NaN (6,) with fewer
+    than three points."""
+    from scipy.optimize import least_squares
+
+    from facadebench.scenes import frames
+
+    xyz = np.asarray(xyz_m, float)
+    pix = np.asarray(pixels_px, float)
+    if len(xyz) < 3:
+        return np.full(6, np.nan)
+
+    def res(e):
+        p = frames.camera_from_world(xyz, X0=e[:3], R_wc=frames.rotation_from_opk(*e[3:]))
+        with np.errstate(all="ignore"):
+            r = lens.project(p, sensor=sensor, on_failure="nan") - pix
+        return np.nan_to_num(r, nan=1e4).reshape(-1)
+
+    sol = least_squares(res, np.asarray(start_eo, float), method="lm", xtol=1e-12, ftol=1e-12)
+    return sol.x
+
+
+def max_abs_correlation(cov: np.ndarray) -> float:
+    """The largest |correlation| between two different free parameters of a covariance
+    (P, P) (fixed parameters: zero variance, left out); NaN with fewer than two free."""
+    C = np.asarray(cov, float)
+    d = np.diag(C)
+    free = np.flatnonzero(d > 0)
+    if len(free) < 2:
+        return math.nan
+    s = np.sqrt(d[free])
+    R = C[np.ix_(free, free)] / s[:, None] / s[None, :]
+    np.fill_diagonal(R, 0.0)
+    return float(np.max(np.abs(R)))
+
+
+def insignificant_params(
+    names: Sequence[str],
+    estimate: np.ndarray,
+    nominal: np.ndarray,
+    sigma: np.ndarray,
+    *,
+    t_min: float = T_MIN,
+) -> tuple[str, ...]:
+    """The free parameters (σ > 0) whose ``t = |estimate − nominal| / σ`` (σ a-posteriori;
+    the nominal is the printed prior: 0 for every distortion term) is below ``t_min``: the
+    images do not show them to differ from their nominal value."""
+    out = []
+    for n, e, m, s in zip(names, estimate, nominal, sigma):
+        if s > 0 and abs(e - m) / s < t_min:
+            out.append(n)
+    return tuple(out)
+
+
+def verdict(
+    *,
+    pattern_p: float,
+    proj_diff_rms_px: float,
+    sigma_px: float,
+    alpha: float = PATTERN_ALPHA,
+    fraction: float = PROJ_DIFF_FRACTION,
+) -> str:
+    """``"adequate"`` when there is no systematic residual pattern at level ``alpha``
+    (``pattern_p ≥ alpha``) and the projection differs from the truth's by less than
+    ``fraction`` of the observation noise (``proj_diff_rms_px < fraction · sigma_px``); else
+    ``"inadequate: "`` and each reason."""
+    why = []
+    if not (pattern_p >= alpha):
+        why.append(f"systematic residual pattern (pattern_p {pattern_p:.2g} < {alpha:g})")
+    if not (proj_diff_rms_px < fraction * sigma_px):
+        why.append(
+            f"projection differs from the truth by {proj_diff_rms_px:.3g} px RMS "
+            f"(≥ {fraction:g} σ = {fraction * sigma_px:.3g} px)"
+        )
+    return "adequate" if not why else "inadequate: " + "; ".join(why)

@@ -1,0 +1,131 @@
+"""The distortion study's statistics against cases with known answers."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from facadebench.camera import LENS_MODELS, Sensor
+from facadebench.scenes import frames
+from facadebench.study.distortion_stats import (
+    aic,
+    bic,
+    cv_folds,
+    insignificant_params,
+    max_abs_correlation,
+    pattern_p,
+    proj_diff,
+    resect,
+    sensor_grid,
+    verdict,
+)
+
+SENSOR = Sensor(width_px=600, height_px=400, pixel_pitch_mm=0.0392)
+
+
+def pinhole(c_mm=20.0):
+    return LENS_MODELS["brown"].printed_prior(20.0, SENSOR).replace(c_mm=c_mm)
+
+
+def test_proj_diff_of_a_lens_with_itself_is_zero_and_of_a_scaled_focal_length_is_the_scale():
+    truth = pinhole()
+    same = proj_diff(truth, truth, sensor=SENSOR)
+    assert same.rms_px < 1e-9 and same.max_px < 1e-9
+    eps = 1e-3
+    d = proj_diff(
+        pinhole(20.0 * (1 + eps)), truth, sensor=SENSOR, observed_px=[[0, 0], [300, 0], [300, 200], [0, 200]]
+    )
+    # a pinhole whose focal length is (1 + ε) times the truth's images every ray ε times
+    # farther from the principal point (the sensor centre): diff = ε (q − centre), exactly
+    g = sensor_grid(SENSOR)
+    r = eps * np.hypot(g[:, 0] - 300, g[:, 1] - 200)
+    assert d.rms_px == pytest.approx(math.sqrt(np.mean(r * r)), rel=1e-6)
+    assert d.max_px == pytest.approx(eps * math.hypot(300, 200), rel=1e-6)
+    # the hull (the upper-left quarter) reaches the centre at most: its maximum is the corner's
+    assert d.hull_max_px == pytest.approx(eps * math.hypot(300, 200), rel=1e-6)
+    assert d.hull_rms_px < d.rms_px
+
+
+def test_proj_diff_sigma_is_the_propagated_focal_length_sigma():
+    truth = pinhole()
+    cov = np.zeros((len(truth.param_names),) * 2)
+    i = truth.param_names.index("c_mm")
+    s_c = 0.01  # mm
+    cov[i, i] = s_c**2
+    d = proj_diff(truth, truth, sensor=SENSOR, cov=cov)
+    # ∂q/∂c = (q − centre) / c for a pinhole: the per-point σ is s_c |q − centre| / c
+    g = sensor_grid(SENSOR)
+    r = s_c / 20.0 * np.hypot(g[:, 0] - 300, g[:, 1] - 200)
+    assert d.sigma_px == pytest.approx(math.sqrt(np.mean(r * r)), rel=1e-6)
+
+
+def _points(n, rng):
+    return np.column_stack([rng.uniform(0, SENSOR.width_px, n), rng.uniform(0, SENSOR.height_px, n)])
+
+
+def test_pattern_p_is_uniform_on_white_noise():
+    rng = np.random.default_rng(5)
+    seeds = 200
+    ps = []
+    for _ in range(seeds):
+        pix = _points(300, rng)
+        sigma = rng.uniform(0.05, 0.2, 300)
+        ps.append(pattern_p(pix, rng.normal(size=(300, 2)) * sigma[:, None], sigma, sensor=SENSOR))
+    ps = np.array(ps)
+    # under H0 the p-value is uniform: the count below 0.05 is Binomial(200, 0.05) (mean 10):
+    # inside its two-sided 99.9 % range, and the whole distribution passes a KS test at 0.1 %
+    lo, hi = scipy.stats.binom.ppf([0.0005, 0.9995], seeds, 0.05)
+    assert lo <= np.sum(ps < 0.05) <= hi
+    assert scipy.stats.kstest(ps, "uniform").pvalue > 1e-3
+
+
+def test_pattern_p_finds_a_radial_pattern_of_a_third_sigma():
+    rng = np.random.default_rng(6)
+    n = 2000
+    pix = _points(n, rng)
+    sigma = 0.1
+    d = pix - [300, 200]
+    rad = np.hypot(d[:, 0], d[:, 1])
+    rmax = math.hypot(300, 200)
+    # a radial displacement growing with r³ (a missing k3-like term), 0.3 σ RMS over the points:
+    # far below what a look at the residuals shows, not below what 2000 of them show
+    pattern = (rad / rmax) ** 3
+    pattern *= 0.3 * sigma / np.sqrt(np.mean(pattern**2))
+    v = rng.normal(size=(n, 2)) * sigma + (d / rad[:, None]) * pattern[:, None]
+    assert pattern_p(pix, v, sigma, sensor=SENSOR) < 1e-3
+
+
+def test_information_criteria_and_folds():
+    assert aic(100.0, 5) == 110.0
+    assert bic(100.0, 5, 1000) == pytest.approx(100.0 + 5 * math.log(1000))
+    assert cv_folds(["a", "b", "c", "d", "e"], 2) == [("a", "c", "e"), ("b", "d")]
+    assert cv_folds(["a", "b"], 5) == [("a",), ("b",)]
+
+
+def test_resect_recovers_a_known_orientation():
+    lens = LENS_MODELS["brown"].printed_prior(20.0, SENSOR).replace(k1_per_mm2=2e-4)
+    rng = np.random.default_rng(1)
+    xyz = np.column_stack([rng.uniform(-1, 1, 12), rng.uniform(-1, 1, 12), rng.uniform(-0.3, 0.3, 12)])
+    eo = np.array([0.2, -0.1, 5.0, 0.02, -0.03, 0.4])
+    p = frames.camera_from_world(xyz, X0=eo[:3], R_wc=frames.rotation_from_opk(*eo[3:]))
+    pix = lens.project(p, sensor=SENSOR)
+    got = resect(
+        lens, sensor=SENSOR, xyz_m=xyz, pixels_px=pix, start_eo=eo + [0.1, 0.1, -0.2, 0.01, 0.01, -0.02]
+    )
+    np.testing.assert_allclose(got, eo, atol=1e-8)  # exact data: the solution to solver precision
+    assert np.all(np.isnan(resect(lens, sensor=SENSOR, xyz_m=xyz[:2], pixels_px=pix[:2], start_eo=eo)))
+
+
+def test_correlation_significance_and_verdict():
+    C = np.array([[4.0, 1.8, 0.0], [1.8, 1.0, 0.0], [0.0, 0.0, 0.0]])  # third fixed
+    assert max_abs_correlation(C) == pytest.approx(0.9)
+    assert math.isnan(max_abs_correlation(np.diag([1.0, 0.0])))
+    names = ("c", "k1", "k2", "p1")
+    got = insignificant_params(
+        names, np.array([20.3, 1e-4, 1e-8, 0.0]), np.array([20.0, 0, 0, 0]), np.array([0.01, 1e-5, 1e-8, 0.0])
+    )
+    assert got == ("k2",)  # t = 30, 10, 1; p1 fixed (σ 0)
+    assert verdict(pattern_p=0.5, proj_diff_rms_px=0.01, sigma_px=0.1) == "adequate"
+    v = verdict(pattern_p=1e-5, proj_diff_rms_px=0.2, sigma_px=0.1)
+    assert v.startswith("inadequate: ") and "pattern" in v and "projection" in v
