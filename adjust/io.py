@@ -254,11 +254,14 @@ def build_problem(
     datum: str = "control",
     ap_prior: Mapping[str, float] | None = None,
     accept_changed: bool = False,
+    camera: str | os.PathLike | None = None,
 ) -> tuple[Problem, dict[str, Any]]:
     """Read the inputs of ``directory`` and build the :class:`Problem` with initial values.
 
     ``ap_prior``: ``{parameter or group: σ}`` a-priori σ on camera parameters, applied after the
-    camera file's ``sigma``.  Returns ``(problem, info)`` with ``info`` describing the inputs
+    camera file's ``sigma``.  ``camera``: a camera file to start from instead of
+    ``directory/camera_nominal.json`` (e.g. another lens model's printed prior: the distortion
+    study; the image set's own file is still checked).  Returns ``(problem, info)`` with ``info`` describing the inputs
     (files, control ids, initial-value log).  Raises :class:`AdjustError`; the inputs are first
     checked against the image set's records (:func:`check_inputs`; ``accept_changed`` uses
     changed files).
@@ -267,7 +270,7 @@ def build_problem(
     if not d.is_dir():
         raise AdjustError(f"{d}: no such folder")
     obs = _observations(d / "observations.csv")
-    cam = read_camera(d / "camera_nominal.json")
+    cam = read_camera(Path(camera) if camera is not None else d / "camera_nominal.json")
     names = _split_names(images)
     all_names = list(dict.fromkeys(obs.image))
     if names is None:
@@ -665,6 +668,7 @@ def run_adjustment(
     accept_changed: bool = False,
     ap_sigma: Mapping[str, float] | None = None,
     eccentricity: bool = False,
+    camera: str | os.PathLike | None = None,
 ) -> AdjustmentResult:
     """The ``facadebench adjust`` stage: read ``directory``, adjust, write ``out``.
 
@@ -683,7 +687,7 @@ def run_adjustment(
     every observation's eccentricity bias from its result and adjust again
     (:func:`adjust.eccentricity.adjust_with_eccentricity`; the dot radius from
     ``directory/scene.toml``); the correction's statistics go to adjustment.json's
-    ``eccentricity``.  Returns the :class:`~adjust.results.AdjustmentResult`;
+    ``eccentricity``.  ``camera``: the camera file to start from (:func:`build_problem`).  Returns the :class:`~adjust.results.AdjustmentResult`;
     raises :class:`AdjustError` (one line, nothing written) on malformed input or failure.
     """
     say = progress or (lambda msg: None)
@@ -699,6 +703,7 @@ def run_adjustment(
         datum=datum,
         accept_changed=accept_changed,
         ap_prior=ap_sigma,
+        camera=camera,
     )
     for line in info["initial_values"]:
         say(line)

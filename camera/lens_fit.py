@@ -165,7 +165,8 @@ def fit_model(
     focal_mm: float,
     start: LensModel | None = None,
 ) -> tuple[LensModel, np.ndarray]:
-    """Least-squares fit of the lens model ``model`` with the parameter ``groups`` free to the
+    """Least-squares fit of the lens model ``model`` with the parameter ``groups`` (group or
+    parameter names) free to the
     chief rays ``rays`` (n, 3) (camera frame) imaged at ``pixels`` (n, 2).  The other
     parameters stay at ``start`` (a lens of this model, e.g. the fit of a smaller preset), or
     else at the printed prior of ``focal_mm`` (principal point at the image centre, no
@@ -210,7 +211,11 @@ def fit_model(
 
     if req:
         solve(req, target)
-    free = list(cls.group_indices(*groups)) if groups else []
+    names = [g for g in groups if g in cls.param_names]  # a parameter name frees that parameter
+    free = sorted(
+        set(cls.group_indices(*[g for g in groups if g not in names]))
+        | {cls.param_names.index(n) for n in names}
+    )
     if free:
         solve(free, pixels)
     lens = cls.from_vector(x)

@@ -38,6 +38,7 @@ def _expected_errors():
         from facadebench.detect.observations import ImageReadError, NothingDetectedError
         from facadebench.render.imageset import RenderError
         from facadebench.render.variant import VariantError
+        from facadebench.study.distortion import DistortionConfigError
         from facadebench.study.evaluate import EvaluateError
         from facadebench.study.paper import StudyConfigError
         from facadebench.study.verify import VerifyError
@@ -50,6 +51,7 @@ def _expected_errors():
             ImageReadError,
             NothingDetectedError,
             StudyConfigError,
+            DistortionConfigError,
             VerifyError,
         ]
     except ImportError:  # pragma: no cover - a broken install shows its own error
@@ -354,7 +356,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if v.ok else 1
 
 
-STUDIES = ("paper",)
+STUDIES = ("paper", "distortion")
 DEMO_SCALE = 0.5
 DEMO_SPP = 16
 
@@ -396,6 +398,12 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     if args.name not in STUDIES:
         raise CLIError(f"study {args.name!r}: unknown study; choose one of {', '.join(STUDIES)}")
+    if args.name == "distortion":
+        return cmd_study_distortion(args)
+    for opt, given in (("--truth", args.truth), ("--models", args.models), ("--quick", args.quick)):
+        if given:
+            raise CLIError(f"{opt}: an option of the distortion study only; drop it or run study distortion")
+    args.scene = args.scene or "paper"
     if args.surveys < 1:
         raise CLIError(f"--surveys: at least 1, got {args.surveys}")
     if args.replicates < 1:
@@ -418,6 +426,49 @@ def cmd_study(args: argparse.Namespace) -> int:
     res = run_paper_study(cfg, args.output, progress=not args.quiet, reference=args.reference)
     _study_summary(res, console)
     return _study_status(res)
+
+
+def cmd_study_distortion(args: argparse.Namespace) -> int:
+    """``facadebench study distortion``: every truth lens × candidate model (docs/distortion.md)."""
+    from rich.console import Console
+
+    from facadebench.study.distortion import QUICK, DistortionConfig, run_distortion_study
+
+    check_output(args.output, option="-o", folder=True)
+    base = dict(QUICK) if args.quick else {}
+    if args.scene:
+        base["scene"] = args.scene
+    if args.spp is not None:
+        base["spp"] = args.spp
+    if args.folds is not None:
+        base["folds"] = args.folds
+    if args.truth:
+        base["truths"] = tuple(t.strip() for t in args.truth.split(",") if t.strip())
+    if args.models:
+        base["models"] = tuple(m.strip() for m in args.models.split(",") if m.strip())
+    if args.cases:
+        if "," in args.cases:
+            raise CLIError("--cases: the distortion study uses one control case; name one (e.g. case1)")
+        base["control"] = args.cases
+    cfg = DistortionConfig(
+        **base,
+        resolution_scale=args.scale,
+        eccentricity=not args.no_eccentricity,
+        workers=args.workers,
+        scheduler=args.scheduler,
+    )
+    res = run_distortion_study(cfg, args.output, progress=not args.quiet)
+    console = Console()
+    n_ok = sum(1 for r in res.rows if r["verdict"] == "adequate")
+    console.print(
+        f"{len(res.rows)} fits, {n_ok} adequate; {len(res.failures)} failed; wrote {res.folder / 'results.csv'} "
+        f"and {res.report}"
+    )
+    for f in res.failures:
+        print(
+            f"facadebench: failed: {f['truth_lens']} {f.get('model') or ''}: {f['reason']}", file=sys.stderr
+        )
+    return 1 if res.failures else 0
 
 
 def _study_status(result) -> int:
@@ -661,9 +712,23 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("dir", help="an image set, a study folder, or any folder holding them")
     v.set_defaults(func=cmd_verify)
     st = sub.add_parser("study", help="run a study: render, detect, adjust, evaluate, tables, plots, report")
-    st.add_argument("name", help="the study: paper")
+    st.add_argument("name", help="the study: paper or distortion (docs/distortion.md)")
     st.add_argument("-o", "--output", required=True, help="study folder (a rerun resumes)")
-    st.add_argument("--scene", default="paper", help="preset name or scene .toml (default paper)")
+    st.add_argument("--scene", help="preset name or scene .toml (default paper; distortion --quick: quick)")
+    st.add_argument(
+        "--truth",
+        help="distortion: truth lenses, comma-separated (default brown,opencv,wide-22mm@scene,"
+        "dgauss-50mm@scene,fisheye-10mm)",
+    )
+    st.add_argument(
+        "--models", help="distortion: candidate models, comma-separated (default: every named candidate)"
+    )
+    st.add_argument(
+        "--quick", action="store_true", help="distortion: the quick scene, 16 spp, 3 folds (a few minutes)"
+    )
+    st.add_argument(
+        "--folds", type=int, help="distortion: folds of the cross-validation by images (default 4)"
+    )
     st.add_argument("--scale", type=float, default=1.0, help="resolution scale of the sensor")
     st.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
     st.add_argument("--cases", help="comma-separated control cases (default: all of the scene)")

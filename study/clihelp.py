@@ -8,7 +8,7 @@ import argparse
 
 __all__ = ["EXAMPLES", "HelpFormatter", "finish_help"]
 
-#: one example command per verb, printed as the last line of its ``--help``
+#: one example command per verb (and per sub-mode, keyed "verb mode"), printed at the end of its ``--help``
 EXAMPLES: dict[str, str] = {
     "scene": "facadebench scene paper --min-partners 3",
     "targets": "facadebench targets -o sheet.svg --scene quick",
@@ -18,6 +18,7 @@ EXAMPLES: dict[str, str] = {
     "evaluate": "facadebench evaluate out/quick/adj",
     "verify": "facadebench verify out/quick",
     "study": "facadebench study paper -o out/paper --scale 0.5 --spp 16",
+    "study distortion": "facadebench study distortion -o out/distortion --quick",
     "demo": "facadebench demo -o out/demo",
     "lens": "facadebench lens wide-22mm -o out/lens",
 }
@@ -45,5 +46,6 @@ def finish_help(subparsers: argparse._SubParsersAction) -> None:
     (a verb without an entry in :data:`EXAMPLES` gets none)."""
     for name, parser in subparsers.choices.items():
         parser.formatter_class = HelpFormatter
+        more = [v for k, v in EXAMPLES.items() if k.startswith(f"{name} ")]  # a verb's sub-modes
         if name in EXAMPLES:
-            parser.epilog = f"example:\n  {EXAMPLES[name]}"
+            parser.epilog = f"example{'s' if more else ''}:\n  " + "\n  ".join([EXAMPLES[name]] + more)

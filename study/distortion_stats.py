@@ -305,20 +305,39 @@ def verdict(
     *,
     pattern_p: float,
     proj_diff_rms_px: float,
+    proj_diff_sigma_px: float,
+    fit_floor_rms_px: float,
     sigma_px: float,
     alpha: float = PATTERN_ALPHA,
     fraction: float = PROJ_DIFF_FRACTION,
 ) -> str:
-    """``"adequate"`` when there is no systematic residual pattern at level ``alpha``
-    (``pattern_p ≥ alpha``) and the projection differs from the truth's by less than
-    ``fraction`` of the observation noise (``proj_diff_rms_px < fraction · sigma_px``); else
-    ``"inadequate: "`` and each reason."""
+    """The study's rule: ``"adequate"`` when
+
+    1. the residuals show no systematic pattern at level ``alpha`` (``pattern_p ≥ alpha``),
+    2. the model can follow the truth lens to within ``fraction`` of the observation noise σ
+       (its noise-free best, ``fit_floor_rms_px < fraction · sigma_px``), and
+    3. the fitted lens differs from the truth's by no more than the noise explains:
+       ``proj_diff_rms_px ≤ max(fraction · sigma_px, 2 · proj_diff_sigma_px)`` (below half the
+       noise σ, or within twice the difference's σ predicted from the parameter covariance,
+       which a weak network makes larger than the noise);
+
+    else ``"inadequate: "`` and each reason that failed."""
     why = []
     if not (pattern_p >= alpha):
         why.append(f"systematic residual pattern (pattern_p {pattern_p:.2g} < {alpha:g})")
-    if not (proj_diff_rms_px < fraction * sigma_px):
+    if not (fit_floor_rms_px < fraction * sigma_px):
         why.append(
-            f"projection differs from the truth by {proj_diff_rms_px:.3g} px RMS "
-            f"(≥ {fraction:g} σ = {fraction * sigma_px:.3g} px)"
+            f"cannot follow the lens (noise-free best {fit_floor_rms_px:.3g} px ≥ {fraction:g} σ = "
+            f"{fraction * sigma_px:.3g} px)"
+        )
+    bound = (
+        max(fraction * sigma_px, 2.0 * proj_diff_sigma_px)
+        if math.isfinite(proj_diff_sigma_px)
+        else fraction * sigma_px
+    )
+    if not (proj_diff_rms_px <= bound):
+        why.append(
+            f"projection differs from the truth by {proj_diff_rms_px:.3g} px RMS (> {bound:.3g} px: "
+            f"max of {fraction:g} σ and twice its predicted σ {proj_diff_sigma_px:.3g} px)"
         )
     return "adequate" if not why else "inadequate: " + "; ".join(why)

@@ -126,6 +126,10 @@ def test_correlation_significance_and_verdict():
         names, np.array([20.3, 1e-4, 1e-8, 0.0]), np.array([20.0, 0, 0, 0]), np.array([0.01, 1e-5, 1e-8, 0.0])
     )
     assert got == ("k2",)  # t = 30, 10, 1; p1 fixed (σ 0)
-    assert verdict(pattern_p=0.5, proj_diff_rms_px=0.01, sigma_px=0.1) == "adequate"
-    v = verdict(pattern_p=1e-5, proj_diff_rms_px=0.2, sigma_px=0.1)
-    assert v.startswith("inadequate: ") and "pattern" in v and "projection" in v
+    kw = dict(proj_diff_sigma_px=0.01, fit_floor_rms_px=0.001, sigma_px=0.1)
+    assert verdict(pattern_p=0.5, proj_diff_rms_px=0.04, **kw) == "adequate"  # below 0.5 σ
+    # above 0.5 σ but within twice its predicted σ (a weak network): adequate
+    assert verdict(pattern_p=0.5, proj_diff_rms_px=0.15, **{**kw, "proj_diff_sigma_px": 0.08}) == "adequate"
+    v = verdict(pattern_p=1e-5, proj_diff_rms_px=0.2, **{**kw, "fit_floor_rms_px": 0.06})
+    assert v.startswith("inadequate: ") and "pattern" in v and "projection" in v and "follow" in v
+    assert verdict(pattern_p=0.02, proj_diff_rms_px=0.0, **kw) == "adequate"  # p at 0.01 passes

@@ -1,0 +1,736 @@
+"""The distortion-model validation study (``facadebench study distortion``, docs/distortion.md).
+
+Which distortion model should be fitted to a lens, at the images' noise level, and what does
+a wrong choice cost? For every truth lens the study renders the calibration network
+(:func:`facadebench.study.distortion_network.calibration_network`) once
+(``DIR/truths/<truth>/imageset``), detects the targets once, then runs one self-calibrating
+adjustment per candidate model (``DIR/truths/<truth>/fits/<model>/``) through an executor
+(local workers or Dask), evaluates it against the truth (check points, the lens itself over
+the sensor, residual pattern, cross-validation by images: :mod:`.distortion_stats`) and writes
+``DIR/results.csv`` (:data:`RESULT_COLUMNS`), ``DIR/report.md`` and its figures. A rerun
+redoes only what is missing or changed (each fit records the SHA-256 of its inputs); a truth
+that cannot be rendered or a fit that fails is listed with its reason and left out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from facadebench.scenes.io import atomic_write_csv, atomic_write_json
+from facadebench.scenes.scene import Scene, load_scene, parse_scene, scene_to_dict
+
+if TYPE_CHECKING:
+    from facadebench.camera import LensModel
+    from facadebench.study.executor import Executor
+
+__all__ = [
+    "DistortionConfig",
+    "DistortionResult",
+    "DistortionConfigError",
+    "CandidateModel",
+    "CANDIDATE_MODELS",
+    "DEFAULT_TRUTHS",
+    "DEFAULT_MODELS",
+    "QUICK",
+    "RESULT_COLUMNS",
+    "OPENCV_RATIONAL",
+    "candidate",
+    "model_prior",
+    "covers",
+    "truth_scene",
+    "distortion_jobs",
+    "distortion_job",
+    "run_distortion_study",
+]
+
+#: the columns of results.csv, in order (docs/distortion.md)
+RESULT_COLUMNS = (
+    "truth_lens",
+    "model",
+    "n_params",
+    "n_images",
+    "n_observations",
+    "sigma0",
+    "chi2_p",
+    "check_rmse_mm",
+    "check_nees",
+    "proj_diff_rms_px",
+    "proj_diff_max_px",
+    "proj_diff_hull_rms_px",
+    "proj_diff_hull_max_px",
+    "fit_floor_rms_px",
+    "pattern_p",
+    "aic",
+    "bic",
+    "cv_rmse_px",
+    "max_abs_correlation",
+    "insignificant_params",
+    "verdict",
+)
+
+#: the default truth lenses: the paper camera's Brown lens, an OpenCV rational lens, the
+#: traced wide-angle and double-Gauss designs scaled to the scene's focal length (``@``), the
+#: traced fisheye at its own
+DEFAULT_TRUTHS = ("brown", "opencv", "wide-22mm@scene", "dgauss-50mm@scene", "fisheye-10mm")
+
+#: the ``opencv`` truth: a rational lens (k4–k6) in normalised units, 168 px of distortion in
+#: the corner of the quick sensor (1200 × 800 px behind 20 mm); fx, fy, cx, cy follow the
+#: scene's camera
+OPENCV_RATIONAL = {
+    "k1": -0.1,
+    "k2": 0.3,
+    "k3": -0.2,
+    "k4": 0.2,
+    "k5": 0.4,
+    "k6": -0.3,
+    "p1": 1.0e-4,
+    "p2": -2.0e-4,
+}
+
+
+@dataclass(frozen=True)
+class CandidateModel:
+    """A candidate: a registry lens model with these groups (or parameter names) free."""
+
+    label: str
+    model: str
+    groups: tuple[str, ...]
+    #: weak a-priori σ on some parameters (their unit): ``{"k4": 1.0, ...}``
+    prior_sigma: tuple[tuple[str, float], ...] = ()
+
+
+#: the rational terms start at 0, where ∂/∂k1 = −∂/∂k4 (and k2/k5, k3/k6) exactly: a weak
+#: a-priori σ of 1 (normalised units; the opencv truth's are 0.2–0.4) keeps the normal
+#: equations regular without holding them
+RATIONAL_PRIOR = (("k4", 1.0), ("k5", 1.0), ("k6", 1.0))
+
+
+def _preset(label: str, preset: str, extra: tuple[str, ...] = (), prior=()) -> CandidateModel:
+    from facadebench.camera import AP_PRESETS
+
+    model, groups = AP_PRESETS[preset]
+    return CandidateModel(label, model, tuple(groups) + extra, prior)
+
+
+def _candidates() -> dict[str, CandidateModel]:
+    out = [
+        CandidateModel("brown-k1k2", "brown", ("c", "principal_point", "k1_per_mm2", "k2_per_mm4")),
+        _preset("brown-k1k3p1p2", "brown"),
+        _preset("brown-full", "brown_full"),
+        _preset("opencv-5", "opencv"),
+        _preset("opencv-8", "opencv_full", prior=RATIONAL_PRIOR),
+        _preset("opencv-12", "opencv_full", ("thin_prism",), prior=RATIONAL_PRIOR),
+        _preset("opencv_fisheye", "opencv_fisheye"),
+        _preset("metashape", "metashape"),
+    ]
+    return {c.label: c for c in out}
+
+
+#: the named candidates (docs/distortion.md); any registry model name (all its groups) or
+#: ``MODEL:group+group`` can be named as well
+CANDIDATE_MODELS = _candidates()
+DEFAULT_MODELS = tuple(CANDIDATE_MODELS)
+
+
+class DistortionConfigError(ValueError):
+    """A study configuration that cannot run: one line naming the value and the fix."""
+
+
+def candidate(label: str) -> CandidateModel:
+    """The candidate of a ``--models`` entry: a name of :data:`CANDIDATE_MODELS`, a registry
+    model (every group free) or ``MODEL:group+group`` (groups or parameter names)."""
+    from facadebench.camera import LENS_MODELS
+
+    if label in CANDIDATE_MODELS:
+        return CANDIDATE_MODELS[label]
+    model, _, groups = label.partition(":")
+    cls = LENS_MODELS.get(model)
+    if cls is None or not cls.adjustable:
+        raise DistortionConfigError(
+            f"models: unknown model {label!r}; use one of {', '.join(CANDIDATE_MODELS)}, an adjustable "
+            "registry model or MODEL:group+group"
+        )
+    gs = tuple(g for g in groups.split("+") if g) if groups else tuple(cls.groups)
+    for g in gs:
+        if g not in cls.groups and g not in cls.param_names:
+            raise DistortionConfigError(
+                f"models: {label!r}: {model} has no group or parameter {g!r}; groups are {', '.join(cls.groups)}"
+            )
+    return CandidateModel(label, model, gs)
+
+
+@dataclass(frozen=True)
+class DistortionConfig:
+    """What the study runs: ``scene`` (preset or TOML; its stations make the network),
+    ``truths`` and ``models`` (default :data:`DEFAULT_TRUTHS`, :data:`DEFAULT_MODELS`),
+    ``control`` (a control case of the scene; default its first), ``folds`` of the
+    cross-validation, the render's ``resolution_scale`` and ``spp``, the executor."""
+
+    scene: str = "paper"
+    truths: tuple[str, ...] = DEFAULT_TRUTHS
+    models: tuple[str, ...] = DEFAULT_MODELS
+    control: str | None = None
+    folds: int = 4
+    resolution_scale: float = 1.0
+    spp: int | None = None
+    eccentricity: bool = True
+    workers: int | None = None
+    scheduler: str | None = None
+
+
+#: ``--quick``: the quick scene (three stations: nine images), 16 spp, three folds
+QUICK = {"scene": "quick", "spp": 16, "folds": 3}
+
+
+@dataclass(frozen=True)
+class DistortionResult:
+    folder: Path
+    rows: tuple[dict, ...]
+    failures: tuple[dict, ...]
+    seconds: dict = field(default_factory=dict)
+    report: Path | None = None
+
+
+# ------------------------------------------------------------------------------- truths
+
+
+def _safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
+def _with_lens_entries(scene: Scene, camera_entries: dict, *, nominal_focal_mm: float | None = None) -> Scene:
+    d = scene_to_dict(scene)
+    cam = d["camera"]
+    for k in [k for k, v in cam.items() if isinstance(v, dict) and k not in ("imaging", "prior")]:
+        del cam[k]  # the scene's own lens table ([camera.params] or [camera.NAME])
+    cam.update(camera_entries)
+    if nominal_focal_mm is not None:
+        cam["nominal_focal_mm"] = float(nominal_focal_mm)
+    return parse_scene(d, file=scene.source or scene.name)
+
+
+def truth_scene(network: Scene, spec: str) -> Scene:
+    """The network scene with the truth lens ``spec`` as its camera's lens.
+
+    ``brown``: the paper camera's Brown lens; ``opencv``: the rational lens
+    :data:`OPENCV_RATIONAL` (fx = fy from the scene's nominal focal length, the principal
+    point 0.4 % and −0.3 % of the width and height off the centre); any other adjustable
+    registry model: that model fitted (every group) to the paper camera's Brown lens over
+    the sensor; a shipped design name or a prescription CSV (``traced``, ``[camera.traced]``)
+    at its own focal length, ``NAME@F`` scaled to F mm, ``NAME@scene`` to the scene's nominal
+    focal length.  Raises :class:`DistortionConfigError` (one line) for an unknown name."""
+    from facadebench.camera import LENS_MODELS
+    from facadebench.camera.optics import DESIGN_NAMES
+
+    cam = network.camera
+    sensor = cam.sensor
+    name, _, focal = spec.partition("@")
+    if name in LENS_MODELS and LENS_MODELS[name].adjustable:
+        paper = load_scene("paper").camera
+        brown = paper.lens.for_sensor(paper.sensor, sensor)
+        if name == brown.name:
+            lens = brown
+        elif name == "opencv":
+            f_px = cam.nominal_focal_mm / cam.pixel_pitch_mm
+            lens = model_prior(name, focal_mm=cam.nominal_focal_mm, sensor=sensor).replace(
+                fx_px=f_px * 1.01,
+                fy_px=f_px * 1.01,
+                cx_px=0.504 * cam.width_px,
+                cy_px=0.497 * cam.height_px,
+                **OPENCV_RATIONAL,
+            )
+        else:
+            from facadebench.camera.lens_fit import fit_model
+            from facadebench.study.distortion_stats import sensor_grid
+
+            g = sensor_grid(sensor)
+            rays = brown.unproject(g, sensor=sensor)
+            lens, _ = fit_model(
+                name,
+                tuple(LENS_MODELS[name].groups),
+                pixels=g,
+                rays=rays,
+                sensor=sensor,
+                focal_mm=cam.nominal_focal_mm,
+            )
+        return _with_lens_entries(network, {"lens": name, **lens.scene_entries()})
+    if name in DESIGN_NAMES or name.endswith(".csv"):
+        table: dict[str, Any] = {"design": str(Path(name).resolve()) if name.endswith(".csv") else name}
+        if focal:
+            try:
+                table["focal_mm"] = cam.nominal_focal_mm if focal == "scene" else float(focal)
+            except ValueError:
+                raise DistortionConfigError(
+                    f"truth {spec!r}: @{focal} is no focal length; use NAME@20 or NAME@scene"
+                ) from None
+        scene = _with_lens_entries(network, {"lens": "traced", "traced": table})
+        # the printed focal length of a traced truth: its effective focal length
+        return _with_lens_entries(
+            network,
+            {"lens": "traced", "traced": table},
+            nominal_focal_mm=round(scene.camera.lens.focal_mm(sensor), 1),
+        )
+    raise DistortionConfigError(
+        f"truth {spec!r}: unknown lens; use brown, opencv, another adjustable model, a shipped design "
+        f"({', '.join(DESIGN_NAMES)}, optionally @F_MM or @scene) or a prescription CSV"
+    )
+
+
+def model_prior(model: str, *, focal_mm: float, sensor) -> LensModel:
+    """A lens of the registry model ``model`` that a user knows from the printed focal length
+    alone: the model's printed prior when it is of the model, else (a model whose printed
+    prior is another's, e.g. OpenCV's is Brown's) the model's required parameters fitted to
+    that prior's distortion-free image (:func:`facadebench.camera.lens_fit.fit_model`)."""
+    from facadebench.camera import LENS_MODELS
+    from facadebench.camera.lens_fit import fit_model
+    from facadebench.study.distortion_stats import sensor_grid
+
+    cls = LENS_MODELS[model]
+    prior = cls.printed_prior(focal_mm, sensor)
+    if prior.name == model:
+        return prior
+    g = sensor_grid(sensor, columns=11)
+    lens, _ = fit_model(
+        model, (), pixels=g, rays=prior.unproject(g, sensor=sensor), sensor=sensor, focal_mm=focal_mm
+    )
+    return lens
+
+
+def _corner_field_rad(lens: LensModel, sensor) -> float:
+    from facadebench.study.distortion_stats import sensor_grid
+
+    with np.errstate(all="ignore"):
+        d = lens.unproject(sensor_grid(sensor), sensor=sensor, on_failure="nan")
+        a = np.arctan2(np.hypot(d[:, 0], d[:, 1]), -d[:, 2])
+    a = a[np.isfinite(a)]
+    return float(a.max()) if a.size else math.nan
+
+
+def covers(model: str, truth: LensModel, sensor) -> bool:
+    """Whether the lens model ``model`` can image every ray the truth brings onto the sensor:
+    its own field (:meth:`LensModel.max_field_rad`, the model says) reaches the truth's
+    largest field angle on the sensor (a perspective model stops short of 90°: not fitted to
+    a fisheye that sees beyond)."""
+    own = model_prior(model, focal_mm=truth.focal_mm(sensor), sensor=sensor).max_field_rad()
+    need = _corner_field_rad(truth, sensor)
+    return bool(need < own - 1e-9) if math.isfinite(need) else False
+
+
+# ------------------------------------------------------------------------------- jobs
+
+
+def _sha(path: Path) -> str | None:
+    from facadebench.scenes.io import sha256_file
+
+    return sha256_file(path) if path.is_file() else None
+
+
+def _job_key(job: dict) -> str:
+    d = Path(job["imageset"])
+    parts = {k: v for k, v in job.items() if k not in ("out", "imageset")}
+    parts["inputs"] = [_sha(d / n) for n in ("observations.csv", "scene.toml", "survey/control_points.csv")]
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+
+
+def distortion_jobs(
+    truths: list[tuple[str, Path]],
+    models: list[CandidateModel],
+    out: Path,
+    config: DistortionConfig,
+    *,
+    case: str,
+) -> list[dict]:
+    """One picklable job per (truth, model); ``truths``: (label, image set); absolute paths
+    (a Dask worker runs elsewhere)."""
+    jobs = []
+    for label, imageset in truths:
+        for m in models:
+            jobs.append(
+                {
+                    "truth_lens": label,
+                    "model": m.label,
+                    "lens_model": m.model,
+                    "groups": list(m.groups),
+                    "prior_sigma": dict(m.prior_sigma),
+                    "imageset": str(Path(imageset).resolve()),
+                    "out": str((out / "truths" / _safe(label) / "fits" / _safe(m.label)).resolve()),
+                    "control": case,
+                    "folds": int(config.folds),
+                    "eccentricity": bool(config.eccentricity),
+                }
+            )
+    return jobs
+
+
+def _fail(job: dict, reason: str) -> dict:
+    return {"truth_lens": job["truth_lens"], "model": job["model"], "ok": False, "reason": reason}
+
+
+def distortion_job(job: dict[str, Any]) -> dict[str, Any]:
+    """Run (or reuse) one (truth, model) fit and its evaluation; never raises for an expected
+    failure (a result with ``ok`` False and the reason)."""
+    out = Path(job["out"])
+    key = _job_key(job)
+    try:
+        prev = json.loads((out / "row.json").read_text())
+        if prev.get("key") == key:
+            return prev["row"]
+    except (OSError, ValueError, KeyError):
+        pass
+    from facadebench.adjust.io import AdjustError
+    from facadebench.camera import LensInverseError
+
+    try:
+        row = _evaluate_fit(job, out)
+    except (AdjustError, LensInverseError, ValueError, np.linalg.LinAlgError) as e:
+        # an expected failure of one fit is a result with its reason (one line)
+        row = _fail(job, str(e).splitlines()[0] if str(e) else type(e).__name__)
+    atomic_write_json(out / "row.json", {"key": key, "row": row})
+    return row
+
+
+def _start_camera(job: dict, imageset: Path, truth_scene_: Scene, out: Path) -> Path:
+    """The candidate's start: its printed prior of the image set's nominal focal length."""
+    from facadebench.formats.cameras import camera_entry, write_camera_file
+
+    cam = truth_scene_.camera
+    lens = model_prior(job["lens_model"], focal_mm=cam.nominal_focal_mm, sensor=cam.sensor)
+    doc = camera_entry(
+        name=f"{job['model']} (printed prior, {cam.nominal_focal_mm:g} mm)",
+        lens=lens,
+        width_px=cam.width_px,
+        height_px=cam.height_px,
+        pixel_pitch_mm=cam.pixel_pitch_mm,
+    )
+    return write_camera_file(out / "camera_start.json", doc)
+
+
+def _evaluate_fit(job: dict, out: Path) -> dict:
+    from facadebench.adjust.io import run_adjustment
+    from facadebench.adjust.solver import SolverOptions
+    from facadebench.camera.lens_fit import fit_model
+    from facadebench.study import distortion_stats as ds
+    from facadebench.study.evaluate import evaluate_points, read_points_csv, read_truth_targets
+
+    imageset = Path(job["imageset"])
+    scene = load_scene(str(imageset / "scene.toml"))
+    truth, sensor = scene.camera.lens, scene.camera.sensor
+    out.mkdir(parents=True, exist_ok=True)
+    start = _start_camera(job, imageset, scene, out)
+    groups = tuple(job["groups"])
+    opts = SolverOptions(weak="drop")
+
+    def fit(images, folder):
+        return run_adjustment(
+            imageset,
+            images=images,
+            control=job["control"],
+            ap=groups,
+            out=folder,
+            options=opts,
+            eccentricity=job["eccentricity"],
+            camera=start,
+            ap_sigma=job.get("prior_sigma") or None,
+        )
+
+    res = fit(None, out / "adjustment")
+    prob = res.problem
+    obs = prob.observations
+    idx = res.obs_index
+    fitted = res.lenses[0]
+    s0 = float(res.sigma0)
+    cov = np.asarray(res.camera_cov[0]) * s0**2
+    pix = obs.pixel[idx]
+    sigma_px = float(np.median(obs.sigma_px))  # the detector's σ of the images: the noise level
+
+    # the lens against the truth: sensor, observed hull, predicted σ; the noise-free floor
+    pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov)
+    rays = truth.unproject(pd.pixels, sensor=sensor, on_failure="nan")
+    ok = np.all(np.isfinite(rays), axis=1)
+    _, floor_err = fit_model(
+        job["lens_model"],
+        groups,
+        pixels=pd.pixels[ok],
+        rays=rays[ok],
+        sensor=sensor,
+        focal_mm=scene.camera.nominal_focal_mm,
+    )
+    floor = float(np.sqrt(np.nanmean(np.sum(floor_err**2, axis=1))))
+
+    # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy (not
+    # × σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)
+    rsig = np.asarray(obs.sigma_px[idx], float)[:, None] * np.sqrt(np.clip(res.redundancy, 1e-12, None))
+    pattern = ds.pattern_p(pix, res.reprojection_px, rsig, sensor=sensor)
+
+    ev = evaluate_points(read_points_csv(out / "adjustment" / "points.csv"), read_truth_targets(imageset))
+    n_params = int(np.count_nonzero(np.diag(res.camera_cov[0]) > 0))
+    cost = float(res.chi2.statistic) if res.chi2 is not None else math.nan
+    cam_sig = res.camera_sigma(0)
+    insig = ds.insignificant_params(
+        fitted.param_names, fitted.to_vector(), prob.cameras[0].lens.to_vector(), cam_sig
+    )
+    cv = _cross_validate(job, res, fit, out, sensor=sensor)
+    row = {
+        "truth_lens": job["truth_lens"],
+        "model": job["model"],
+        "ok": True,
+        "reason": "",
+        "n_params": n_params,
+        "n_images": len(prob.images.names),
+        "n_observations": int(len(idx)),
+        "sigma0": s0,
+        "chi2_p": float(res.chi2.p_value) if res.chi2 is not None else math.nan,
+        "check_rmse_mm": 1e3 * ev.rmse_3d_m,
+        "check_nees": ev.mean_nees,
+        "proj_diff_rms_px": pd.rms_px,
+        "proj_diff_max_px": pd.max_px,
+        "proj_diff_hull_rms_px": pd.hull_rms_px,
+        "proj_diff_hull_max_px": pd.hull_max_px,
+        "fit_floor_rms_px": floor,
+        "pattern_p": pattern,
+        "aic": ds.aic(cost, n_params),
+        "bic": ds.bic(cost, n_params, 2 * len(idx)),
+        "cv_rmse_px": cv,
+        "max_abs_correlation": ds.max_abs_correlation(cov),
+        "insignificant_params": " ".join(insig),
+        "verdict": ds.verdict(
+            pattern_p=pattern,
+            proj_diff_rms_px=pd.rms_px,
+            proj_diff_sigma_px=pd.sigma_px,
+            fit_floor_rms_px=floor,
+            sigma_px=sigma_px,
+        ),
+        # beside results.csv (row.json, the report): the noise level and the predicted σ
+        "sigma_px": sigma_px,
+        "proj_diff_sigma_px": pd.sigma_px,
+    }
+    _write_detail(out, res, pd, fitted, truth, sensor)
+    return row
+
+
+def _cross_validate(job: dict, res, fit, out: Path, *, sensor) -> float:
+    """Cross-validation by images (docs/distortion.md): for each fold, adjust without its
+    images; resect each held-out image from its control points only, the fold's fitted lens
+    fixed; predict the held-out image's check points (their coordinates from the fold's
+    adjustment) and compare with their observed positions.  RMS (px) of the prediction
+    errors' lengths over every held-out check observation; NaN when none could be predicted."""
+    from facadebench.adjust.io import AdjustError
+    from facadebench.scenes import frames
+    from facadebench.study import distortion_stats as ds
+
+    prob = res.problem
+    obs, names = prob.observations, list(prob.images.names)
+    control = prob.points.observed
+    is_ctrl = (
+        np.all(np.isfinite(control), axis=1) if control is not None else np.zeros(len(prob.points.ids), bool)
+    )
+    errs = []
+    for f, fold in enumerate(ds.cv_folds(names, job["folds"])):
+        train = [n for n in names if n not in fold]
+        if len(fold) == len(names) or not train:
+            continue
+        try:
+            rf = fit(train, out / "cv" / f"fold{f}")
+        except AdjustError:
+            continue  # a fold the network cannot do without: no prediction from it
+        xyz = {int(i): rf.xyz[k] for k, i in enumerate(rf.problem.points.ids)}
+        for m in fold:
+            i = names.index(m)
+            sel = np.flatnonzero(obs.image == i)
+            pts = obs.point[sel]
+            c = is_ctrl[pts]
+            eo = ds.resect(
+                rf.lenses[0],
+                sensor=sensor,
+                xyz_m=control[pts[c]],
+                pixels_px=obs.pixel[sel[c]],
+                start_eo=res.eo[i],
+            )
+            if not np.all(np.isfinite(eo)):
+                continue
+            ids = prob.points.ids[pts[~c]]
+            X = np.array([xyz.get(int(t), np.full(3, np.nan)) for t in ids]).reshape(-1, 3)
+            p = frames.camera_from_world(X, X0=eo[:3], R_wc=frames.rotation_from_opk(*eo[3:]))
+            with np.errstate(all="ignore"):
+                q = rf.lenses[0].project(p, sensor=sensor, on_failure="nan")
+            e = q - obs.pixel[sel[~c]]
+            errs.append(e[np.all(np.isfinite(e), axis=1)])
+    e = np.concatenate(errs) if errs else np.zeros((0, 2))
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) if len(e) else math.nan
+
+
+def _write_detail(out: Path, res, pd, fitted, truth, sensor) -> None:
+    """What the report's figures need, beside row.json: ``detail.npz``."""
+    from facadebench.study.distortion_stats import sensor_grid  # noqa: F401 - documents the grid
+
+    obs = res.problem.observations
+    idx = res.obs_index
+    theta = np.linspace(0.0, _corner_field_rad(truth, sensor), 60)
+    diag = math.atan2(sensor.height_px, sensor.width_px)
+    rays = np.stack([np.sin(theta) * math.cos(diag), -np.sin(theta) * math.sin(diag), -np.cos(theta)], -1)
+    with np.errstate(all="ignore"):
+        centre = truth.project(np.array([0.0, 0.0, -1.0]), sensor=sensor)
+        rt = np.hypot(*(truth.project(rays, sensor=sensor, on_failure="nan") - centre).T)
+        rf = np.hypot(*(fitted.project(rays, sensor=sensor, on_failure="nan") - centre).T)
+    f_px = truth.focal_mm(sensor) / sensor.pixel_pitch_mm
+    with np.errstate(all="ignore"):
+        ideal = f_px * np.tan(theta)
+    np.savez_compressed(
+        out / "detail.npz",
+        names=np.array(res.problem.images.names),
+        image=obs.image[idx],
+        pixel=obs.pixel[idx],
+        residual=res.reprojection_px,
+        grid=pd.pixels,
+        diff=pd.diff_px,
+        theta_deg=np.degrees(theta),
+        truth_distortion_px=rt - ideal,
+        fitted_distortion_px=rf - ideal,
+        width_px=sensor.width_px,
+        height_px=sensor.height_px,
+    )
+
+
+# ------------------------------------------------------------------------------- the run
+
+
+def _check(config: DistortionConfig, scene: Scene) -> tuple[list[CandidateModel], str]:
+    if not config.truths:
+        raise DistortionConfigError("truth: name at least one truth lens (e.g. brown,opencv)")
+    if not config.models:
+        raise DistortionConfigError("models: name at least one model (e.g. brown-k1k3p1p2)")
+    if config.folds < 2:
+        raise DistortionConfigError(f"folds: must be >= 2, got {config.folds}")
+    models = [candidate(m) for m in config.models]
+    cases = [c.name for c in scene.control_cases]
+    case = config.control or (cases[0] if cases else None)
+    if case not in cases:
+        raise DistortionConfigError(
+            f"{config.scene}: control case {case!r} is not in the scene; cases are {', '.join(cases) or 'none'}"
+        )
+    return models, case
+
+
+def run_distortion_study(
+    config: DistortionConfig,
+    out_dir: str | os.PathLike,
+    *,
+    progress: bool = True,
+    executor: Executor | None = None,
+) -> DistortionResult:
+    """Render, detect, fit every candidate, evaluate, tabulate and report (module docstring)."""
+    from facadebench.detect.observations import detect_folder
+    from facadebench.render.imageset import RenderError, render_image_set
+    from facadebench.study.distortion_network import calibration_network
+    from facadebench.study.distortion_report import write_distortion_report
+    from facadebench.study.executor import make_executor
+    from facadebench.study.paper import observations_current
+
+    out = Path(out_dir).absolute()
+    base = load_scene(config.scene)
+    models, case = _check(config, base)
+    network = calibration_network(base)
+    truths = [(t, truth_scene(network, t)) for t in config.truths]  # every name checked before any render
+    seconds = {"render": 0.0, "detect": 0.0}
+    failures: list[dict] = []
+    ready: list[tuple[str, Path]] = []
+    skipped: list[dict] = []
+    fit_models: dict[str, list[CandidateModel]] = {}
+    say = (lambda line: print(f"facadebench: {line}", file=sys.stderr)) if progress else (lambda line: None)
+    for label, scene in truths:
+        imageset = out / "truths" / _safe(label) / "imageset"
+        t0 = time.perf_counter()
+        try:
+            render_image_set(
+                scene,
+                imageset,
+                spp=config.spp,
+                resolution_scale=config.resolution_scale,
+                progress=progress,
+                say=say,
+            )
+        except RenderError as e:
+            failures.append({"truth_lens": label, "model": "", "ok": False, "reason": f"render: {e}"})
+            continue
+        finally:
+            seconds["render"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if not observations_current(imageset):
+            detect_folder(imageset, family=scene.targets.family, progress=progress)
+        seconds["detect"] += time.perf_counter() - t0
+        resolved = load_scene(str(imageset / "scene.toml"))
+        lens, sensor = resolved.camera.lens, resolved.camera.sensor
+        fit_models[label] = []
+        for m in models:
+            if covers(m.model, lens, sensor):
+                fit_models[label].append(m)
+            else:
+                skipped.append(
+                    {
+                        "truth_lens": label,
+                        "model": m.label,
+                        "reason": "the model's field does not reach the truth's",
+                    }
+                )
+        ready.append((label, imageset))
+    jobs = []
+    for label, imageset in ready:
+        jobs += distortion_jobs([(label, imageset)], fit_models[label], out, config, case=case)
+    t0 = time.perf_counter()
+    own = executor is None
+    if jobs:
+        from facadebench.adjust.kernels import warm_up
+
+        warm_up()
+    ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
+    try:
+        results = ex.map(distortion_job, jobs, label="fit", progress=progress) if jobs else []
+    finally:
+        if own:
+            ex.close()
+    seconds["fit"] = time.perf_counter() - t0
+    rows = [r for r in results if r.get("ok")]
+    failures += [r for r in results if not r.get("ok")]
+    atomic_write_csv(
+        out / "results.csv",
+        list(RESULT_COLUMNS),
+        [[_cell(r.get(c)) for c in RESULT_COLUMNS] for r in rows],
+    )
+    t0 = time.perf_counter()
+    report = write_distortion_report(
+        out, rows=rows, failures=failures, skipped=skipped, config=config, case=case
+    )
+    seconds["report"] = time.perf_counter() - t0
+    atomic_write_json(
+        out / "study.json",
+        {
+            "config": dataclasses.asdict(config),
+            "control": case,
+            "seconds": seconds,
+            "n_fits": len(rows),
+            "failures": failures,
+            "skipped": skipped,
+        },
+    )
+    return DistortionResult(
+        folder=out, rows=tuple(rows), failures=tuple(failures), seconds=seconds, report=report
+    )
+
+
+def _cell(v: Any) -> Any:
+    if v is None:
+        return ""
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan"
+    return v
