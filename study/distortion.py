@@ -114,6 +114,9 @@ class CandidateModel:
 #: a-priori σ of 1 (normalised units; the opencv truth's are 0.2–0.4) keeps the normal
 #: equations regular without holding them
 RATIONAL_PRIOR = (("k4", 1.0), ("k5", 1.0), ("k6", 1.0))
+#: Brown's P3, P4 scale P1, P2, which start at 0: no derivative at the start; a weak σ of
+#: 1 mm⁻² / mm⁻⁴ (against |P3 r²| ≪ 1 over the sensor) keeps them determined
+DECENTERING_EXT_PRIOR = (("p3_per_mm2", 1.0), ("p4_per_mm4", 1.0))
 
 
 def _preset(label: str, preset: str, extra: tuple[str, ...] = (), prior=()) -> CandidateModel:
@@ -127,7 +130,7 @@ def _candidates() -> dict[str, CandidateModel]:
     out = [
         CandidateModel("brown-k1k2", "brown", ("c", "principal_point", "k1_per_mm2", "k2_per_mm4")),
         _preset("brown-k1k3p1p2", "brown"),
-        _preset("brown-full", "brown_full"),
+        _preset("brown-full", "brown_full", prior=DECENTERING_EXT_PRIOR),
         _preset("opencv-5", "opencv"),
         _preset("opencv-8", "opencv_full", prior=RATIONAL_PRIOR),
         _preset("opencv-12", "opencv_full", ("thin_prism",), prior=RATIONAL_PRIOR),

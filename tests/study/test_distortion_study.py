@@ -1,0 +1,129 @@
+"""The distortion study end to end on a reduced ``--quick`` (issue 12, "What must come out")."""
+
+import csv
+import json
+
+import pytest
+import scipy.stats
+
+from facadebench.study.cli import main
+from facadebench.study.distortion import RESULT_COLUMNS, DistortionConfig, run_distortion_study
+from facadebench.study.executor import LocalExecutor
+
+# two parametric truths (brown: the paper camera's lens; opencv: the rational lens), the
+# model of each truth and one that cannot follow the rational lens; 8 spp, 2 folds
+CONFIG = DistortionConfig(
+    scene="quick",
+    truths=("brown", "opencv"),
+    models=("brown-k1k3p1p2", "opencv-8", "brown-k1k2"),
+    spp=8,
+    folds=2,
+)
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("distortion")
+    with LocalExecutor(2) as ex:
+        res = run_distortion_study(CONFIG, out, progress=False, executor=ex)
+    return out, res
+
+
+def _rows(out):
+    with open(out / "results.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def _detail(out, truth, model):
+    return json.loads((out / "truths" / truth / "fits" / model / "row.json").read_text())["row"]
+
+
+@pytest.mark.slow
+def test_results_csv_has_exactly_the_columns_and_every_pair(study):
+    out, res = study
+    with open(out / "results.csv") as f:
+        assert tuple(next(csv.reader(f))) == RESULT_COLUMNS
+    rows = _rows(out)
+    assert {(r["truth_lens"], r["model"]) for r in rows} == {
+        (t, m) for t in CONFIG.truths for m in CONFIG.models
+    }
+    assert not res.failures
+    report = (out / "report.md").read_text()
+    assert "Noise level of the images" in report and "Smallest adequate model per truth" in report
+    for t in CONFIG.truths:
+        for fig in (f"residuals_{t}_good.png", f"proj_diff_{t}.png", f"distortion_curve_{t}.png"):
+            assert (out / "figures" / fig).is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("truth,model", [("brown", "brown-k1k3p1p2"), ("opencv", "opencv-8")])
+def test_a_model_on_its_own_truth_is_adequate_within_its_predicted_sigma(study, truth, model):
+    out, _ = study
+    r = _detail(out, truth, model)
+    assert r["verdict"] == "adequate", r["verdict"]
+    # the lens differs from the truth by what the noise explains: the difference's σ is the
+    # parameter covariance (a-posteriori) propagated through the projection's Jacobian on the
+    # grid; within twice it
+    assert r["proj_diff_rms_px"] <= 2 * r["proj_diff_sigma_px"]
+    # mean NEES of n check points: n · NEES ~ χ²(3n) when the covariance is right; its
+    # two-sided 99 % band
+    n = 20 - 8  # quick: 20 targets, case1 controls 8
+    lo, hi = scipy.stats.chi2.ppf([0.005, 0.995], 3 * n) / n
+    assert lo <= r["check_nees"] <= hi
+
+
+@pytest.mark.slow
+def test_a_model_that_cannot_follow_the_truth_is_inadequate_and_the_pattern_says_so(study):
+    out, _ = study
+    r = _detail(out, "opencv", "brown-k1k2")
+    assert r["verdict"].startswith("inadequate") and "pattern" in r["verdict"]
+    assert r["pattern_p"] < 0.01
+
+
+@pytest.mark.slow
+def test_noise_only_adds_to_the_fit_floor(study):
+    out, _ = study
+    for r in _rows(out):
+        # the noise-free fit on the same grid is the least-squares best of the model there
+        assert float(r["fit_floor_rms_px"]) <= float(r["proj_diff_rms_px"]), r
+
+
+@pytest.mark.slow
+def test_a_rerun_reuses_every_fit_and_a_truth_that_cannot_render_is_a_listed_failure(study, monkeypatch):
+    out, res = study
+    marks = {p: p.stat().st_mtime_ns for p in out.glob("truths/*/fits/*/adjustment/adjustment.json")}
+    from facadebench.render import imageset
+
+    real = imageset.render_image_set
+
+    def render(scene, folder, **kw):
+        if scene.camera.lens.name == "opencv":
+            raise imageset.RenderError(f"{folder}: cannot render this lens here")
+        return real(scene, folder, **kw)
+
+    monkeypatch.setattr(imageset, "render_image_set", render)
+    with LocalExecutor(1) as ex:
+        again = run_distortion_study(CONFIG, out, progress=False, executor=ex)
+    assert [f["truth_lens"] for f in again.failures] == ["opencv"]
+    assert "cannot render" in again.failures[0]["reason"]
+    brown = [r for r in res.rows if r["truth_lens"] == "brown"]
+    assert list(again.rows) == brown  # the same rows, from the records
+    for p, t in marks.items():
+        assert p.stat().st_mtime_ns == t  # no fit was run again
+    assert "cannot render" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--truth", "nosuchlens"], "truth 'nosuchlens': unknown lens"),
+        (["--models", "brown:nosuchgroup"], "no group or parameter 'nosuchgroup'"),
+        (["--folds", "1"], "folds: must be >= 2"),
+        (["--cases", "case1,case2"], "one control case"),
+    ],
+)
+def test_bad_study_input_is_one_line(tmp_path, capsys, args, needle):
+    assert main(["study", "distortion", "-o", str(tmp_path / "o"), "--quick", "-q", *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err
+    assert not (tmp_path / "o" / "results.csv").exists()
