@@ -461,15 +461,21 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov)
     rays = truth.unproject(pd.pixels, sensor=sensor, on_failure="nan")
     ok = np.all(np.isfinite(rays), axis=1)
-    _, floor_err = fit_model(
-        job["lens_model"],
-        groups,
-        pixels=pd.pixels[ok],
-        rays=rays[ok],
-        sensor=sensor,
-        focal_mm=scene.camera.nominal_focal_mm,
-    )
-    floor = float(np.sqrt(np.nanmean(np.sum(floor_err**2, axis=1))))
+    # the least-squares problem has local minima (thin prism, rational terms): fitted from the
+    # printed prior and from the adjusted lens, the better of the two
+    floors = []
+    for st in (None, fitted):
+        _, floor_err = fit_model(
+            job["lens_model"],
+            groups,
+            pixels=pd.pixels[ok],
+            rays=rays[ok],
+            sensor=sensor,
+            focal_mm=scene.camera.nominal_focal_mm,
+            start=st,
+        )
+        floors.append(float(np.sqrt(np.nanmean(np.sum(floor_err**2, axis=1)))))
+    floor = min(floors)
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy (not
     # × σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)

@@ -125,7 +125,7 @@ def _figures(out: Path, truth: str, good: dict | None, bad: dict | None, rows: l
         lines.append(f"![projection difference on {truth}](figures/{name})")
 
     # fitted against true distortion (radial, along the sensor diagonal)
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(6, 5.4), sharex=True)
     drawn = False
     for r in rows:
         d = detail(r["model"])
@@ -135,10 +135,13 @@ def _figures(out: Path, truth: str, good: dict | None, bad: dict | None, rows: l
             ax.plot(d["theta_deg"], d["truth_distortion_px"], "k-", lw=2.5, label=f"truth ({truth})")
             drawn = True
         ax.plot(d["theta_deg"], d["fitted_distortion_px"], lw=1, label=r["model"])
+        ax2.plot(d["theta_deg"], d["fitted_distortion_px"] - d["truth_distortion_px"], lw=1, label=r["model"])
     if drawn:
-        ax.set_xlabel("field angle along the sensor diagonal (deg)")
         ax.set_ylabel("radial distortion (px)")
         ax.legend(fontsize=6)
+        ax2.axhline(0.0, color="k", lw=0.8)
+        ax2.set_ylabel("fitted − truth (px)")
+        ax2.set_xlabel("field angle along the sensor diagonal (deg)")
         fig.tight_layout()
         name = f"distortion_curve_{_safe(truth)}.png"
         fig.savefig(fig_dir / name, dpi=80)
@@ -176,12 +179,14 @@ def write_distortion_report(
     lines += [
         "## The rule",
         "",
-        f"A model is **adequate** for a truth lens when its residuals show no systematic pattern at "
-        f"{PATTERN_ALPHA:g} (`pattern_p` ≥ {PATTERN_ALPHA:g}: cell means on a 6 × 4 grid over the sensor and "
-        f"radial/tangential means in 5 rings against zero, one χ² test) **and** its projection differs from "
-        f"the truth's by less than {PROJ_DIFF_FRACTION:g} σ of the observation noise over the sensor "
-        f"(`proj_diff_rms_px` < {PROJ_DIFF_FRACTION:g} σ_px, σ_px the detector's median σ); otherwise "
-        "**inadequate**, with the reason.",
+        f"With σ_px the noise level above, a model is **adequate** for a truth lens when (1) its residuals "
+        f"show no systematic pattern at {PATTERN_ALPHA:g} (`pattern_p` ≥ {PATTERN_ALPHA:g}: cell means on a "
+        "6 × 4 grid over the sensor and radial/tangential means in 5 rings against zero with their standard "
+        f"errors, one χ² test), (2) it can follow the truth lens to within {PROJ_DIFF_FRACTION:g} σ_px "
+        f"(`fit_floor_rms_px` < {PROJ_DIFF_FRACTION:g} σ_px, the noise-free best) and (3) the fitted lens "
+        "differs from the truth's over the sensor by no more than the noise explains (`proj_diff_rms_px` ≤ "
+        f"max({PROJ_DIFF_FRACTION:g} σ_px, 2 × its σ predicted from the parameter covariance)); otherwise "
+        "**inadequate**, with every failed condition as the reason (docs/distortion.md).",
         "",
         "## Verdicts (check-point RMSE in mm)",
         "",
