@@ -27,7 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from facadebench.scenes.io import atomic_write_csv, atomic_write_json
+from facadebench.formats.distortion_results import DISTORTION_RESULT_COLUMNS
+from facadebench.scenes.io import atomic_write_json
 from facadebench.scenes.scene import Scene, load_scene, parse_scene, scene_to_dict
 
 if TYPE_CHECKING:
@@ -54,30 +55,8 @@ __all__ = [
     "run_distortion_study",
 ]
 
-#: the columns of results.csv, in order (docs/distortion.md)
-RESULT_COLUMNS = (
-    "truth_lens",
-    "model",
-    "n_params",
-    "n_images",
-    "n_observations",
-    "sigma0",
-    "chi2_p",
-    "check_rmse_mm",
-    "check_nees",
-    "proj_diff_rms_px",
-    "proj_diff_max_px",
-    "proj_diff_hull_rms_px",
-    "proj_diff_hull_max_px",
-    "fit_floor_rms_px",
-    "pattern_p",
-    "aic",
-    "bic",
-    "cv_rmse_px",
-    "max_abs_correlation",
-    "insignificant_params",
-    "verdict",
-)
+#: the columns of results.csv, in order (docs/distortion.md; the format: formats/distortion_results.py)
+RESULT_COLUMNS = tuple(c.name for c in DISTORTION_RESULT_COLUMNS)
 
 #: the default truth lenses: the paper camera's Brown lens, an OpenCV rational lens, the
 #: traced wide-angle and double-Gauss designs scaled to the scene's focal length (``@``), the
@@ -640,6 +619,7 @@ def run_distortion_study(
 ) -> DistortionResult:
     """Render, detect, fit every candidate, evaluate, tabulate and report (module docstring)."""
     from facadebench.detect.observations import detect_folder
+    from facadebench.formats.distortion_results import write_distortion_results
     from facadebench.render.imageset import RenderError, render_image_set
     from facadebench.study.distortion_network import calibration_network
     from facadebench.study.distortion_report import write_distortion_report
@@ -711,11 +691,7 @@ def run_distortion_study(
     seconds["fit"] = time.perf_counter() - t0
     rows = [r for r in results if r.get("ok")]
     failures += [r for r in results if not r.get("ok")]
-    atomic_write_csv(
-        out / "results.csv",
-        list(RESULT_COLUMNS),
-        [[_cell(r.get(c)) for c in RESULT_COLUMNS] for r in rows],
-    )
+    write_distortion_results(out / "results.csv", rows)
     t0 = time.perf_counter()
     report = write_distortion_report(
         out, rows=rows, failures=failures, skipped=skipped, config=config, case=case
@@ -735,11 +711,3 @@ def run_distortion_study(
     return DistortionResult(
         folder=out, rows=tuple(rows), failures=tuple(failures), seconds=seconds, report=report
     )
-
-
-def _cell(v: Any) -> Any:
-    if v is None:
-        return ""
-    if isinstance(v, float) and not math.isfinite(v):
-        return "nan"
-    return v

@@ -6,6 +6,7 @@ import json
 import pytest
 import scipy.stats
 
+from facadebench.formats.distortion_results import read_distortion_results
 from facadebench.study.cli import main
 from facadebench.study.distortion import RESULT_COLUMNS, DistortionConfig, run_distortion_study
 from facadebench.study.executor import LocalExecutor
@@ -30,8 +31,7 @@ def study(tmp_path_factory):
 
 
 def _rows(out):
-    with open(out / "results.csv") as f:
-        return list(csv.DictReader(f))
+    return read_distortion_results(out / "results.csv")
 
 
 def _detail(out, truth, model):
