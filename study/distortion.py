@@ -29,10 +29,10 @@ import numpy as np
 
 from facadebench.formats.distortion_results import DISTORTION_RESULT_COLUMNS
 from facadebench.scenes.io import atomic_write_json
-from facadebench.scenes.scene import Scene, load_scene, parse_scene, scene_to_dict
+from facadebench.scenes.scene import Camera, Scene, load_scene, parse_scene, scene_to_dict
 
 if TYPE_CHECKING:
-    from facadebench.camera import LensModel
+    from facadebench.camera import LensModel, Sensor
     from facadebench.study.executor import Executor
 
 __all__ = [
@@ -202,6 +202,24 @@ def _with_lens_entries(scene: Scene, camera_entries: dict, *, nominal_focal_mm: 
     return parse_scene(d, file=scene.source or scene.name)
 
 
+def _opencv_rational(cam: Camera, model: str) -> LensModel:
+    """The ``opencv`` truth (a lens of the registry model ``model``) on the camera ``cam``'s
+    sensor (:data:`OPENCV_RATIONAL`)."""
+    f_px = cam.nominal_focal_mm / cam.pixel_pitch_mm
+    return model_prior(model, focal_mm=cam.nominal_focal_mm, sensor=cam.sensor).replace(
+        fx_px=f_px * 1.01,
+        fy_px=f_px * 1.01,
+        cx_px=0.504 * cam.width_px,
+        cy_px=0.497 * cam.height_px,
+        **OPENCV_RATIONAL,
+    )
+
+
+#: truths of a registry model other than "that model fitted to the paper lens": model name ->
+#: ``(camera, model) -> lens``
+NAMED_TRUTHS = {"opencv": _opencv_rational}
+
+
 def truth_scene(network: Scene, spec: str) -> Scene:
     """The network scene with the truth lens ``spec`` as its camera's lens.
 
@@ -223,15 +241,8 @@ def truth_scene(network: Scene, spec: str) -> Scene:
         brown = paper.lens.for_sensor(paper.sensor, sensor)
         if name == brown.name:
             lens = brown
-        elif name == "opencv":
-            f_px = cam.nominal_focal_mm / cam.pixel_pitch_mm
-            lens = model_prior(name, focal_mm=cam.nominal_focal_mm, sensor=sensor).replace(
-                fx_px=f_px * 1.01,
-                fy_px=f_px * 1.01,
-                cx_px=0.504 * cam.width_px,
-                cy_px=0.497 * cam.height_px,
-                **OPENCV_RATIONAL,
-            )
+        elif name in NAMED_TRUTHS:
+            lens = NAMED_TRUTHS[name](cam, name)
         else:
             from facadebench.camera.lens_fit import fit_model
             from facadebench.study.distortion_stats import sensor_grid
@@ -269,7 +280,7 @@ def truth_scene(network: Scene, spec: str) -> Scene:
     )
 
 
-def model_prior(model: str, *, focal_mm: float, sensor) -> LensModel:
+def model_prior(model: str, *, focal_mm: float, sensor: Sensor) -> LensModel:
     """A lens of the registry model ``model`` that a user knows from the printed focal length
     alone: the model's printed prior when it is of the model, else (a model whose printed
     prior is another's, e.g. OpenCV's is Brown's) the model's required parameters fitted to
@@ -289,7 +300,7 @@ def model_prior(model: str, *, focal_mm: float, sensor) -> LensModel:
     return lens
 
 
-def _corner_field_rad(lens: LensModel, sensor) -> float:
+def _corner_field_rad(lens: LensModel, sensor: Sensor) -> float:
     from facadebench.study.distortion_stats import sensor_grid
 
     with np.errstate(all="ignore"):
@@ -299,7 +310,7 @@ def _corner_field_rad(lens: LensModel, sensor) -> float:
     return float(a.max()) if a.size else math.nan
 
 
-def covers(model: str, truth: LensModel, sensor) -> bool:
+def covers(model: str, truth: LensModel, sensor: Sensor) -> bool:
     """Whether the lens model ``model`` can image every ray the truth brings onto the sensor:
     its own field (:meth:`LensModel.max_field_rad`, the model says) reaches the truth's
     largest field angle on the sensor (a perspective model stops short of 90°: not fitted to

@@ -75,7 +75,7 @@ def test_demo_is_the_paper_study_and_prints_its_verdicts(capsys, tmp_path, monke
 def test_unknown_study_is_one_line(capsys, tmp_path):
     assert main(["study", "nope", "-o", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "facadebench: study 'nope': unknown study; choose one of paper"
+    assert err == "facadebench: study 'nope': unknown study; choose one of paper, distortion"
 
 
 def test_targets_sheet_for_a_scene(tmp_path, capsys):
