@@ -383,10 +383,11 @@ def distortion_job(job: dict[str, Any]) -> dict[str, Any]:
         pass
     from facadebench.adjust.io import AdjustError
     from facadebench.camera import LensInverseError
+    from facadebench.study.evaluate import EvaluateError
 
     try:
         row = _evaluate_fit(job, out)
-    except (AdjustError, LensInverseError, ValueError, np.linalg.LinAlgError) as e:
+    except (AdjustError, LensInverseError, EvaluateError, ValueError, np.linalg.LinAlgError) as e:
         # an expected failure of one fit is a result with its reason (one line)
         row = _fail(job, str(e).splitlines()[0] if str(e) else type(e).__name__)
     atomic_write_json(out / "row.json", {"key": key, "row": row})
@@ -502,7 +503,7 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "bic": ds.bic(cost, n_params, 2 * len(idx)),
         "cv_rmse_px": cv,
         "max_abs_correlation": ds.max_abs_correlation(cov),
-        "insignificant_params": " ".join(insig),
+        "insignificant_params": " ".join(insig) or "none",
         "verdict": ds.verdict(
             pattern_p=pattern,
             proj_diff_rms_px=pd.rms_px,
@@ -629,7 +630,7 @@ def run_distortion_study(
     executor: Executor | None = None,
 ) -> DistortionResult:
     """Render, detect, fit every candidate, evaluate, tabulate and report (module docstring)."""
-    from facadebench.detect.observations import detect_folder
+    from facadebench.detect.observations import ImageReadError, NothingDetectedError, detect_folder
     from facadebench.formats.distortion_results import write_distortion_results
     from facadebench.render.imageset import RenderError, render_image_set
     from facadebench.study.distortion_network import calibration_network
@@ -666,9 +667,14 @@ def run_distortion_study(
         finally:
             seconds["render"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        if not observations_current(imageset):
-            detect_folder(imageset, family=scene.targets.family, progress=progress)
-        seconds["detect"] += time.perf_counter() - t0
+        try:
+            if not observations_current(imageset):
+                detect_folder(imageset, family=scene.targets.family, progress=progress)
+        except (ImageReadError, NothingDetectedError) as e:
+            failures.append({"truth_lens": label, "model": "", "ok": False, "reason": f"detect: {e}"})
+            continue
+        finally:
+            seconds["detect"] += time.perf_counter() - t0
         resolved = load_scene(str(imageset / "scene.toml"))
         lens, sensor = resolved.camera.lens, resolved.camera.sensor
         fit_models[label] = []
