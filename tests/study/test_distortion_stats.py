@@ -133,3 +133,18 @@ def test_correlation_significance_and_verdict():
     v = verdict(pattern_p=1e-5, proj_diff_rms_px=0.2, **{**kw, "fit_floor_rms_px": 0.06})
     assert v.startswith("inadequate: ") and "pattern" in v and "projection" in v and "follow" in v
     assert verdict(pattern_p=0.02, proj_diff_rms_px=0.0, **kw) == "adequate"  # p at 0.01 passes
+
+
+def test_proj_diff_against_a_traced_truth_is_the_noise_free_fit_error():
+    from facadebench.camera import TracedLens
+    from facadebench.camera.lens_fit import fit_model
+    from facadebench.formats.prescription import read_design
+
+    truth = TracedLens.from_settings(read_design("wide-22mm"), focal_mm=20.0)
+    g = sensor_grid(SENSOR)
+    rays = truth.unproject(g, sensor=SENSOR)
+    fitted, err = fit_model("brown", ("c", "radial"), pixels=g, rays=rays, sensor=SENSOR, focal_mm=20.0)
+    d = proj_diff(fitted, truth, sensor=SENSOR)
+    # the same rays through the same lens: proj_diff is the fit's own error on that grid
+    assert d.rms_px == pytest.approx(math.sqrt(np.mean(np.sum(err**2, axis=1))), rel=1e-9)
+    assert 0 < d.rms_px < d.max_px
