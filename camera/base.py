@@ -393,6 +393,9 @@ class LensModel:
     perturbation_floor: ClassVar[Mapping[str, float]] = MappingProxyType({})
     adjustable: ClassVar[bool] = True
     scene_table: ClassVar[str | None] = None
+    #: the Mitsuba sensor plugin that renders the model (render/: ``facadebench_lens`` maps a
+    #: pixel through ``unproject_components``; ``facadebench_traced`` traces a lens design)
+    sensor_plugin: ClassVar[str] = "facadebench_lens"
 
     def __post_init__(self):
         for n in self.param_names:

@@ -62,6 +62,7 @@ class TracedLens(LensModel):
     required_params: ClassVar[tuple[str, ...]] = ()
     adjustable: ClassVar[bool] = False
     scene_table: ClassVar[str | None] = "traced"
+    sensor_plugin: ClassVar[str] = "facadebench_traced"
 
     @classmethod
     def from_scene_table(cls, table: Any, *, read_design: Callable[[str], Design]) -> TracedLens:

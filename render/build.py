@@ -23,7 +23,9 @@ What the dict holds (object space, metres; see docs/conventions.md):
   it is reached by BSDF sampling only, which is exact on the unoccluded plane, so a white
   Lambertian point has radiance ``(E_sun cos i + pi L_sky) / pi`` without Monte Carlo noise.
 * **integrator**: ``path`` with ``max_depth = render.max_depth``.
-* **camera**: the lens sensor (:mod:`render.sensor`) at the station's exterior orientation.
+* **camera**: the sensor the lens model names (``sensor_plugin``): the lens sensor
+  (:mod:`render.sensor`) or, for a traced lens design, the traced sensor
+  (:mod:`render.traced_sensor`), at the station's exterior orientation.
 
 The dict holds Mitsuba objects (the mesh, the texture, the bitmap), so it is built for the
 current variant: :func:`mitsuba_scene_dict` sets one with :func:`render.variant.set_variant`
@@ -42,12 +44,14 @@ from facadebench.scenes.codebook import get_family
 from facadebench.scenes.scene import Scene, Slope, Station
 
 from . import sensor as lens_sensor
+from . import traced_sensor
 from . import variant as _variant
 
 __all__ = [
     "DECAL_BLACK",
     "DECAL_WHITE",
     "DEFAULT_SAMPLER",
+    "SENSOR_DICTS",
     "SLOPE_OFFSET_M",
     "concrete_albedo",
     "decal_geometry",
@@ -68,6 +72,9 @@ DECAL_BLACK = 0.03
 #: pixel footprint best (dot-centre scatter against an exact reference at 64 spp:
 #: multijitter 0.005 px, ldsampler 0.006, stratified 0.007, independent 0.018).
 DEFAULT_SAMPLER = "multijitter"
+
+#: the sensor-dict builder of each sensor plugin (a lens model names its own: ``sensor_plugin``)
+SENSOR_DICTS = {lens_sensor.PLUGIN: lens_sensor.sensor_dict, traced_sensor.PLUGIN: traced_sensor.sensor_dict}
 
 _texture_classes: dict[str, type] = {}
 
@@ -363,7 +370,7 @@ def mitsuba_scene_dict(
     d: dict = {
         "type": "scene",
         "integrator": {"type": "path", "max_depth": int(scene.render.max_depth)},
-        "camera": lens_sensor.sensor_dict(
+        "camera": SENSOR_DICTS[type(lens).sensor_plugin](
             lens,
             fmt,
             X0=eo.X0,

@@ -90,12 +90,6 @@ def resolve_scene(
 ) -> Scene:
     """The scene as rendered: only the chosen stations, the camera at the resolution scale,
     spp and seed overrides applied. This is what ``scene.toml`` of the image set holds."""
-    if not type(scene.camera.lens).adjustable:
-        raise RenderError(
-            f"{scene.source or scene.name}: camera.lens: rendering through the truth-only lens model "
-            f"{scene.camera.lens.name!r} is not there yet; render with a parametric model "
-            f"(docs/lenses.md, docs/formats.md)"
-        )
     if stations:
         missing = [s for s in stations if s not in scene.station_names]
         if missing:

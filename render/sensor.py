@@ -53,7 +53,7 @@ from facadebench.scenes import frames
 
 from . import variant as _variant  # noqa: F401  (configures libLLVM before drjit is imported)
 
-__all__ = ["PLUGIN", "lens_focal_mm", "mitsuba_to_world", "register", "sensor_dict"]
+__all__ = ["PLUGIN", "film_and_sampler", "lens_focal_mm", "mitsuba_to_world", "register", "sensor_dict"]
 
 PLUGIN = "facadebench_lens"
 
@@ -72,6 +72,47 @@ def mitsuba_to_world(X0: ArrayLike, R_wc: ArrayLike) -> np.ndarray:
     M[:3, :3] = np.asarray(R_wc, float) @ frames.MITSUBA_FROM_PHOTO  # photo_from_mitsuba = same
     M[:3, 3] = np.asarray(X0, float)
     return M
+
+
+def film_and_sampler(
+    sensor: Sensor,
+    *,
+    spp: int,
+    seed: int = 0,
+    sampler: str = "ldsampler",
+    crop: tuple[int, int, int, int] | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ``film`` and ``sampler`` entries of a sensor dict (:func:`sensor_dict`): ``hdrfilm``
+    of the sensor's size with a **box** filter, ``rgb`` (``luminance`` in a mono variant)
+    float32, an optional crop window ``(offset_x, offset_y, width, height)`` px; ``sampler``
+    with ``spp`` samples per pixel and ``seed``."""
+    import mitsuba as mi
+
+    mono = "_mono" in (mi.variant() or "")
+    film = {
+        "type": "hdrfilm",
+        "width": int(sensor.width_px),
+        "height": int(sensor.height_px),
+        "pixel_format": "luminance" if mono else "rgb",
+        "component_format": "float32",
+        "rfilter": {"type": "box"},
+        "sample_border": False,
+    }
+    if crop is not None:
+        ox, oy, cw, ch = (int(c) for c in crop)
+        if not (
+            0 <= ox
+            and 0 <= oy
+            and cw > 0
+            and ch > 0
+            and ox + cw <= sensor.width_px
+            and oy + ch <= sensor.height_px
+        ):
+            raise ValueError(
+                f"crop window {crop} does not fit the {sensor.width_px} x {sensor.height_px} film"
+            )
+        film.update(crop_offset_x=ox, crop_offset_y=oy, crop_width=cw, crop_height=ch)
+    return film, {"type": sampler, "sample_count": int(spp), "seed": int(seed)}
 
 
 def sensor_dict(
@@ -104,30 +145,7 @@ def sensor_dict(
         raise ValueError("focus_distance_m must be > 0 when f_number > 0 (thin-lens defocus)")
     import mitsuba as mi
 
-    mono = "_mono" in (mi.variant() or "")
-    film = {
-        "type": "hdrfilm",
-        "width": int(sensor.width_px),
-        "height": int(sensor.height_px),
-        "pixel_format": "luminance" if mono else "rgb",
-        "component_format": "float32",
-        "rfilter": {"type": "box"},
-        "sample_border": False,
-    }
-    if crop is not None:
-        ox, oy, cw, ch = (int(c) for c in crop)
-        if not (
-            0 <= ox
-            and 0 <= oy
-            and cw > 0
-            and ch > 0
-            and ox + cw <= sensor.width_px
-            and oy + ch <= sensor.height_px
-        ):
-            raise ValueError(
-                f"crop window {crop} does not fit the {sensor.width_px} x {sensor.height_px} film"
-            )
-        film.update(crop_offset_x=ox, crop_offset_y=oy, crop_width=cw, crop_height=ch)
+    film, sampler_d = film_and_sampler(sensor, spp=spp, seed=seed, sampler=sampler, crop=crop)
     d = {
         "type": PLUGIN,
         "lens_model": lens.name,
@@ -137,7 +155,7 @@ def sensor_dict(
         "focus_distance_m": float(focus_distance_m),
         "focal_mm": float(lens_focal_mm(lens, sensor) if focal_mm is None else focal_mm),
         "film": film,
-        "sampler": {"type": sampler, "sample_count": int(spp), "seed": int(seed)},
+        "sampler": sampler_d,
     }
     if iterations is None:  # the fewest Newton steps that reach 1e-5 px over this image
         iterations = lens.traced_iterations(sensor=sensor)

@@ -114,8 +114,8 @@ _registered: set[str] = set()
 def set_variant(requested: str | None = None) -> str:
     """:func:`select_variant`, then ``mi.set_variant`` and register the plugins. Returns the name.
 
-    Registers (once per variant) the sensor plugin ``facadebench_lens`` (:mod:`render.sensor`)
-    and defines the target texture class of :mod:`render.build` for that variant.
+    Registers (once per variant) the sensor plugins ``facadebench_lens`` (:mod:`render.sensor`)
+    and ``facadebench_traced`` (:mod:`render.traced_sensor`) and defines the target texture class of :mod:`render.build` for that variant.
     """
     name = select_variant(requested)
     import mitsuba as mi
@@ -123,9 +123,10 @@ def set_variant(requested: str | None = None) -> str:
     if mi.variant() != name:
         mi.set_variant(name)
     if name not in _registered:
-        from . import build, sensor
+        from . import build, sensor, traced_sensor
 
         sensor.register()
+        traced_sensor.register()
         build.register()
         _registered.add(name)
     return name

@@ -141,13 +141,3 @@ def test_scene_design_path_relative_to_the_scene_and_malformed_rows(tmp_path):
     assert (
         "camera.traced.design" in msg and f"{tmp_path / 'lens.csv'}: line 3: ior_after: not a number" in msg
     )
-
-
-def test_render_refuses_a_traced_lens_in_one_line_until_the_render_integration():
-    from facadebench.render.imageset import RenderError, resolve_scene
-
-    sc = parse_scene(_quick_with({"design": "wide-22mm"}), file="t.toml")
-    with pytest.raises(
-        RenderError, match=r"^t.toml: camera.lens: rendering through the truth-only lens model 'traced'"
-    ):
-        resolve_scene(sc)
