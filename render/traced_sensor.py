@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -56,6 +57,7 @@ from . import variant as _variant  # noqa: F401  (configures libLLVM before drji
 __all__ = [
     "PLUGIN",
     "PupilBounds",
+    "backward_trace",
     "exit_pupil_bounds",
     "film_radius_max_mm",
     "on_axis_projected_solid_angle",
@@ -108,6 +110,14 @@ def _backward(design: Design, film_z_mm: float, fx, fy, px, py):
     # the reversed design's frame: z_rev = L - z (a reflection; the axial symmetry keeps x, y)
     x, y, zr, ex, ey, ez, alive, _, _ = rev.trace(fx, fy, 0.0 * fx + (length - film_z_mm), dx, dy, -dz)
     return x, y, length - zr, ex, ey, -ez, alive
+
+
+def backward_trace(lens: LensModel, fx: Any, fy: Any, px: Any, py: Any) -> tuple[Any, ...]:
+    """Rays of a traced lens from film points ``(fx, fy)`` (lens frame, on the film plane
+    ``lens.film_z_mm``) toward ``(px, py)`` on the rear-vertex plane, traced backward through
+    the design: ``(x, y, z, dx, dy, dz, alive)``, the front-surface point (lens frame, mm) and
+    the unit object-side direction (``dz < 0``).  numpy or Dr.Jit components."""
+    return _backward(lens.design, float(lens.film_z_mm), fx, fy, px, py)
 
 
 def on_axis_projected_solid_angle(design: Design, *, film_z_mm: float) -> float:
@@ -214,7 +224,9 @@ def exit_pupil_bounds(
     )
 
 
-def sample_exit_pupil(bounds: PupilBounds, fx, fy, u, v, *, gather=None):
+def sample_exit_pupil(
+    bounds: PupilBounds, fx: Any, fy: Any, u: Any, v: Any, *, gather: Callable[..., tuple] | None = None
+) -> tuple[Any, Any, Any]:
     """A point of the exit-pupil bounds for film points ``(fx, fy)`` mm (lens frame) from the
     unit samples ``(u, v)``: ``(x, y)`` mm on the rear-vertex plane and the box area (mm², the
     inverse pdf).  numpy, or Dr.Jit with ``gather(fx, fy, r, n)`` returning the box of each

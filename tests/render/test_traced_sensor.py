@@ -1,0 +1,286 @@
+"""The traced sensor (``facadebench_traced``): renders through the four shipped lens designs.
+
+* Every render of a uniform sky has no NaN and no fully dark pixel inside the image circle
+  (the pixels whose chief ray passes: ``TracedLens.unproject`` with ``on_failure="nan"``).
+* Vignetting: the relative illumination of the uniform sky follows the design's own, estimated
+  independently in object space (parallel rays traced forward through the lens).
+* Geometry: a small glowing sphere renders where the traced lens's ``project`` puts it.
+* The exit-pupil bounds hold every passing ray (a dense random check), and a scene with a
+  traced lens renders through ``render_station`` with the traced sensor.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from facadebench.camera import Sensor, TracedLens
+from facadebench.camera.optics import design_names
+from facadebench.formats.prescription import read_design
+from facadebench.render import traced_sensor
+from facadebench.render.variant import set_variant
+
+DESIGNS = design_names()
+W, H = 64, 48
+
+
+@pytest.fixture(scope="module")
+def mi():
+    set_variant("llvm_ad_rgb")
+    import mitsuba
+
+    return mitsuba
+
+
+def _image_circle_radius_mm(lens: TracedLens) -> float:
+    """The largest film height of a chief ray (the lens's coverage), mm."""
+    d = lens.design
+    theta = np.radians(np.linspace(0.0, d.max_field_deg(resolution_deg=0.02), 200))
+    h = d.chief_ray_film_height(np.sin(theta), np.cos(theta), film_z_mm=lens.film_z_mm).height_mm
+    return float(np.nanmax(h))
+
+
+def _format(lens: TracedLens, *, diag_over_circle: float) -> Sensor:
+    """A W x H film whose half diagonal is ``diag_over_circle`` times the image circle radius."""
+    pitch = diag_over_circle * _image_circle_radius_mm(lens) / (0.5 * math.hypot(W, H))
+    return Sensor(width_px=W, height_px=H, pixel_pitch_mm=pitch)
+
+
+def _render(mi, lens, fmt, shapes, *, spp, seed=1):
+    """Render ``shapes`` through ``lens`` at the world origin, camera frame = world, (H, W)."""
+    cam = traced_sensor.sensor_dict(
+        lens, fmt, X0=np.zeros(3), R_wc=np.eye(3), spp=spp, seed=seed, sampler="independent"
+    )
+    scene = mi.load_dict(
+        {"type": "scene", "integrator": {"type": "path", "max_depth": 2}, "camera": cam, **shapes}
+    )
+    return np.array(mi.render(scene, spp=spp), dtype=np.float64)[..., 0]
+
+
+SKY = {"sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}}
+
+
+def _inside(lens, fmt):
+    cc, rr = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    dx, _, _ = lens.unproject_components(cc, rr, sensor=fmt, on_failure="nan")
+    return np.isfinite(dx)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", DESIGNS)
+def test_a_uniform_sky_has_no_nan_and_no_dark_pixel_inside_the_image_circle(mi, name):
+    lens = TracedLens.from_settings(read_design(name), sensor_offset_mm=(0.3, -0.2))
+    # the film's corners reach beyond the image circle: some pixels lie outside it
+    fmt = _format(lens, diag_over_circle=1.1)
+    img = _render(mi, lens, fmt, SKY, spp=16)
+    inside = _inside(lens, fmt)
+    assert 0.8 * W * H < inside.sum() < W * H
+    assert np.isfinite(img).all()
+    assert (img[inside] > 0).all(), f"{(img[inside] <= 0).sum()} dark pixels inside the image circle"
+    # nothing brighter than the sky seen by an on-axis pixel (1 by the normalisation) but noise:
+    # a sample's weight is at most cos⁴θ A/(d² K) ~ 1.3 / pass fraction; 16 of them average
+    assert img.max() < 2.0
+
+
+def _relative_illumination_object_space(
+    lens: TracedLens, theta: np.ndarray, *, grid: int = 320
+) -> np.ndarray:
+    """Relative illumination at the image of field angle θ (rad), from object space: parallel
+    rays of direction θ over the front element traced forward; the passing area ``A(θ)``
+    (in a plane normal to the axis) gives the flux ``L A cosθ dω``, the chief ray's film height
+    ``h(θ)`` the image area ``h dh dφ`` of ``dω = sinθ dθ dφ``, so the irradiance is
+    ``L A cosθ sinθ / (h h')`` and on axis ``L A(0) / f²`` (for ``h = f tanθ`` this is the
+    passing fraction of the entrance pupil times cos⁴θ)."""
+    d = lens.design
+    r_front = 0.5 * float(d.aperture_diameter_mm[0])
+    c = float(d.curvature_per_mm[0])
+    sag = abs(c) * r_front**2 / (1 + math.sqrt(max(1 - (c * r_front) ** 2, 0.0)))
+    out = []
+
+    def passing(t, x0, x1, y0, y1, n):
+        x = x0 + (np.arange(n) + 0.5) * (x1 - x0) / n
+        y = y0 + (np.arange(n) + 0.5) * (y1 - y0) / n
+        X, Y = np.meshgrid(x, y)
+        ones = np.ones_like(X)
+        alive = d.trace(X, Y, 0 * X, 0 * X, math.sin(t) * ones, math.cos(t) * ones)[6]
+        return X[alive], Y[alive], (x1 - x0) / n, (y1 - y0) / n
+
+    def passing_area(t):
+        # coarse over the front element (shifted by its sag along the field), then fine over
+        # the box of the passing rays padded by a coarse cell
+        half_y = r_front + sag * math.tan(t) + 0.5
+        X, Y, cx, cy = passing(t, -r_front, r_front, -half_y, half_y, grid // 2)
+        X, Y, cx, cy = passing(t, X.min() - cx, X.max() + cx, Y.min() - cy, Y.max() + cy, grid)
+        return X.size * cx * cy
+
+    def h(t):
+        return lens.design.chief_ray_film_height(
+            np.array([math.sin(t)]), np.array([math.cos(t)]), film_z_mm=lens.film_z_mm
+        ).height_mm[0]
+
+    a0 = passing_area(0.0)
+    f = d.efl_mm
+    for t in theta:
+        dt = 1e-5
+        hp = (h(t + dt) - h(t - dt)) / (2 * dt)
+        out.append(passing_area(t) * math.cos(t) * math.sin(t) / (h(t) * hp) / (a0 / f**2))
+    return np.array(out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", DESIGNS)
+def test_vignetting_follows_the_designs_relative_illumination(mi, name):
+    lens = TracedLens.from_settings(read_design(name))
+    fmt = _format(lens, diag_over_circle=0.95)
+    spp = 256
+    img = _render(mi, lens, fmt, SKY, spp=spp)
+    cc, rr = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    dx, dy, _ = lens.unproject_components(cc, rr, sensor=fmt)
+    theta = np.arctan(np.hypot(dx, dy))
+    # radial bins of field angle, each holding enough pixels for a mean
+    edges = np.quantile(theta, np.linspace(0, 1, 9))
+    t_tab = np.linspace(1e-3, theta.max(), 40)
+    ri_tab = _relative_illumination_object_space(lens, t_tab)
+    expect = np.interp(theta, t_tab, ri_tab)
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        m = (theta >= lo) & (theta <= hi)
+        resid = img[m] - expect[m]
+        se = resid.std(ddof=1) / math.sqrt(m.sum())
+        # Monte Carlo: 4 standard errors of the bin's mean (the scatter of the pixels about the
+        # prediction, noise and in-bin slope together); systematic: 0.003 for the object-space
+        # estimate (its refined grid of 320² rays over the passing beam: ~0.1 % of the area
+        # along the rim; the chief ray standing for the whole beam of a direction, second order
+        # in the aberrations; the pixel-area average of a smooth fall-off). Measured: within
+        # 0.004 over every bin of the four designs.
+        assert abs(resid.mean()) < 4 * se + 0.003, (name, lo, hi, resid.mean(), se)
+    # the fall-off is there to see: the outer bin is darker than the inner one
+    assert img[theta >= edges[-2]].mean() < img[theta <= edges[1]].mean() - 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", DESIGNS)
+def test_a_small_sphere_renders_where_the_lens_projects_it(mi, name):
+    distance_m = 5.0
+    lens = TracedLens.from_settings(read_design(name), focus_distance_m=distance_m)
+    fmt = _format(lens, diag_over_circle=0.9)
+    # three spheres at fields across the image (pixels -> the chief ray's direction at 5 m)
+    pix = np.array([[32.3, 24.4], [12.7, 30.2], [52.6, 10.9]])
+    d = lens.unproject(pix, sensor=fmt)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    centres = d * distance_m
+    f_px = lens.design.efl_mm / fmt.pixel_pitch_mm
+    radius_m = 1.6 * distance_m / f_px  # about 1.6 px in the image centre
+    shapes = {
+        f"dot{k}": {
+            "type": "sphere",
+            "center": [float(v) for v in c],
+            "radius": radius_m,
+            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 1.0}},
+        }
+        for k, c in enumerate(centres)
+    }
+    img = _render(mi, lens, fmt, shapes, spp=256)
+    assert np.isfinite(img).all()
+    q = lens.project(centres, sensor=fmt)  # camera frame = world here (X0 = 0, R_wc = I)
+    for k in range(len(q)):
+        c0, r0 = int(q[k, 0]) - 5, int(q[k, 1]) - 5
+        win = img[r0 : r0 + 11, c0 : c0 + 11]
+        cc, rr = np.meshgrid(np.arange(c0, c0 + 11) + 0.5, np.arange(r0, r0 + 11) + 0.5)
+        got = np.array([(win * cc).sum(), (win * rr).sum()]) / win.sum()
+        # the energy centroid of the sphere's image against the chief ray of its centre from
+        # the entrance pupil centre: pupil aberration (the real entrance pupil moves a few mm
+        # with the field: < 1e-3 rad at 5 m, < 0.05 px at these focal lengths in px), coma and
+        # the fall-off of illumination and scale over a 3 px disc (second order, ~0.02 px),
+        # pixelisation of the centroid and Monte Carlo noise (~0.02 px at 256 spp): 0.15 px
+        assert np.linalg.norm(got - q[k]) < 0.15, (name, k, got, q[k])
+
+
+@pytest.mark.slow
+def test_the_exit_pupil_bounds_hold_every_passing_ray():
+    """pbrt's bounds are a sampled estimate: a dense random check over the rear element's whole
+    bounding square finds no passing ray outside the box of its film radius."""
+    rng = np.random.default_rng(3)
+    for name in DESIGNS:
+        lens = TracedLens.from_settings(read_design(name))
+        fmt = _format(lens, diag_over_circle=1.05)
+        r_max = traced_sensor.film_radius_max_mm(lens, fmt)
+        b = traced_sensor.exit_pupil_bounds(lens, r_max_mm=r_max * (1 + 1e-6))
+        s = 1.5 * 0.5 * float(lens.design.aperture_diameter_mm[-1])
+        n = 200_000
+        r = rng.uniform(0, r_max, n)
+        u, v = rng.uniform(-s, s, n), rng.uniform(-s, s, n)
+        alive = np.asarray(traced_sensor.backward_trace(lens, r, 0 * r, u, v)[6])
+        i = np.minimum((r / b.r_step_mm).astype(int), len(b.x0) - 1)
+        inside = (u >= b.x0[i]) & (u <= b.x1[i]) & (v >= b.y0[i]) & (v <= b.y1[i])
+        assert alive.sum() > 1000
+        assert not (alive & ~inside).any(), (name, (alive & ~inside).sum())
+
+
+def test_the_sensor_refuses_thin_lens_settings(mi):
+    lens = TracedLens.from_settings(read_design("dgauss-50mm"))
+    fmt = Sensor(width_px=W, height_px=H, pixel_pitch_mm=0.5)
+    with pytest.raises(ValueError, match=r"^camera: f_number / focus_distance_m: a traced lens .*; remove"):
+        traced_sensor.sensor_dict(lens, fmt, X0=np.zeros(3), R_wc=np.eye(3), spp=1, f_number=4.0)
+
+
+def test_the_kernel_traces_the_numpy_rays(mi):
+    """The Dr.Jit kernel (float32) against the numpy trace (float64) of the same samples: the
+    world ray leaves the front surface, through the pose; weight cos⁴θ A/(d² K)."""
+    lens = TracedLens.from_settings(read_design("wide-22mm"), sensor_offset_mm=(0.4, -0.3))
+    fmt = Sensor(width_px=W, height_px=H, pixel_pitch_mm=0.5)
+    R = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    X0 = np.array([1.0, 2.0, 3.0])
+    cam = traced_sensor.sensor_dict(lens, fmt, X0=X0, R_wc=R, spp=1)
+    s = mi.load_dict(cam)
+    rng = np.random.default_rng(0)
+    n = 2000
+    ps, ap = rng.random((n, 2)), rng.random((n, 2))
+    ray, weight = s.sample_ray(
+        mi.Float(0.0),
+        mi.Float(0.5),
+        mi.Point2f(mi.Float(ps[:, 0]), mi.Float(ps[:, 1])),
+        mi.Point2f(mi.Float(ap[:, 0]), mi.Float(ap[:, 1])),
+    )
+    o, d, w = np.array(ray.o).T, np.array(ray.d).T, np.array(weight)[0]
+    px, py = fmt.photo_xy_from_pixel(ps[:, 0] * W, ps[:, 1] * H)
+    fx, fy = -(px - 0.4), -(py + 0.3)
+    b = s.bounds
+    bx, by, area = traced_sensor.sample_exit_pupil(b, fx, fy, ap[:, 0], ap[:, 1])
+    x, y, z, ex, ey, ez, alive = traced_sensor.backward_trace(lens, fx, fy, bx, by)
+    alive = np.asarray(alive)
+    assert 0.3 * n < alive.sum() < n  # both kinds are tested
+    ok = alive & (w > 0)
+    # float32 near a clear aperture's rim may decide a ray differently: a handful at most
+    assert (alive != (w > 0)).sum() <= 0.002 * n
+    p_cam = np.stack([x, y, z - lens.design.entrance_pupil_z_mm], axis=1) * 1e-3
+    np.testing.assert_allclose(o[ok], (X0 + p_cam @ R.T)[ok], atol=2e-6)  # m: 2 µm over ~60 mm
+    dirs = np.stack([ex, ey, ez], axis=1) @ R.T
+    np.testing.assert_allclose(d[ok], dirs[ok], atol=1e-5)  # float32 over 13 refractions
+    L = lens.design.length_mm
+    da = lens.film_z_mm - L
+    l2 = (bx - fx) ** 2 + (by - fy) ** 2 + da**2
+    w_np = area * da**2 / (l2 * l2) / b.solid_angle_sr
+    np.testing.assert_allclose(w[ok], w_np[ok], rtol=1e-5)
+
+
+def test_a_scene_with_a_traced_lens_renders_with_the_traced_sensor():
+    import tomllib
+
+    from facadebench.render import build
+    from facadebench.render.imageset import resolve_scene
+    from facadebench.render.render import render_station
+    from facadebench.scenes.scene import parse_scene, preset_path
+
+    data = tomllib.loads(preset_path("quick").read_text())
+    del data["camera"]["params"]
+    data["camera"].update(
+        {"lens": "traced", "traced": {"design": "wide-22mm", "focal_mm": 20.0, "f_number": 8.0}}
+    )
+    sc = parse_scene(data, file="t.toml")
+    assert resolve_scene(sc).camera.lens == sc.camera.lens  # no longer refused
+    d = build.mitsuba_scene_dict(sc, sc.stations[0], spp=1, resolution_scale=0.05)
+    assert d["camera"]["type"] == traced_sensor.PLUGIN
+    r = render_station(sc, sc.stations[0], spp=2, resolution_scale=0.05)
+    assert r.image.shape == (40, 60) and np.isfinite(r.image).all() and r.image.mean() > 0
