@@ -2,8 +2,8 @@
 
 * Every render of a uniform sky has no NaN and no fully dark pixel inside the image circle
   (the pixels whose chief ray passes: ``TracedLens.unproject`` with ``on_failure="nan"``).
-* Vignetting: the relative illumination of the uniform sky follows the design's own, estimated
-  independently in object space (parallel rays traced forward through the lens).
+* Vignetting: the relative illumination of the uniform sky follows the design's own
+  (``camera.lens_fit.relative_illumination``: object space, parallel rays traced forward).
 * Geometry: a small glowing sphere renders where the traced lens's ``project`` puts it.
 * The exit-pupil bounds hold every passing ray (a dense random check), and a scene with a
   traced lens renders through ``render_station`` with the traced sensor.
@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from facadebench.camera import Sensor, TracedLens
+from facadebench.camera.lens_fit import relative_illumination
 from facadebench.camera.optics import design_names
 from facadebench.formats.prescription import read_design
 from facadebench.render import traced_sensor
@@ -84,51 +85,6 @@ def test_a_uniform_sky_has_no_nan_and_no_dark_pixel_inside_the_image_circle(mi, 
     assert img.max() < 2.0
 
 
-def _relative_illumination_object_space(
-    lens: TracedLens, theta: np.ndarray, *, grid: int = 320
-) -> np.ndarray:
-    """Relative illumination at the image of field angle θ (rad), from object space: parallel
-    rays of direction θ over the front element traced forward; the passing area ``A(θ)``
-    (in a plane normal to the axis) gives the flux ``L A cosθ dω``, the chief ray's film height
-    ``h(θ)`` the image area ``h dh dφ`` of ``dω = sinθ dθ dφ``, so the irradiance is
-    ``L A cosθ sinθ / (h h')`` and on axis ``L A(0) / f²`` (for ``h = f tanθ`` this is the
-    passing fraction of the entrance pupil times cos⁴θ)."""
-    d = lens.design
-    r_front = 0.5 * float(d.aperture_diameter_mm[0])
-    c = float(d.curvature_per_mm[0])
-    sag = abs(c) * r_front**2 / (1 + math.sqrt(max(1 - (c * r_front) ** 2, 0.0)))
-    out = []
-
-    def passing(t, x0, x1, y0, y1, n):
-        x = x0 + (np.arange(n) + 0.5) * (x1 - x0) / n
-        y = y0 + (np.arange(n) + 0.5) * (y1 - y0) / n
-        X, Y = np.meshgrid(x, y)
-        ones = np.ones_like(X)
-        alive = d.trace(X, Y, 0 * X, 0 * X, math.sin(t) * ones, math.cos(t) * ones)[6]
-        return X[alive], Y[alive], (x1 - x0) / n, (y1 - y0) / n
-
-    def passing_area(t):
-        # coarse over the front element (shifted by its sag along the field), then fine over
-        # the box of the passing rays padded by a coarse cell
-        half_y = r_front + sag * math.tan(t) + 0.5
-        X, Y, cx, cy = passing(t, -r_front, r_front, -half_y, half_y, grid // 2)
-        X, Y, cx, cy = passing(t, X.min() - cx, X.max() + cx, Y.min() - cy, Y.max() + cy, grid)
-        return X.size * cx * cy
-
-    def h(t):
-        return lens.design.chief_ray_film_height(
-            np.array([math.sin(t)]), np.array([math.cos(t)]), film_z_mm=lens.film_z_mm
-        ).height_mm[0]
-
-    a0 = passing_area(0.0)
-    f = d.efl_mm
-    for t in theta:
-        dt = 1e-5
-        hp = (h(t + dt) - h(t - dt)) / (2 * dt)
-        out.append(passing_area(t) * math.cos(t) * math.sin(t) / (h(t) * hp) / (a0 / f**2))
-    return np.array(out)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", DESIGNS)
 def test_vignetting_follows_the_designs_relative_illumination(mi, name):
@@ -142,7 +98,10 @@ def test_vignetting_follows_the_designs_relative_illumination(mi, name):
     # radial bins of field angle, each holding enough pixels for a mean
     edges = np.quantile(theta, np.linspace(0, 1, 9))
     t_tab = np.linspace(1e-3, theta.max(), 40)
-    ri_tab = _relative_illumination_object_space(lens, t_tab)
+    # the design's relative illumination (camera.lens_fit, what `facadebench lens` reports):
+    # object space, parallel rays of each direction traced forward, the passing beam area
+    # times cos θ and the chief ray's image-area factor sin θ f² / (h dh/dθ)
+    ri_tab = relative_illumination(lens.design, np.degrees(t_tab), samples=320)
     expect = np.interp(theta, t_tab, ri_tab)
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         m = (theta >= lo) & (theta <= hi)
