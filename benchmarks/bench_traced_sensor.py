@@ -10,7 +10,7 @@ lens replaced by the traced ``--design`` scaled to the scene's nominal focal len
 sensor in an empty scene (a constant sky only), which is the sensor's own cost: the exit-pupil
 gather and the trace through every surface, with next to no integrator work.
 Prints the median wall time of ``mi.render`` + transfer over ``--repeat`` runs after one
-warm-up render (kernel compilation excluded), the ratio to (a) and the fraction of the traced
+warm-up render (kernel compilation excluded; the three renders interleaved), the ratio to (a) and the fraction of the traced
 sensor's samples that pass the lens.
 """
 
@@ -25,17 +25,21 @@ import time
 import numpy as np
 
 
-def _time(mi, scene_dict, spp, repeat):
-    m = mi.load_dict(scene_dict)
-    t0 = time.perf_counter()
-    np.array(mi.render(m, spp=spp, seed=1))
-    first = time.perf_counter() - t0
-    times = []
-    for k in range(repeat):
+def _time(mi, scene_dicts, spp, repeat):
+    """First and median render time of each scene; the renders interleaved (a, b, c, a, b, c,
+    ...) so that the load of a shared machine falls on all of them alike."""
+    scenes = [mi.load_dict(d) for d in scene_dicts]
+    first, times = [], [[] for _ in scenes]
+    for m in scenes:
         t0 = time.perf_counter()
-        np.array(mi.render(m, spp=spp, seed=2 + k))
-        times.append(time.perf_counter() - t0)
-    return first, statistics.median(times)
+        np.array(mi.render(m, spp=spp, seed=1))
+        first.append(time.perf_counter() - t0)
+    for k in range(repeat):
+        for m, ts in zip(scenes, times, strict=True):
+            t0 = time.perf_counter()
+            np.array(mi.render(m, spp=spp, seed=2 + k))
+            ts.append(time.perf_counter() - t0)
+    return first, [statistics.median(ts) for ts in times]
 
 
 def run(scene_name="quick", design="wide-22mm", width=600, spp=16, repeat=3, f_number=8.0, variant=None):
@@ -76,14 +80,9 @@ def run(scene_name="quick", design="wide-22mm", width=600, spp=16, repeat=3, f_n
         "camera": cam,
         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
     }
-    rows = []
-    for name, dd in (
-        ("perspective (built-in)", persp),
-        ("traced sensor", base),
-        ("traced sensor, sky only", sky),
-    ):
-        first, med = _time(mi, dd, spp, repeat)
-        rows.append((name, first, med))
+    names = ("perspective (built-in)", "traced sensor", "traced sensor, sky only")
+    first, med = _time(mi, (persp, base, sky), spp, repeat)
+    rows = list(zip(names, first, med, strict=True))
     # the fraction of samples that pass: a sky of radiance 1 seen with weight-1 rays would be 1
     s = mi.load_dict(cam)
     rng = np.random.default_rng(0)
