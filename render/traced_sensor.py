@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -72,7 +73,10 @@ PLUGIN = "facadebench_traced"
 N_RADII = 64
 
 _classes: dict[str, type] = {}
+#: the lenses of the sensor dicts made, by key (the newest :data:`_KEEP`; a dict is loaded soon)
 _lenses: dict[str, tuple[LensModel, PupilBounds]] = {}
+_KEEP = 256
+_keys = itertools.count()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -275,8 +279,10 @@ def sensor_dict(
 
     film, sampler_d = lens_sensor.film_and_sampler(sensor, spp=spp, seed=seed, sampler=sampler, crop=crop)
     bounds = exit_pupil_bounds(lens, r_max_mm=film_radius_max_mm(lens, sensor) * (1 + 1e-6))
-    key = f"{id(lens)}:{len(_lenses)}"
+    key = f"traced-lens-{next(_keys)}"
     _lenses[key] = (lens, bounds)
+    while len(_lenses) > _KEEP:
+        del _lenses[next(iter(_lenses))]
     return {
         "type": PLUGIN,
         "lens_key": key,

@@ -243,3 +243,30 @@ def test_a_scene_with_a_traced_lens_renders_with_the_traced_sensor():
     assert d["camera"]["type"] == traced_sensor.PLUGIN
     r = render_station(sc, sc.stations[0], spp=2, resolution_scale=0.05)
     assert r.image.shape == (40, 60) and np.isfinite(r.image).all() and r.image.mean() > 0
+
+
+def test_a_new_station_reuses_the_compiled_kernel(mi):
+    """The pose is ``dr.opaque`` and the bounds a device array: three stations of the same lens
+    launch cached kernels.  (Consecutive ``mi.render`` calls alternate between two variants of
+    the kernel, whatever the sensor: the lens sensor does the same; so the third station, a
+    new pose, must launch a kernel already seen, from the cache.)"""
+    import drjit as dr
+
+    lens = TracedLens.from_settings(read_design("telephoto-250mm"))
+    fmt = _format(lens, diag_over_circle=0.9)
+    kernels = []
+    for a in (0.0, 0.3, -0.5):
+        c, s = math.cos(a), math.sin(a)
+        R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        cam = traced_sensor.sensor_dict(lens, fmt, X0=np.array([a, 2 * a, -a]), R_wc=R, spp=4, seed=1)
+        scene = mi.load_dict({"type": "scene", "integrator": {"type": "path"}, "camera": cam, **SKY})
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        try:
+            np.array(mi.render(scene, spp=4))
+        finally:
+            history = dr.kernel_history()
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+        big = [h for h in history if h.get("type") == dr.KernelType.JIT and h["size"] == W * H * 4]
+        assert len(big) == 1
+        kernels.append(big[0])
+    assert kernels[2]["hash"] in {k["hash"] for k in kernels[:2]} and kernels[2]["cache_hit"]
