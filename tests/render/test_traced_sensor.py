@@ -153,6 +153,7 @@ def test_a_small_sphere_renders_where_the_lens_projects_it(mi, name):
         # with the field: < 1e-3 rad at 5 m, < 0.05 px at these focal lengths in px), coma and
         # the fall-off of illumination and scale over a 3 px disc (second order, ~0.02 px),
         # pixelisation of the centroid and Monte Carlo noise (~0.02 px at 256 spp): 0.15 px
+        # (measured: at most 0.07 px over the twelve spheres of the four designs)
         assert np.linalg.norm(got - q[k]) < 0.15, (name, k, got, q[k])
 
 
