@@ -315,6 +315,13 @@ class TracedLens(LensModel):
                 )
         return lens
 
+    @property
+    def coverage_mm(self) -> float:
+        """The largest film radius (mm from the optical axis) a chief ray reaches: the radius of
+        the image circle the lens covers."""
+        theta, h = self._height_table
+        return float(np.max(h[np.isfinite(h)]))
+
     def fold_over(self, *, sensor: Sensor, grid: tuple[int, int] = (61, 41)) -> str | None:
         """None when the lens covers ``sensor`` (every pixel has a chief ray and the chief ray's
         film height grows with the field angle out to the farthest corner), else one sentence
@@ -323,7 +330,7 @@ class TracedLens(LensModel):
         ok = np.isfinite(h)
         corners = sensor.photo_from_pixel(sensor.corner_pixels()) - np.asarray(self.sensor_offset_mm)
         need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
-        h_max = float(np.max(h[ok]))
+        h_max = self.coverage_mm
         if need > h_max:
             return (
                 f"traced lens {self.design.name}: the {sensor.width_px} x {sensor.height_px} px sensor's "

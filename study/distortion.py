@@ -220,6 +220,26 @@ def _opencv_rational(cam: Camera, model: str) -> LensModel:
 NAMED_TRUTHS = {"opencv": _opencv_rational}
 
 
+#: A traced truth named without a focal length that does not cover the sensor at its own is
+#: scaled so that its image circle reaches this much beyond the sensor's farthest corner.
+COVER_MARGIN = 1.03
+
+
+def _covering_focal(design: str, sensor: Sensor) -> dict[str, float]:
+    """``{"focal_mm": F}`` scaling ``design`` (a shipped name or a CSV path) so its image circle
+    covers ``sensor``'s corners (centred axis) with :data:`COVER_MARGIN`; {} where the design
+    covers them as it is."""
+    from facadebench.camera.traced import TracedLens
+    from facadebench.formats.prescription import read_design
+
+    lens = TracedLens.from_settings(read_design(design))
+    corners = sensor.photo_from_pixel(sensor.corner_pixels())
+    need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
+    if need <= lens.coverage_mm:
+        return {}
+    return {"focal_mm": lens.focal_mm(sensor) * need / lens.coverage_mm * COVER_MARGIN}
+
+
 def truth_scene(network: Scene, spec: str) -> Scene:
     """The network scene with the truth lens ``spec`` as its camera's lens.
 
@@ -228,8 +248,9 @@ def truth_scene(network: Scene, spec: str) -> Scene:
     point 0.4 % and −0.3 % of the width and height off the centre); any other adjustable
     registry model: that model fitted (every group) to the paper camera's Brown lens over
     the sensor; a shipped design name or a prescription CSV (``traced``, ``[camera.traced]``)
-    at its own focal length, ``NAME@F`` scaled to F mm, ``NAME@scene`` to the scene's nominal
-    focal length.  Raises :class:`DistortionConfigError` (one line) for an unknown name."""
+    at its own focal length (or, where that does not cover the sensor, scaled to cover its
+    corners with 3 % to spare: :data:`COVER_MARGIN`), ``NAME@F`` scaled to F mm, ``NAME@scene``
+    to the scene's nominal focal length.  Raises :class:`DistortionConfigError` (one line) for an unknown name."""
     from facadebench.camera import LENS_MODELS
     from facadebench.camera.optics import DESIGN_NAMES
 
@@ -267,6 +288,8 @@ def truth_scene(network: Scene, spec: str) -> Scene:
                 raise DistortionConfigError(
                     f"truth {spec!r}: @{focal} is no focal length; use NAME@20 or NAME@scene"
                 ) from None
+        else:
+            table.update(_covering_focal(table["design"], sensor))
         scene = _with_lens_entries(network, {"lens": "traced", "traced": table})
         # the printed focal length of a traced truth: its effective focal length
         return _with_lens_entries(
