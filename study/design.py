@@ -1,0 +1,901 @@
+"""Network design (issue 15): the stations and control that meet an accuracy requirement,
+chosen before going to the site from the a-priori covariance of the bundle adjustment.
+
+A candidate network is a set of camera stations (exterior orientations: position on an arc
+around the wall, height, convergence, roll) and a control layout (which targets, with the
+scene's survey σ).  Each is scored without rendering: the normal equations of the
+collinearity (the lens model's full ``reprojection_jacobians`` through
+:func:`facadebench.camera.chain.observation_jacobians_from_rotation`, at the exact image
+points) with the expected image noise, the control as weighted observations, the points
+reduced out (Schur complement onto the ``6 M`` exterior orientations and the free camera
+parameters), batched over candidates with numpy.  docs/design.md gives the method, the
+search strategy and the output columns.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import gzip
+import math
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from facadebench.camera.chain import observation_jacobians_from_rotation
+from facadebench.scenes import frames
+from facadebench.scenes.scene import ControlCase, Scene, Station, parse_scene, scene_to_dict
+
+__all__ = [
+    "DELTA0",
+    "DesignError",
+    "Region",
+    "CandidateStation",
+    "Design",
+    "Prediction",
+    "DesignModel",
+    "SearchResult",
+    "PARETO_COLUMNS",
+    "NETWORK_COLUMNS",
+    "parse_region",
+    "default_region",
+    "detector_sigma_px",
+    "FIT_SPP_RANGE",
+    "control_layouts",
+    "search_designs",
+    "evaluate_scene_networks",
+    "design_scene",
+    "write_rows",
+    "plot_pareto",
+]
+
+#: Non-centrality of the largest undetectable blunder: α = 0.1 % (two-sided), β = 20 %
+#: (power 80 %), Baarda's δ0 = 4.13.
+DELTA0 = 4.13
+
+#: The columns of ``pareto.csv`` (lengths in mm, angles in degrees).
+PARETO_COLUMNS = (
+    "images",
+    "control_points",
+    "predicted_sigma_rms_mm",
+    "predicted_sigma_max_mm",
+    "predicted_sx_rms_mm",
+    "predicted_sy_rms_mm",
+    "predicted_sz_rms_mm",
+    "min_redundancy",
+    "max_blunder_object_mm",
+    "meets",
+    "span_deg",
+    "centre_azimuth_deg",
+    "distance_m",
+    "height_m",
+    "rolls_deg",
+    "control_rule",
+    "control_ids",
+)
+#: The columns of ``networks.csv`` (``--evaluate``): one row per station pair and control case.
+NETWORK_COLUMNS = ("pair", "case", *PARETO_COLUMNS[:9])
+
+
+class DesignError(ValueError):
+    """A design request that cannot be answered: one line naming the input and the fix."""
+
+
+# ------------------------------------------------------------------------------ inputs
+
+
+@dataclass(frozen=True)
+class Region:
+    """Where stations may stand: azimuth (deg, at the slope's origin from +X toward +Z, as
+    the scene's stations), horizontal distance (m) from the origin, camera height (m)."""
+
+    azimuth_deg: tuple[float, float]
+    distance_m: tuple[float, float]
+    height_m: tuple[float, float]
+
+
+def parse_region(text: str, *, base: Region) -> Region:
+    """``"azimuth=20:160,distance=8:20,height=1.5:4"`` (any of the three; the others from
+    ``base``) -> :class:`Region`; DesignError (one line) for a malformed value."""
+    vals = dataclasses.asdict(base)
+    keys = {"azimuth": "azimuth_deg", "distance": "distance_m", "height": "height_m"}
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        name, _, rng = part.partition("=")
+        name = name.strip()
+        if name not in keys:
+            raise DesignError(
+                f"--region: unknown field {name!r}; give azimuth=MIN:MAX, distance=MIN:MAX, height=MIN:MAX"
+            )
+        try:
+            lo, hi = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise DesignError(f"--region: {name}: expected MIN:MAX (two numbers), got {rng!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise DesignError(f"--region: {name}: need finite MIN <= MAX, got {rng!r}")
+        if name == "distance" and lo <= 0:
+            raise DesignError(f"--region: distance: must be > 0 m, got {rng!r}")
+        vals[keys[name]] = (lo, hi)
+    return Region(**vals)
+
+
+def default_region(scene: Scene) -> Region:
+    """Azimuth 20-160°, half to one and a half times the scene's median station distance, the
+    scene's station heights (12 m and 3.5 m without stations)."""
+    d = [s.distance_m for s in scene.stations] or [12.0]
+    h = [s.height_m for s in scene.stations] or [3.5]
+    d0 = float(np.median(d))
+    return Region(azimuth_deg=(20.0, 160.0), distance_m=(0.5 * d0, 1.5 * d0), height_m=(min(h), max(h)))
+
+
+@dataclass(frozen=True)
+class CandidateStation:
+    """One image of a candidate network: a station position (as the scene's stations) aimed
+    at ``aim`` (object coordinates, m; None: the slope centre) and a roll about the optical
+    axis ``roll_deg``."""
+
+    azimuth_deg: float
+    distance_m: float
+    height_m: float
+    roll_deg: float = 0.0
+    aim: tuple[float, float, float] | None = None
+
+    def station(self, name: str) -> Station:
+        """The scene format's station (the roll is not part of it)."""
+        return Station(
+            name=name,
+            azimuth_deg=float(self.azimuth_deg),
+            distance_m=float(self.distance_m),
+            height_m=float(self.height_m),
+            aim=self.aim,
+        )
+
+    def orientation(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+        """``X0`` (3,) m and ``R_wc`` (3, 3) (``x_cam = R_wcᵀ (X − X0)``), rolled by roll_deg."""
+        eo = scene.orientation(self.station("c"))
+        return eo.X0, eo.R_wc @ frames.rot_z(math.radians(self.roll_deg))
+
+
+@dataclass(frozen=True)
+class Design:
+    """A candidate network: stations and control target ids (``control_rule``: how they were
+    chosen, e.g. ``perimeter`` or the scene's case name); ``span_deg`` etc. describe the arc."""
+
+    stations: tuple[CandidateStation, ...]
+    control_ids: tuple[int, ...]
+    control_rule: str = "ids"
+    span_deg: float = float("nan")
+    centre_azimuth_deg: float = float("nan")
+
+    @property
+    def images(self) -> int:
+        return len(self.stations)
+
+    @property
+    def control_points(self) -> int:
+        return len(self.control_ids)
+
+    @property
+    def cost(self) -> int:
+        """What the survey costs: images + control points (each one unit of work)."""
+        return self.images + self.control_points
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """A design's a-priori figures: σ per check point (K_check, 3) m, their RMS and worst
+    3-D values (Sp = √(Sx² + Sy² + Sz²)), the per-axis RMS, the smallest redundancy number of
+    any observation, the largest effect on a check point (3-D, m) of an undetectable blunder
+    (:data:`DELTA0`), and ``reason`` ("" when the network is determined)."""
+
+    design: Design
+    sigma_m: np.ndarray
+    sigma_rms_m: float
+    sigma_max_m: float
+    sigma_axis_rms_m: tuple[float, float, float]
+    min_redundancy: float = float("nan")
+    max_blunder_object_m: float = float("nan")
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.reason
+
+    def row(self, *, sigma_mm: float | None = None) -> dict:
+        """The pareto.csv row (mm, deg)."""
+        d = self.design
+        st = d.stations
+        return {
+            "images": d.images,
+            "control_points": d.control_points,
+            "predicted_sigma_rms_mm": 1e3 * self.sigma_rms_m,
+            "predicted_sigma_max_mm": 1e3 * self.sigma_max_m,
+            "predicted_sx_rms_mm": 1e3 * self.sigma_axis_rms_m[0],
+            "predicted_sy_rms_mm": 1e3 * self.sigma_axis_rms_m[1],
+            "predicted_sz_rms_mm": 1e3 * self.sigma_axis_rms_m[2],
+            "min_redundancy": self.min_redundancy,
+            "max_blunder_object_mm": 1e3 * self.max_blunder_object_m,
+            "meets": "" if sigma_mm is None else bool(1e3 * self.sigma_max_m <= sigma_mm),
+            "span_deg": d.span_deg,
+            "centre_azimuth_deg": d.centre_azimuth_deg,
+            "distance_m": float(np.mean([s.distance_m for s in st])),
+            "height_m": float(np.mean([s.height_m for s in st])),
+            "rolls_deg": " ".join(f"{s.roll_deg:g}" for s in st),
+            "control_rule": d.control_rule,
+            "control_ids": " ".join(str(i) for i in d.control_ids),
+        }
+
+
+# ------------------------------------------------------------------ detector's σ model
+
+
+#: The sample counts of the detector's fit data (detect/data/sigma_fit.csv.gz): the conic-fit σ
+#: model of :func:`detector_sigma_px` is not extrapolated beyond them.
+FIT_SPP_RANGE = (4, 16)
+
+
+@lru_cache(maxsize=1)
+def _fit_sigma_vs_radius() -> tuple[float, float, float]:
+    """``log σ_fit = a + b log r + c log spp`` (least squares) over the detector's fit data
+    (detect/data/sigma_fit.csv.gz, its scenes' sample counts from benchmarks' FIT_SCENES
+    names: ``_s4`` 4, ``_s16``/full-scale ``big``, ``defocus``, ``lowlight``, ``steep14`` 16,
+    else 8)."""
+    raw = resources.files("facadebench.detect").joinpath("data/sigma_fit.csv.gz").read_bytes()
+    rows = list(csv.DictReader(gzip.decompress(raw).decode().splitlines()))
+    spp16 = ("quick_s16", "quick_s16_r7", "quick_big", "quick_defocus", "quick_lowlight", "quick_steep14")
+    spp = np.array(
+        [4.0 if x["scene"] == "quick_s4_r1" else 16.0 if x["scene"] in spp16 else 8.0 for x in rows]
+    )
+    r = np.sqrt([float(x["a_px"]) * float(x["b_px"]) for x in rows])
+    s = np.array([float(x["sigma_fit_px"]) for x in rows])
+    keep = (r > 0) & (s > 0)
+    A = np.stack([np.ones(keep.sum()), np.log(r[keep]), np.log(spp[keep])], axis=1)
+    coef = np.linalg.lstsq(A, np.log(s[keep]), rcond=None)[0]
+    return float(coef[0]), float(coef[1]), float(coef[2])
+
+
+def detector_sigma_px(*, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, spp: int = 16) -> np.ndarray:
+    """(N,) expected centre σ (px, per coordinate) of dots imaged with semi-axes ``a_px >=
+    b_px`` (px) in a render of ``spp`` samples per pixel: the detector's calibrated model
+    (:mod:`facadebench.detect.sigma`, raw centres, eccentricity term included) at the
+    conic-fit σ its fit data show at that imaged radius and sample count (a power law in r
+    and spp fitted to ``detect/data/sigma_fit.csv.gz``; spp clipped to :data:`FIT_SPP_RANGE`)."""
+    from facadebench.detect.sigma import eccentricity_scale_px, load_sigma_model
+
+    c0, c_r, c_spp = _fit_sigma_vs_radius()
+    a = np.asarray(a_px, float)
+    b = np.asarray(b_px, float)
+    r = np.sqrt(np.maximum(a * b, 1e-6))
+    n = float(np.clip(spp, *FIT_SPP_RANGE))
+    sigma_fit = np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n))
+    ecc = eccentricity_scale_px(a_px=a, b_px=b, focal_px=focal_px)
+    return load_sigma_model().sigma_px(sigma_fit_px=sigma_fit, a_px=a, b_px=b, eccentricity_px=ecc)
+
+
+# ------------------------------------------------------------------------ the model
+
+
+@dataclass(frozen=True)
+class _Blocks:
+    """Per-image normal-equation blocks of S candidate images over the K targets."""
+
+    Npp: np.ndarray  # (S, K, 3, 3)
+    Nep: np.ndarray  # (S, K, 6, 3)
+    Ncp: np.ndarray  # (S, K, P, 3)
+    Nee: np.ndarray  # (S, 6, 6)
+    Nec: np.ndarray  # (S, 6, P)
+    Ncc: np.ndarray  # (S, P, P)
+    vis: np.ndarray  # (S, K) bool
+    minor_px: np.ndarray  # (S, K) imaged dot semi-minor axis (NaN: not in the image)
+    # per observation (for reliability): whitened Jacobian rows and σ
+    J_X: np.ndarray  # (S, K, 2, 3) px / m
+    J_eo: np.ndarray  # (S, K, 2, 6)
+    J_c: np.ndarray  # (S, K, 2, P)
+    sigma_px: np.ndarray  # (S, K)
+
+
+class DesignModel:
+    """A scene's targets, camera and control σ, ready to score candidate networks.
+
+    ``sigma_px``: the image noise σ (px, per coordinate); None: :func:`detector_sigma_px` at
+    each target's imaged size.  ``ap``: the self-calibration (as ``facadebench adjust --ap``;
+    ``none`` holds the camera fixed).  ``control_sigma_m``: the survey σ per axis (default the
+    first control case's).  ``spp``: the render's samples per pixel for the detector σ
+    (default the scene's ``render.spp``).
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        *,
+        sigma_px: float | None = None,
+        ap: str = "none",
+        control_sigma_m: Sequence[float] | None = None,
+        spp: int | None = None,
+    ) -> None:
+        from facadebench.adjust.problem import ap_sigma
+        from facadebench.detect.ring import RingConfig
+
+        self.scene = scene
+        self.X = scene.target_points()
+        self.ids = scene.targets.ids
+        self.K = len(self.ids)
+        cam = scene.camera
+        self.lens, self.sensor = cam.lens, cam.sensor
+        self.focal_px = float(cam.focal_px)
+        self.sigma_px = sigma_px
+        self.spp = int(spp if spp is not None else scene.render.spp)
+        sig = ap_sigma(self.lens, ap)
+        self.free = np.flatnonzero(sig != 0)
+        self.P = len(self.free)
+        s = sig[self.free]
+        self.camera_weight = np.where(np.isfinite(s), 1.0 / np.where(np.isfinite(s), s, 1.0) ** 2, 0.0)
+        if control_sigma_m is None:
+            control_sigma_m = scene.control_cases[0].sigma_m if scene.control_cases else (0.001,) * 3
+        self.control_sigma_m = np.asarray(control_sigma_m, float)
+        ring = RingConfig()
+        self.min_minor_px, self.max_major_px = ring.min_minor_px, ring.max_major_px
+        self._cache: dict = {}
+
+    # -- per image ------------------------------------------------------------------
+    def image(self, st: CandidateStation) -> dict:
+        """One image's blocks (cached by station)."""
+        hit = self._cache.get(st)
+        if hit is not None:
+            return hit
+        X0, R = st.orientation(self.scene)
+        p = frames.camera_from_world(self.X, X0=X0, R_wc=R)
+        K = self.K
+        front = p[:, 2] < 0
+        q = np.full((K, 2), np.nan)
+        with np.errstate(all="ignore"):
+            if front.any():
+                q[front] = self.lens.project(p[front], sensor=self.sensor, on_failure="nan")
+        to_cam = X0[None, :] - self.X
+        rng = np.linalg.norm(to_cam, axis=1)
+        cos_inc = (to_cam @ self.scene.slope.normal) / rng
+        major = self.focal_px * self.scene.targets.dot_radius_m / rng
+        minor = major * np.clip(cos_inc, 0.0, 1.0)
+        w, h = self.sensor.width_px, self.sensor.height_px
+        with np.errstate(invalid="ignore"):
+            inside = (
+                (q[:, 0] - major > 0) & (q[:, 0] + major < w) & (q[:, 1] - major > 0) & (q[:, 1] + major < h)
+            )
+        in_image = front & (cos_inc > 0) & inside & np.isfinite(q).all(axis=1)
+        vis = in_image & (minor >= self.min_minor_px) & (major <= self.max_major_px)
+        if self.sigma_px is None:
+            sig = detector_sigma_px(
+                a_px=major, b_px=np.maximum(minor, 1e-3), focal_px=self.focal_px, spp=self.spp
+            )
+        else:
+            sig = np.full(K, float(self.sigma_px))
+        qq = np.where(vis[:, None], q, 0.5 * np.array([w, h]))
+        eo = np.array(frames.opk_from_rotation(R))
+        rates = frames.angular_rates(R, frames.rotation_from_opk_derivatives(*eo))
+        with np.errstate(all="ignore"):
+            _, J_X, J_eo, J_c = observation_jacobians_from_rotation(
+                self.lens, qq, self.X, X0=X0, R_wc=R, rates=rates, sensor=self.sensor, reprojection=True
+            )
+        J_c = J_c[..., self.free]
+        good = vis & np.isfinite(J_X).all(axis=(1, 2)) & np.isfinite(J_eo).all(axis=(1, 2))
+        good &= np.isfinite(J_c).all(axis=(1, 2))
+        wgt = np.where(good, 1.0 / sig**2, 0.0)[:, None, None]
+        J_X, J_eo, J_c = (np.where(good[:, None, None], J, 0.0) for J in (J_X, J_eo, J_c))
+        JXt = np.swapaxes(J_X, 1, 2)
+        out = {
+            "Npp": JXt @ (wgt * J_X),
+            "Nep": np.swapaxes(J_eo, 1, 2) @ (wgt * J_X),
+            "Ncp": np.swapaxes(J_c, 1, 2) @ (wgt * J_X),
+            "Nee": np.einsum("kri,krj->ij", J_eo, wgt * J_eo),
+            "Nec": np.einsum("kri,krj->ij", J_eo, wgt * J_c),
+            "Ncc": np.einsum("kri,krj->ij", J_c, wgt * J_c),
+            "vis": good,
+            "minor_px": np.where(in_image, minor, np.nan),
+            "J_X": J_X,
+            "J_eo": J_eo,
+            "J_c": J_c,
+            "sigma_px": sig,
+        }
+        self._cache[st] = out
+        return out
+
+    def blocks(self, stations: Sequence[CandidateStation]) -> _Blocks:
+        """The stacked blocks of ``stations`` (the pool a batch of candidates indexes)."""
+        ims = [self.image(s) for s in stations]
+        return _Blocks(**{k: np.stack([im[k] for im in ims]) for k in _Blocks.__dataclass_fields__})
+
+    # -- scoring --------------------------------------------------------------------
+    def score(self, blocks: _Blocks, idx: np.ndarray, control: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A-priori σ of every target for C candidates of M images each: ``idx`` (C, M) indices
+        into ``blocks``, ``control`` (C, K) bool.  Returns σ (C, K, 3) m and ``ok`` (C,): every
+        target seen in two images and a regular reduced system."""
+        idx = np.asarray(idx, np.int64)
+        C, M = idx.shape
+        K, P = self.K, self.P
+        D = 6 * M + P
+        nview = blocks.vis[idx].sum(axis=1)  # (C, K)
+        covered = np.all(nview >= 2, axis=1)
+        Npp = blocks.Npp[idx].sum(axis=1)  # (C, K, 3, 3)
+        Npp = Npp + control[..., None, None] * np.diag(1.0 / self.control_sigma_m**2)
+        lost = nview < 2
+        Npp[lost] = np.eye(3)
+        Ninv = np.linalg.inv(Npp)
+        Nxp = np.zeros((C, K, D, 3))
+        Nxx = np.zeros((C, D, D))
+        for m in range(M):
+            sl = slice(6 * m, 6 * m + 6)
+            Nxp[:, :, sl, :] = blocks.Nep[idx[:, m]]
+            Nxx[:, sl, sl] = blocks.Nee[idx[:, m]]
+            if P:
+                Nxx[:, sl, 6 * M :] = blocks.Nec[idx[:, m]]
+                Nxx[:, 6 * M :, sl] = np.swapaxes(blocks.Nec[idx[:, m]], 1, 2)
+        if P:
+            Nxp[:, :, 6 * M :, :] = blocks.Ncp[idx].sum(axis=1)
+            Nxx[:, 6 * M :, 6 * M :] = blocks.Ncc[idx].sum(axis=1) + np.diag(self.camera_weight)
+        Nxp[lost] = 0.0
+        B = Nxp @ Ninv  # (C, K, D, 3)
+        Bt = np.swapaxes(B, 1, 2).reshape(C, D, 3 * K)
+        Xt = np.swapaxes(Nxp, 1, 2).reshape(C, D, 3 * K)
+        S = Nxx - Bt @ np.swapaxes(Xt, 1, 2)
+        scale = np.sqrt(np.maximum(np.einsum("cii->ci", S), 1e-300))
+        Sn = S / scale[:, :, None] / scale[:, None, :]
+        cond_ok = np.linalg.cond(Sn) < 1e12
+        Sinv = (
+            np.linalg.inv(np.where(cond_ok[:, None, None], Sn, np.eye(D)))
+            / scale[:, :, None]
+            / scale[:, None, :]
+        )
+        T = Sinv @ Bt
+        var = np.einsum("ckii->cki", Ninv) + (Bt * T).sum(axis=1).reshape(C, K, 3)
+        ok = covered & cond_ok & np.all(var > 0, axis=(1, 2))
+        return np.sqrt(np.maximum(var, 0.0)), ok
+
+    def predict(self, design: Design, *, reliability: bool = True) -> Prediction:
+        """The figures of one design (with the reliability of every observation when
+        ``reliability``: a dense inverse of the full normal matrix)."""
+        blocks = self.blocks(design.stations)
+        ctrl = np.isin(self.ids, design.control_ids)
+        sig, ok = self.score(blocks, np.arange(design.images)[None, :], ctrl[None, :])
+        pred = self.summarise(design, sig[0], ctrl, bool(ok[0]), blocks=blocks)
+        if reliability and pred.ok:
+            r_min, blunder = self.reliability(blocks, ctrl)
+            pred = dataclasses.replace(pred, min_redundancy=r_min, max_blunder_object_m=blunder)
+        return pred
+
+    def summarise(
+        self, design: Design, sigma: np.ndarray, ctrl: np.ndarray, ok: bool, *, blocks: _Blocks | None = None
+    ) -> Prediction:
+        """A :class:`Prediction` from σ (K, 3) m of every target and the control mask (K,)."""
+        check = ~ctrl
+        s = sigma[check]
+        sp2 = (s**2).sum(axis=1)
+        reason = ""
+        if not ok:
+            reason = self.why_not(blocks, ctrl) if blocks is not None else "not determined"
+        if not check.any():
+            reason = reason or "no check points: every target is a control point"
+        if reason:
+            nan = float("nan")
+            return Prediction(design, s, nan, nan, (nan, nan, nan), reason=reason)
+        return Prediction(
+            design=design,
+            sigma_m=s,
+            sigma_rms_m=float(np.sqrt(sp2.mean())),
+            sigma_max_m=float(np.sqrt(sp2.max())),
+            sigma_axis_rms_m=tuple(float(v) for v in np.sqrt((s**2).mean(axis=0))),
+        )
+
+    def why_not(self, blocks: _Blocks, ctrl: np.ndarray) -> str:
+        n = blocks.vis.sum(axis=0)
+        if np.any(n < 2):
+            return f"{int(np.sum(n < 2))} of {self.K} targets are seen in fewer than two images"
+        return "the datum is not determined (too few or collinear control points)"
+
+    def reliability(self, blocks: _Blocks, ctrl: np.ndarray) -> tuple[float, float]:
+        """Smallest redundancy number r_i = (Q_vv P)_ii over every observation (image
+        coordinates and control coordinates) and the largest effect on a check point (3-D, m)
+        of an undetectable blunder ``δ0 σ_i / √r_i`` in one image coordinate."""
+        M, K, P = blocks.vis.shape[0], self.K, self.P
+        D = 6 * M + P
+        U = D + 3 * K
+        rows, sig = [], []
+        for m in range(M):
+            for k in np.flatnonzero(blocks.vis[m]):
+                for c in range(2):
+                    a = np.zeros(U)
+                    a[6 * m : 6 * m + 6] = blocks.J_eo[m, k, c]
+                    a[6 * M : D] = blocks.J_c[m, k, c]
+                    a[D + 3 * k : D + 3 * k + 3] = blocks.J_X[m, k, c]
+                    rows.append(a)
+                    sig.append(blocks.sigma_px[m, k])
+        n_img = len(rows)
+        for k in np.flatnonzero(ctrl):
+            for c in range(3):
+                a = np.zeros(U)
+                a[D + 3 * k + c] = 1.0
+                rows.append(a)
+                sig.append(self.control_sigma_m[c])
+        for j in range(P):
+            if self.camera_weight[j] > 0:
+                a = np.zeros(U)
+                a[6 * M + j] = 1.0
+                rows.append(a)
+                sig.append(1.0 / math.sqrt(self.camera_weight[j]))
+        A = np.array(rows)
+        w = 1.0 / np.asarray(sig) ** 2
+        N = A.T @ (w[:, None] * A)
+        Q = np.linalg.inv(N)
+        QAt = Q @ A.T  # (U, n)
+        r = 1.0 - w * np.einsum("nu,un->n", A, QAt)
+        grad = DELTA0 * np.asarray(sig[:n_img]) / np.sqrt(np.maximum(r[:n_img], 1e-12))
+        effect = QAt[D:, :n_img] * (w[:n_img] * grad)[None, :]  # (3K, n_img) m
+        e3 = np.linalg.norm(effect.reshape(K, 3, n_img), axis=1)[~ctrl]
+        return float(r.min()), float(e3.max()) if e3.size else float("nan")
+
+
+# ------------------------------------------------------------------------- search
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """The search's Pareto front (best design per (images, control points), non-dominated),
+    the chosen (cheapest meeting the requirement, or None), the best reachable, counts."""
+
+    pareto: tuple[Prediction, ...]
+    chosen: Prediction | None
+    best: Prediction | None
+    n_candidates: int
+    sigma_mm: float
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+def _arc(centre: float, span: float, n: int, d: float, h: float, rolls: Sequence[float]) -> tuple:
+    az = centre + np.linspace(-span / 2, span / 2, n) if n > 1 else np.array([centre])
+    return tuple(
+        CandidateStation(float(a), float(d), float(h), float(rolls[i % len(rolls)])) for i, a in enumerate(az)
+    )
+
+
+def control_layouts(scene: Scene, *, max_control: int) -> list[tuple[str, tuple[int, ...]]]:
+    """Candidate control layouts ``(rule, target ids)``: the scene format's rules (perimeter,
+    top_bottom, diagonal, corners) at counts 3, 4, 6, 8, 12, 16, ... up to ``max_control``
+    (grid targets), and the scene's own control cases; duplicates removed."""
+    out: dict[tuple[int, ...], str] = {}
+    for c in scene.control_cases:
+        if len(c.target_ids) <= max_control:
+            out.setdefault(tuple(sorted(c.target_ids)), c.name)
+    if scene.targets.grid_shape is not None:
+        base = scene_to_dict(scene)
+        counts = [n for n in (3, 4, 6, 8, 12, 16, 24, 32) if n <= max_control]
+        for rule in ("perimeter", "top_bottom", "diagonal", "corners"):
+            for n in counts:
+                d = dict(base)
+                d["control"] = {"x": {"description": "", "rule": rule, "count": n, "sigma_m": [0.001] * 3}}
+                try:
+                    case = parse_scene(d, file="<design>").control_cases[0]
+                except Exception:  # a count the rule cannot place on this grid
+                    continue
+                if len(case.target_ids) >= 3:
+                    out.setdefault(tuple(sorted(case.target_ids)), f"{rule}_{n}")
+    return [(rule, ids) for ids, rule in out.items()]
+
+
+def search_designs(
+    model: DesignModel,
+    *,
+    sigma_mm: float,
+    region: Region,
+    max_images: int = 6,
+    max_control: int = 12,
+    azimuth_step_deg: float = 5.0,
+    distances: int = 4,
+    heights: int = 3,
+    refine_rounds: int = 3,
+    chunk: int = 2000,
+) -> SearchResult:
+    """The search (docs/design.md): an exhaustive coarse grid over the image count (2 ..
+    ``max_images``), the arc's span (multiples of ``azimuth_step_deg`` within the region's
+    azimuths, centred on its middle), ``distances`` distances and ``heights`` heights across
+    the region, the rolls (0° only without self-calibration; 0/90° alternating too with it)
+    and the control layouts (:func:`control_layouts`); then, per (images, control points),
+    a local refinement of the best design's span, distance and height (coordinate steps
+    halved ``refine_rounds`` times, staying in the region).  The cost of a design is images +
+    control points; it meets the requirement when its worst check point's predicted Sp is at
+    most ``sigma_mm``."""
+    scene = model.scene
+    az0, az1 = region.azimuth_deg
+    centre = 0.5 * (az0 + az1)
+    width = az1 - az0
+    spans = np.arange(azimuth_step_deg, width + 1e-9, azimuth_step_deg)
+    ds = (
+        np.linspace(*region.distance_m, distances)
+        if region.distance_m[1] > region.distance_m[0]
+        else [region.distance_m[0]]
+    )
+    hs = (
+        np.linspace(*region.height_m, heights)
+        if region.height_m[1] > region.height_m[0]
+        else [region.height_m[0]]
+    )
+    roll_sets = [(0.0,)] + ([(0.0, 90.0)] if model.P else [])
+    layouts = control_layouts(scene, max_control=max_control)
+    if not layouts:
+        raise DesignError(
+            f"--max-control {max_control}: no control layout of at least 3 points fits; raise it"
+        )
+    _check_visibility(model, region)
+    ctrl_masks = np.array([np.isin(model.ids, ids) for _, ids in layouts])
+    best: dict[tuple[int, int], Prediction] = {}
+    n_cand = 0
+    for n in range(2, max_images + 1):
+        geoms = [
+            _arc(centre, float(s), n, float(d), float(h), rolls)
+            for s in spans
+            for d in ds
+            for h in hs
+            for rolls in roll_sets
+        ]
+        pool = sorted(
+            {st for g in geoms for st in g},
+            key=lambda s: (s.azimuth_deg, s.distance_m, s.height_m, s.roll_deg),
+        )
+        where = {st: i for i, st in enumerate(pool)}
+        blocks = model.blocks(pool)
+        gidx = np.array([[where[st] for st in g] for g in geoms])
+        G, L = len(geoms), len(layouts)
+        pairs = np.array([(g, c) for g in range(G) for c in range(L)])
+        n_cand += len(pairs)
+        for lo in range(0, len(pairs), chunk):
+            part = pairs[lo : lo + chunk]
+            sig, ok = model.score(blocks, gidx[part[:, 0]], ctrl_masks[part[:, 1]])
+            for (g, c), s, good in zip(part, sig, ok):
+                if not good:
+                    continue
+                ctrl = ctrl_masks[c]
+                chk = s[~ctrl]
+                rms = math.sqrt(float((chk**2).sum(axis=1).mean()))
+                key = (n, int(ctrl.sum()))
+                if key not in best or rms < best[key].sigma_rms_m:
+                    design = Design(
+                        stations=geoms[g],
+                        control_ids=tuple(int(i) for i in layouts[c][1]),
+                        control_rule=layouts[c][0],
+                        span_deg=float(spans[(g // (len(ds) * len(hs) * len(roll_sets)))]),
+                        centre_azimuth_deg=centre,
+                    )
+                    best[key] = model.summarise(design, s, ctrl, True)
+    if not best:
+        raise DesignError(
+            f"--region: no candidate network sees every target of {scene.name!r} in two images; "
+            "widen the region (azimuth, distance) or allow more images (--max-images)"
+        )
+    front = _pareto(list(best.values()))
+    refined = []
+    for p in front:
+        refined.append(
+            _refine(
+                model,
+                p,
+                region,
+                rounds=refine_rounds,
+                step=(azimuth_step_deg, *_steps(region, distances, heights)),
+            )
+        )
+    front = _pareto(refined + [p for p in best.values() if p not in front])
+    front = tuple(model.predict(p.design) for p in front)
+    meets = [p for p in front if 1e3 * p.sigma_max_m <= sigma_mm]
+    chosen = min(meets, key=lambda p: (p.design.cost, p.sigma_max_m)) if meets else None
+    best_p = min(front, key=lambda p: (p.sigma_max_m, p.design.cost))
+    return SearchResult(pareto=front, chosen=chosen, best=best_p, n_candidates=n_cand, sigma_mm=sigma_mm)
+
+
+def _steps(region: Region, distances: int, heights: int) -> tuple[float, float]:
+    dd = (region.distance_m[1] - region.distance_m[0]) / max(distances - 1, 1)
+    dh = (region.height_m[1] - region.height_m[0]) / max(heights - 1, 1)
+    return dd, dh
+
+
+def _pareto(preds: list[Prediction]) -> list[Prediction]:
+    """The non-dominated predictions over (images, control points, σ RMS), sorted."""
+    out = []
+    for p in preds:
+        a = (p.design.images, p.design.control_points, p.sigma_rms_m)
+        dominated = any(
+            (q.design.images <= a[0] and q.design.control_points <= a[1] and q.sigma_rms_m <= a[2])
+            and (q.design.images, q.design.control_points, q.sigma_rms_m) != a
+            for q in preds
+        )
+        if not dominated:
+            out.append(p)
+    return sorted(out, key=lambda p: (p.design.images, p.design.control_points))
+
+
+def _refine(model: DesignModel, p: Prediction, region: Region, *, rounds: int, step: tuple) -> Prediction:
+    """Coordinate search on (span, distance, height) around ``p``'s design, steps halved each
+    round; a move is kept when it lowers the RMS σ and stays in the region."""
+    d = p.design
+    span, dist, hgt = d.span_deg, d.stations[0].distance_m, d.stations[0].height_m
+    rolls = [s.roll_deg for s in d.stations]
+    az0, az1 = region.azimuth_deg
+    best = p
+    st = list(step)
+    for _ in range(rounds):
+        st = [s / 2 for s in st]
+        for which in range(3):
+            for sgn in (-1, 1):
+                v = [span, dist, hgt]
+                v[which] += sgn * st[which]
+                if not (0 < v[0] <= az1 - az0 + 1e-9):
+                    continue
+                if not (region.distance_m[0] - 1e-9 <= v[1] <= region.distance_m[1] + 1e-9):
+                    continue
+                if not (region.height_m[0] - 1e-9 <= v[2] <= region.height_m[1] + 1e-9):
+                    continue
+                cand = dataclasses.replace(
+                    d, stations=_arc(d.centre_azimuth_deg, v[0], d.images, v[1], v[2], rolls), span_deg=v[0]
+                )
+                q = model.predict(cand, reliability=False)
+                if q.ok and q.sigma_rms_m < best.sigma_rms_m:
+                    best, (span, dist, hgt), d = q, v, cand
+    return best
+
+
+def _check_visibility(model: DesignModel, region: Region) -> None:
+    """One line when no station of the region sees the wall, or sees its dots too small."""
+    az = np.linspace(*region.azimuth_deg, 7)
+    dd = np.linspace(*region.distance_m, 3)
+    hh = np.linspace(*region.height_m, 3)
+    seen, minor = 0, []
+    for a in az:
+        for d in dd:
+            for h in hh:
+                im = model.image(CandidateStation(float(a), float(d), float(h)))
+                seen = max(seen, int(im["vis"].sum()))
+                minor.append(np.nanmax(im["minor_px"]) if np.isfinite(im["minor_px"]).any() else np.nan)
+    if seen >= 3:
+        return
+    if np.all(np.isnan(minor)):
+        raise DesignError(
+            f"--region {_fmt_region(region)}: the wall of {model.scene.name!r} cannot be seen from it "
+            "(behind the camera, outside the image or from behind); give azimuths in front of the slope"
+        )
+    raise DesignError(
+        f"camera {model.scene.camera.name!r}: the targets image at most {np.nanmax(minor):.1f} px "
+        f"(dot semi-minor axis) from the region, below the detector's {model.min_minor_px} px; "
+        "come closer (--region distance), use a longer focal length or larger dots (targets.dot_radius_m)"
+    )
+
+
+def _fmt_region(r: Region) -> str:
+    return (
+        f"azimuth={r.azimuth_deg[0]:g}:{r.azimuth_deg[1]:g},distance={r.distance_m[0]:g}:{r.distance_m[1]:g},"
+        f"height={r.height_m[0]:g}:{r.height_m[1]:g}"
+    )
+
+
+# ------------------------------------------------------------------- the scene's own
+
+
+def evaluate_scene_networks(
+    model: DesignModel, *, pairs: Iterable[tuple[str, str]] | None = None, cases: Iterable[str] | None = None
+) -> list[dict]:
+    """``networks.csv`` rows: the scene's station pairs (default the paper study's rule,
+    :func:`facadebench.study.summary.station_pairs` with its ``min_partners``) x control
+    cases, each scored like a candidate."""
+    from facadebench.study.paper import StudyConfig
+    from facadebench.study.summary import station_pairs
+
+    scene = model.scene
+    if pairs is None:
+        pairs = station_pairs(scene, min_partners=StudyConfig().min_partners)
+    case_list = [scene.control_case(c) for c in cases] if cases else list(scene.control_cases)
+    rows = []
+    for a, b in pairs:
+        sts = tuple(_candidate(scene.station(n)) for n in (a, b))
+        for case in case_list:
+            p = model.predict(
+                Design(stations=sts, control_ids=tuple(case.target_ids), control_rule=case.name)
+            )
+            r = p.row()
+            rows.append({"pair": f"{a}-{b}", "case": case.name, **{k: r[k] for k in NETWORK_COLUMNS[2:]}})
+    return rows
+
+
+def _candidate(st: Station) -> CandidateStation:
+    roll = float(getattr(st, "roll_deg", 0.0) or 0.0)
+    return CandidateStation(st.azimuth_deg, st.distance_m, st.height_m, roll, st.aim)
+
+
+# -------------------------------------------------------------------------- output
+
+
+def design_scene(
+    scene: Scene, design: Design, *, control_sigma_m: Sequence[float] | None = None
+) -> tuple[Scene, list[str]]:
+    """The scene with the design's stations (``D01``, ...) and its control as case
+    ``design`` (rule ``ids``); notes (e.g. rolls the scene format cannot hold yet)."""
+    notes = []
+    has_roll = "roll_deg" in {f.name for f in dataclasses.fields(Station)}
+    stations = []
+    for i, s in enumerate(design.stations):
+        st = s.station(f"D{i + 1:02d}")
+        if s.roll_deg:
+            if has_roll:
+                st = dataclasses.replace(st, roll_deg=s.roll_deg)
+            else:
+                notes.append(
+                    f"D{i + 1:02d}: roll {s.roll_deg:g}° not written (the scene format has no station roll)"
+                )
+        stations.append(st)
+    sigma = (
+        tuple(control_sigma_m)
+        if control_sigma_m is not None
+        else (scene.control_cases[0].sigma_m if scene.control_cases else (0.001,) * 3)
+    )
+    case = ControlCase(
+        name="design",
+        description=f"the design's control ({design.control_rule}, {design.control_points} points)",
+        rule="ids",
+        target_ids=tuple(design.control_ids),
+        sigma_m=tuple(float(v) for v in sigma),
+    )
+    return scene.replace(stations=tuple(stations), control_cases=(case,)), notes
+
+
+def write_rows(path: str | os.PathLike, rows: Sequence[dict], columns: Sequence[str]) -> None:
+    """A CSV table (atomic) of ``rows`` with ``columns``; floats with 6 significant digits."""
+    from facadebench.scenes.io import atomic_write_csv
+
+    def fmt(v):
+        return f"{v:.6g}" if isinstance(v, float) else v
+
+    atomic_write_csv(Path(path), list(columns), [[fmt(r.get(c, "")) for c in columns] for r in rows])
+
+
+def plot_pareto(path: str | os.PathLike, result: SearchResult) -> None:
+    """Predicted σ (RMS and worst check point) against the images, one line per control
+    count, the requirement and the chosen design marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    counts = sorted({p.design.control_points for p in result.pareto})
+    for c in counts:
+        ps = sorted((p for p in result.pareto if p.design.control_points == c), key=lambda p: p.design.images)
+        ax.plot(
+            [p.design.images for p in ps],
+            [1e3 * p.sigma_max_m for p in ps],
+            "o-",
+            label=f"{c} control, worst",
+        )
+        ax.plot(
+            [p.design.images for p in ps],
+            [1e3 * p.sigma_rms_m for p in ps],
+            "x:",
+            color=ax.lines[-1].get_color(),
+        )
+    ax.axhline(result.sigma_mm, color="k", lw=0.8, ls="--", label=f"requirement {result.sigma_mm:g} mm")
+    if result.chosen is not None:
+        ax.plot(
+            result.chosen.design.images,
+            1e3 * result.chosen.sigma_max_m,
+            "s",
+            ms=12,
+            mfc="none",
+            mec="r",
+            label="chosen",
+        )
+    ax.set_xlabel("images")
+    ax.set_ylabel("predicted check-point Sp [mm] (o worst, x RMS)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
