@@ -354,6 +354,122 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if v.ok else 1
 
 
+def cmd_design(args: argparse.Namespace) -> int:
+    """``facadebench design``: search (or with --evaluate score the scene's own networks)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from facadebench.scenes.io import atomic_write_text
+    from facadebench.scenes.scene import load_scene, scene_to_toml
+    from facadebench.study import design as dz
+
+    if args.sigma_px is not None and not args.sigma_px > 0:
+        raise CLIError(f"--sigma-px: a positive number of pixels, got {args.sigma_px}")
+    if not args.evaluate:
+        if args.sigma_mm is None or not args.sigma_mm > 0:
+            raise CLIError("--sigma-mm: give the required check-point σ in mm (> 0), e.g. --sigma-mm 1")
+        if args.max_images < 2:
+            raise CLIError(f"--max-images: at least 2 (a network needs two images), got {args.max_images}")
+        if args.max_control < 3:
+            raise CLIError(
+                f"--max-control: at least 3 (the datum needs three points), got {args.max_control}"
+            )
+    check_output(args.output, option="-o", folder=True)
+    scene = load_scene(args.scene)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    console = Console()
+    try:
+        model = dz.DesignModel(scene, sigma_px=args.sigma_px, ap=args.ap)
+    except ValueError as e:
+        raise CLIError(f"--ap: {e}") from None
+    if args.evaluate:
+        rows = dz.evaluate_scene_networks(model)
+        dz.write_rows(out / "networks.csv", rows, dz.NETWORK_COLUMNS)
+        console.print(escape(f"{out / 'networks.csv'}: {len(rows)} networks (station pairs x control cases)"))
+        return 0
+    region = dz.default_region(scene)
+    try:
+        if args.region:
+            region = dz.parse_region(args.region, base=region)
+        result = dz.search_designs(
+            model,
+            sigma_mm=args.sigma_mm,
+            region=region,
+            max_images=args.max_images,
+            max_control=args.max_control,
+        )
+    except dz.DesignError as e:
+        raise CLIError(f"{args.scene}: {e}") from None
+    rows = [p.row(sigma_mm=args.sigma_mm) for p in result.pareto]
+    dz.write_rows(out / "pareto.csv", rows, dz.PARETO_COLUMNS)
+    dz.plot_pareto(out / "pareto.png", result)
+    t = Table(title=escape(f"{scene.name}: Pareto front of {result.n_candidates} candidate networks"))
+    for col in ("images", "control", "Sp RMS [mm]", "Sp worst [mm]", "min r", "blunder [mm]", "meets"):
+        t.add_column(escape(col), justify="right")
+    for r in rows:
+        t.add_row(
+            str(r["images"]),
+            str(r["control_points"]),
+            f"{r['predicted_sigma_rms_mm']:.3f}",
+            f"{r['predicted_sigma_max_mm']:.3f}",
+            f"{r['min_redundancy']:.3g}",
+            f"{r['max_blunder_object_mm']:.3g}",
+            "yes" if r["meets"] else "no",
+        )
+    console.print(t)
+    if result.chosen is None:
+        b = result.best.row()
+        raise CLIError(
+            f"--sigma-mm {args.sigma_mm:g}: unreachable from the region; the best reachable is "
+            f"{b['predicted_sigma_max_mm']:.3g} mm (worst check point) with {b['images']} images "
+            f"({b['span_deg']:.0f} deg arc, {b['distance_m']:.1f} m, {b['height_m']:.1f} m high) and "
+            f"{b['control_points']} control points ({b['control_rule']}); see {out / 'pareto.csv'}"
+        )
+    chosen = result.chosen
+    dscene, notes = dz.design_scene(scene, chosen.design)
+    atomic_write_text(out / "design.toml", scene_to_toml(dscene))
+    for n in notes:
+        console.print(escape(f"note: {n}"))
+    c = chosen.row()
+    console.print(
+        escape(
+            f"{out / 'design.toml'}: {c['images']} images on a {c['span_deg']:.0f} deg arc at "
+            f"{c['distance_m']:.1f} m, {c['height_m']:.1f} m high, {c['control_points']} control points "
+            f"({c['control_rule']}): predicted Sp {c['predicted_sigma_rms_mm']:.3f} mm RMS, "
+            f"{c['predicted_sigma_max_mm']:.3f} mm worst"
+        ),
+        highlight=False,
+    )
+    if args.verify:
+        vrows, sigma0 = dz.verify_design(
+            dscene,
+            out / "verify",
+            resolution_scale=args.verify_scale,
+            spp=args.verify_spp,
+            ap=args.ap,
+            sigma_px=args.sigma_px,
+            progress=not args.quiet,
+        )
+        dz.write_rows(out / "verification.csv", vrows, dz.VERIFY_COLUMNS)
+        v = Table(
+            title=escape(
+                f"verification at scale {args.verify_scale:g}, {args.verify_spp} spp (σ0 {sigma0:.2f})"
+            )
+        )
+        for col in ("check points, RMS", "predicted [mm]", "achieved σ [mm]", "true error [mm]"):
+            v.add_column(escape(col), justify="right")
+        for r in vrows:
+            v.add_row(
+                r["figure"],
+                f"{r['predicted_mm']:.3f}",
+                f"{r['achieved_sigma_mm']:.3f}",
+                f"{r['true_rmse_mm']:.3f}",
+            )
+        console.print(v)
+    return 0
+
+
 STUDIES = ("paper",)
 DEMO_SCALE = 0.5
 DEMO_SPP = 16
@@ -720,6 +836,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ln.add_argument("-o", "--output", required=True, help="folder for lens.json, lens_fit.csv and the plots")
     ln.set_defaults(func=cmd_lens)
+    dz = sub.add_parser(
+        "design", help="network design: the cheapest stations and control that meet an accuracy requirement"
+    )
+    dz.add_argument("scene", help="preset name or scene .toml (its stations and control cases are replaced)")
+    dz.add_argument("--sigma-mm", type=float, help="required σ of the worst check point (3-D Sp), mm")
+    dz.add_argument("--max-images", type=int, default=6, help="most images a design may use")
+    dz.add_argument("--max-control", type=int, default=12, help="most control points a design may use")
+    dz.add_argument(
+        "--region",
+        help="where stations may stand: azimuth=MIN:MAX,distance=MIN:MAX,height=MIN:MAX (deg, m); "
+        "default azimuth 20-160, 0.5-1.5 x the scene's station distance, its station heights",
+    )
+    dz.add_argument(
+        "--sigma-px",
+        type=float,
+        help="image noise σ per coordinate (px); default the detector's calibrated σ at each imaged dot size",
+    )
+    dz.add_argument("--ap", default="none", help="self-calibration of the adjustment (as adjust --ap)")
+    dz.add_argument("-o", "--output", required=True, help="folder for pareto.csv, pareto.png, design.toml")
+    dz.add_argument(
+        "--evaluate",
+        action="store_true",
+        help="score the scene's own station pairs x control cases (networks.csv)",
+    )
+    dz.add_argument(
+        "--verify", action="store_true", help="render, detect, adjust and evaluate the chosen design"
+    )
+    dz.add_argument(
+        "--verify-scale", type=float, default=0.25, help="resolution scale of the verification render"
+    )
+    dz.add_argument("--verify-spp", type=int, default=8, help="samples per pixel of the verification render")
+    dz.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    dz.set_defaults(func=cmd_design)
     d = sub.add_parser("demo", help="the main job on the embedded default (what `make demo` runs)")
     d.add_argument("-o", "--output", default="out/demo", help="study folder (default out/demo)")
     d.set_defaults(func=cmd_demo)

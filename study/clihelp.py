@@ -20,6 +20,7 @@ EXAMPLES: dict[str, str] = {
     "study": "facadebench study paper -o out/paper --scale 0.5 --spp 16",
     "demo": "facadebench demo -o out/demo",
     "lens": "facadebench lens wide-22mm -o out/lens",
+    "design": "facadebench design paper --sigma-mm 1 -o out/design",
 }
 
 

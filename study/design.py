@@ -51,6 +51,8 @@ __all__ = [
     "evaluate_scene_networks",
     "design_scene",
     "write_rows",
+    "verify_design",
+    "VERIFY_COLUMNS",
     "plot_pareto",
 ]
 
@@ -279,13 +281,24 @@ def detector_sigma_px(*, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, sp
 # ------------------------------------------------------------------------ the model
 
 
+def _inv3(A: np.ndarray) -> np.ndarray:
+    """Inverses (..., 3, 3) of symmetric 3 x 3 matrices by their adjugate."""
+    a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
+    d, e, f = A[..., 1, 1], A[..., 1, 2], A[..., 2, 2]
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    out = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], axis=-1).reshape(A.shape)
+    return out / det[..., None, None]
+
+
 @dataclass(frozen=True)
 class _Blocks:
     """Per-image normal-equation blocks of S candidate images over the K targets."""
 
     Npp: np.ndarray  # (S, K, 3, 3)
-    Nep: np.ndarray  # (S, K, 6, 3)
-    Ncp: np.ndarray  # (S, K, P, 3)
+    Nep: np.ndarray  # (S, 6, K, 3)
+    Ncp: np.ndarray  # (S, P, K, 3)
     Nee: np.ndarray  # (S, 6, 6)
     Nec: np.ndarray  # (S, 6, P)
     Ncc: np.ndarray  # (S, P, P)
@@ -388,8 +401,8 @@ class DesignModel:
         JXt = np.swapaxes(J_X, 1, 2)
         out = {
             "Npp": JXt @ (wgt * J_X),
-            "Nep": np.swapaxes(J_eo, 1, 2) @ (wgt * J_X),
-            "Ncp": np.swapaxes(J_c, 1, 2) @ (wgt * J_X),
+            "Nep": np.einsum("kri,krj->ikj", J_eo, wgt * J_X),
+            "Ncp": np.einsum("kri,krj->ikj", J_c, wgt * J_X),
             "Nee": np.einsum("kri,krj->ij", J_eo, wgt * J_eo),
             "Nec": np.einsum("kri,krj->ij", J_eo, wgt * J_c),
             "Ncc": np.einsum("kri,krj->ij", J_c, wgt * J_c),
@@ -412,7 +425,15 @@ class DesignModel:
     def score(self, blocks: _Blocks, idx: np.ndarray, control: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A-priori σ of every target for C candidates of M images each: ``idx`` (C, M) indices
         into ``blocks``, ``control`` (C, K) bool.  Returns σ (C, K, 3) m and ``ok`` (C,): every
-        target seen in two images and a regular reduced system."""
+        target seen in two images and a regular reduced system (no variance inflation factor
+        of the normalised reduced matrix above 1e12).
+
+        Normal equations ``[[N_xx, N_xp], [N_px, N_pp]]`` with x the 6 M exterior
+        orientations and the P free camera parameters, p the 3 K point coordinates (N_pp
+        3 x 3 blocks, the control's weights on their diagonal); the points reduced out,
+        ``S = N_xx − N_xp N_pp⁻¹ N_px``; the point covariance blocks
+        ``Q_kk = N_kk⁻¹ + B_kᵀ S⁻¹ B_k`` with ``B_k = N_xk N_kk⁻¹``.
+        """
         idx = np.asarray(idx, np.int64)
         C, M = idx.shape
         K, P = self.K, self.P
@@ -420,38 +441,48 @@ class DesignModel:
         nview = blocks.vis[idx].sum(axis=1)  # (C, K)
         covered = np.all(nview >= 2, axis=1)
         Npp = blocks.Npp[idx].sum(axis=1)  # (C, K, 3, 3)
-        Npp = Npp + control[..., None, None] * np.diag(1.0 / self.control_sigma_m**2)
+        w = 1.0 / self.control_sigma_m**2
+        for i in range(3):
+            Npp[..., i, i] += control * w[i]
         lost = nview < 2
         Npp[lost] = np.eye(3)
-        Ninv = np.linalg.inv(Npp)
-        Nxp = np.zeros((C, K, D, 3))
+        Ninv = _inv3(Npp)
+        Nxp = np.zeros((C, D, K, 3))  # N_xp, row x, point k, coordinate
         Nxx = np.zeros((C, D, D))
         for m in range(M):
             sl = slice(6 * m, 6 * m + 6)
-            Nxp[:, :, sl, :] = blocks.Nep[idx[:, m]]
+            Nxp[:, sl] = blocks.Nep[idx[:, m]]
             Nxx[:, sl, sl] = blocks.Nee[idx[:, m]]
             if P:
                 Nxx[:, sl, 6 * M :] = blocks.Nec[idx[:, m]]
                 Nxx[:, 6 * M :, sl] = np.swapaxes(blocks.Nec[idx[:, m]], 1, 2)
         if P:
-            Nxp[:, :, 6 * M :, :] = blocks.Ncp[idx].sum(axis=1)
+            Nxp[:, 6 * M :] = blocks.Ncp[idx].sum(axis=1)
             Nxx[:, 6 * M :, 6 * M :] = blocks.Ncc[idx].sum(axis=1) + np.diag(self.camera_weight)
-        Nxp[lost] = 0.0
-        B = Nxp @ Ninv  # (C, K, D, 3)
-        Bt = np.swapaxes(B, 1, 2).reshape(C, D, 3 * K)
-        Xt = np.swapaxes(Nxp, 1, 2).reshape(C, D, 3 * K)
-        S = Nxx - Bt @ np.swapaxes(Xt, 1, 2)
-        scale = np.sqrt(np.maximum(np.einsum("cii->ci", S), 1e-300))
-        Sn = S / scale[:, :, None] / scale[:, None, :]
-        cond_ok = np.linalg.cond(Sn) < 1e12
-        Sinv = (
-            np.linalg.inv(np.where(cond_ok[:, None, None], Sn, np.eye(D)))
-            / scale[:, :, None]
-            / scale[:, None, :]
-        )
+        Nxp *= ~lost[:, None, :, None]
+        # B = N_xp N_pp⁻¹ per point: (C, D, K, 3)
+        Ni = Ninv[:, None]
+        B = Nxp[..., 0:1] * Ni[..., 0, :] + Nxp[..., 1:2] * Ni[..., 1, :] + Nxp[..., 2:3] * Ni[..., 2, :]
+        Bt = B.reshape(C, D, 3 * K)
+        S = Nxx - Bt @ np.swapaxes(Nxp.reshape(C, D, 3 * K), 1, 2)
+        scale = 1.0 / np.sqrt(np.maximum(np.einsum("cii->ci", S), 1e-300))
+        Sn = S * scale[:, :, None] * scale[:, None, :]
+        try:
+            Sni = np.linalg.inv(Sn)
+            regular = np.ones(C, bool)
+        except np.linalg.LinAlgError:  # an exactly singular one in the batch: one at a time
+            Sni, regular = np.empty_like(Sn), np.ones(C, bool)
+            for c in range(C):
+                try:
+                    Sni[c] = np.linalg.inv(Sn[c])
+                except np.linalg.LinAlgError:
+                    Sni[c], regular[c] = np.eye(D), False
+        vif = np.einsum("cii->ci", Sni)
+        regular &= np.all(np.isfinite(vif) & (vif > 0) & (vif < 1e12), axis=1)
+        Sinv = Sni * scale[:, :, None] * scale[:, None, :]
         T = Sinv @ Bt
         var = np.einsum("ckii->cki", Ninv) + (Bt * T).sum(axis=1).reshape(C, K, 3)
-        ok = covered & cond_ok & np.all(var > 0, axis=(1, 2))
+        ok = covered & regular & np.all(var > 0, axis=(1, 2))
         return np.sqrt(np.maximum(var, 0.0)), ok
 
     def predict(self, design: Design, *, reliability: bool = True) -> Prediction:
@@ -595,7 +626,7 @@ def search_designs(
     distances: int = 4,
     heights: int = 3,
     refine_rounds: int = 3,
-    chunk: int = 2000,
+    chunk: int = 256,
 ) -> SearchResult:
     """The search (docs/design.md): an exhaustive coarse grid over the image count (2 ..
     ``max_images``), the arc's span (multiples of ``azimuth_step_deg`` within the region's
@@ -649,25 +680,28 @@ def search_designs(
         G, L = len(geoms), len(layouts)
         pairs = np.array([(g, c) for g in range(G) for c in range(L)])
         n_cand += len(pairs)
+        rms = np.full(len(pairs), np.inf)
         for lo in range(0, len(pairs), chunk):
             part = pairs[lo : lo + chunk]
             sig, ok = model.score(blocks, gidx[part[:, 0]], ctrl_masks[part[:, 1]])
-            for (g, c), s, good in zip(part, sig, ok):
-                if not good:
-                    continue
-                ctrl = ctrl_masks[c]
-                chk = s[~ctrl]
-                rms = math.sqrt(float((chk**2).sum(axis=1).mean()))
-                key = (n, int(ctrl.sum()))
-                if key not in best or rms < best[key].sigma_rms_m:
-                    design = Design(
-                        stations=geoms[g],
-                        control_ids=tuple(int(i) for i in layouts[c][1]),
-                        control_rule=layouts[c][0],
-                        span_deg=float(spans[(g // (len(ds) * len(hs) * len(roll_sets)))]),
-                        centre_azimuth_deg=centre,
-                    )
-                    best[key] = model.summarise(design, s, ctrl, True)
+            chk = ~ctrl_masks[part[:, 1]]
+            sp2 = (sig**2).sum(axis=2)
+            r = np.sqrt((sp2 * chk).sum(axis=1) / np.maximum(chk.sum(axis=1), 1))
+            rms[lo : lo + chunk] = np.where(ok, r, np.inf)
+        n_ctrl = ctrl_masks.sum(axis=1)[pairs[:, 1]]
+        for nc in np.unique(n_ctrl):
+            sel = np.flatnonzero((n_ctrl == nc) & np.isfinite(rms))
+            if not len(sel):
+                continue
+            g, c = pairs[sel[np.argmin(rms[sel])]]
+            design = Design(
+                stations=geoms[g],
+                control_ids=tuple(int(i) for i in layouts[c][1]),
+                control_rule=layouts[c][0],
+                span_deg=float(spans[g // (len(ds) * len(hs) * len(roll_sets))]),
+                centre_azimuth_deg=centre,
+            )
+            best[(n, int(nc))] = model.predict(design, reliability=False)
     if not best:
         raise DesignError(
             f"--region: no candidate network sees every target of {scene.name!r} in two images; "
@@ -899,3 +933,54 @@ def plot_pareto(path: str | os.PathLike, result: SearchResult) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+# -------------------------------------------------------------------- verification
+
+
+#: The columns of ``verification.csv``: per figure, predicted (a priori, σ0 = 1), achieved
+#: precision (the adjustment's a-posteriori σ) and true error (RMSE against the truth), mm.
+VERIFY_COLUMNS = ("figure", "predicted_mm", "achieved_sigma_mm", "true_rmse_mm")
+
+
+def verify_design(
+    scene: Scene,
+    folder: str | os.PathLike,
+    *,
+    resolution_scale: float,
+    spp: int,
+    ap: str = "none",
+    sigma_px: float | None = None,
+    progress: bool = False,
+) -> tuple[list[dict], float]:
+    """Render ``scene`` (a :func:`design_scene`, control case ``design``) at
+    ``resolution_scale`` and ``spp`` into ``folder/imageset``, detect, adjust
+    (``folder/adjustment``) and evaluate; predict the same network at that scale.  Returns
+    the rows of :data:`VERIFY_COLUMNS` (Sx, Sy, Sz RMS and Sp RMS over the check points) and
+    the adjustment's σ0."""
+    import facadebench
+    from facadebench.adjust.solver import SolverOptions
+
+    folder = Path(folder)
+    imageset = folder / "imageset"
+    facadebench.render_image_set(
+        scene, imageset, resolution_scale=resolution_scale, spp=spp, progress=progress
+    )
+    facadebench.detect_folder(imageset, progress=progress)
+    res = facadebench.run_adjustment(
+        imageset, control="design", ap=ap, out=folder / "adjustment", options=SolverOptions(weak="drop")
+    )
+    ev = facadebench.evaluate(folder / "adjustment")
+    scaled = scene.replace(camera=scene.camera.scaled(resolution_scale))
+    model = DesignModel(scaled, sigma_px=sigma_px, ap=ap, spp=spp)
+    case = scene.control_case("design")
+    design = Design(stations=tuple(_candidate(s) for s in scene.stations), control_ids=tuple(case.target_ids))
+    pred = model.predict(design, reliability=False)
+    ach = list(ev.mean_sigma_m or (math.nan,) * 3) + [ev.mean_sp_m if ev.mean_sp_m is not None else math.nan]
+    true = list(ev.rmse_m) + [ev.rmse_3d_m]
+    predicted = list(pred.sigma_axis_rms_m) + [pred.sigma_rms_m]
+    rows = [
+        {"figure": f, "predicted_mm": 1e3 * p, "achieved_sigma_mm": 1e3 * a, "true_rmse_mm": 1e3 * t}
+        for f, p, a, t in zip(("Sx", "Sy", "Sz", "Sp"), predicted, ach, true)
+    ]
+    return rows, float(res.sigma0)
