@@ -33,6 +33,7 @@ from facadebench.scenes.scene import ControlCase, Scene, Station, parse_scene, s
 
 __all__ = [
     "DELTA0",
+    "MIN_CONTROL_PER_IMAGE",
     "DesignError",
     "Region",
     "CandidateStation",
@@ -47,6 +48,7 @@ __all__ = [
     "detector_sigma_px",
     "FIT_SPP_RANGE",
     "control_layouts",
+    "station_has_roll",
     "search_designs",
     "evaluate_scene_networks",
     "design_scene",
@@ -59,6 +61,10 @@ __all__ = [
 #: Non-centrality of the largest undetectable blunder: α = 0.1 % (two-sided), β = 20 %
 #: (power 80 %), Baarda's δ0 = 4.13.
 DELTA0 = 4.13
+
+#: Control points each image must see: the adjustment orients every image first by a space
+#: resection from the control it sees (adjust/initial.py), which needs four.
+MIN_CONTROL_PER_IMAGE = 4
 
 #: The columns of ``pareto.csv`` (lengths in mm, angles in degrees).
 PARETO_COLUMNS = (
@@ -332,6 +338,7 @@ class DesignModel:
     ) -> None:
         from facadebench.adjust.problem import ap_sigma
         from facadebench.detect.ring import RingConfig
+        from facadebench.scenes.codebook import get_family
 
         self.scene = scene
         self.X = scene.target_points()
@@ -351,6 +358,7 @@ class DesignModel:
             control_sigma_m = scene.control_cases[0].sigma_m if scene.control_cases else (0.001,) * 3
         self.control_sigma_m = np.asarray(control_sigma_m, float)
         ring = RingConfig()
+        self.target_half_side = float(get_family(scene.targets.family).background_radius)
         self.min_minor_px, self.max_major_px = ring.min_minor_px, ring.max_major_px
         self._cache: dict = {}
 
@@ -369,30 +377,35 @@ class DesignModel:
             if front.any():
                 q[front] = self.lens.project(p[front], sensor=self.sensor, on_failure="nan")
         to_cam = X0[None, :] - self.X
-        rng = np.linalg.norm(to_cam, axis=1)
-        cos_inc = (to_cam @ self.scene.slope.normal) / rng
-        major = self.focal_px * self.scene.targets.dot_radius_m / rng
-        minor = major * np.clip(cos_inc, 0.0, 1.0)
+        cos_inc = (to_cam @ self.scene.slope.normal) / np.linalg.norm(to_cam, axis=1)
         w, h = self.sensor.width_px, self.sensor.height_px
-        with np.errstate(invalid="ignore"):
-            inside = (
-                (q[:, 0] - major > 0) & (q[:, 0] + major < w) & (q[:, 1] - major > 0) & (q[:, 1] + major < h)
-            )
-        in_image = front & (cos_inc > 0) & inside & np.isfinite(q).all(axis=1)
-        vis = in_image & (minor >= self.min_minor_px) & (major <= self.max_major_px)
-        if self.sigma_px is None:
-            sig = detector_sigma_px(
-                a_px=major, b_px=np.maximum(minor, 1e-3), focal_px=self.focal_px, spp=self.spp
-            )
-        else:
-            sig = np.full(K, float(self.sigma_px))
-        qq = np.where(vis[:, None], q, 0.5 * np.array([w, h]))
+        ok_q = front & np.isfinite(q).all(axis=1)
+        qq = np.where(ok_q[:, None], q, 0.5 * np.array([w, h]))
         eo = np.array(frames.opk_from_rotation(R))
         rates = frames.angular_rates(R, frames.rotation_from_opk_derivatives(*eo))
         with np.errstate(all="ignore"):
             _, J_X, J_eo, J_c = observation_jacobians_from_rotation(
                 self.lens, qq, self.X, X0=X0, R_wc=R, rates=rates, sensor=self.sensor, reprojection=True
             )
+            # the imaged dot: the projection's Jacobian on the slope's plane times the dot
+            # radius; its singular values are the ellipse's semi-axes (px), to first order
+            E = np.stack([np.array([1.0, 0.0, 0.0]), self.scene.slope.up_slope], axis=1)  # (3, 2)
+            ax = np.linalg.svd(np.nan_to_num(J_X) @ E, compute_uv=False) * self.scene.targets.dot_radius_m
+        major, minor = ax[:, 0], ax[:, 1]
+        edge = self.target_half_side * major  # the whole target (its black square) in the image
+        with np.errstate(invalid="ignore"):
+            inside = (q[:, 0] - edge > 0) & (q[:, 0] + edge < w) & (q[:, 1] - edge > 0) & (q[:, 1] + edge < h)
+        in_image = ok_q & (cos_inc > 0) & inside
+        vis = in_image & (minor >= self.min_minor_px) & (major <= self.max_major_px)
+        if self.sigma_px is None:
+            sig = detector_sigma_px(
+                a_px=np.maximum(major, 1e-3),
+                b_px=np.maximum(minor, 1e-3),
+                focal_px=self.focal_px,
+                spp=self.spp,
+            )
+        else:
+            sig = np.full(K, float(self.sigma_px))
         J_c = J_c[..., self.free]
         good = vis & np.isfinite(J_X).all(axis=(1, 2)) & np.isfinite(J_eo).all(axis=(1, 2))
         good &= np.isfinite(J_c).all(axis=(1, 2))
@@ -425,7 +438,8 @@ class DesignModel:
     def score(self, blocks: _Blocks, idx: np.ndarray, control: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A-priori σ of every target for C candidates of M images each: ``idx`` (C, M) indices
         into ``blocks``, ``control`` (C, K) bool.  Returns σ (C, K, 3) m and ``ok`` (C,): every
-        target seen in two images and a regular reduced system (no variance inflation factor
+        target seen in two images, :data:`MIN_CONTROL_PER_IMAGE` control points in each image
+        and a regular reduced system (no variance inflation factor
         of the normalised reduced matrix above 1e12).
 
         Normal equations ``[[N_xx, N_xp], [N_px, N_pp]]`` with x the 6 M exterior
@@ -438,8 +452,11 @@ class DesignModel:
         C, M = idx.shape
         K, P = self.K, self.P
         D = 6 * M + P
-        nview = blocks.vis[idx].sum(axis=1)  # (C, K)
+        seen = blocks.vis[idx]  # (C, M, K)
+        nview = seen.sum(axis=1)  # (C, K)
         covered = np.all(nview >= 2, axis=1)
+        # each image is oriented first by resection from the control it sees (adjust.initial)
+        covered &= np.all((seen & control[:, None, :]).sum(axis=2) >= MIN_CONTROL_PER_IMAGE, axis=1)
         Npp = blocks.Npp[idx].sum(axis=1)  # (C, K, 3, 3)
         w = 1.0 / self.control_sigma_m**2
         for i in range(3):
@@ -521,9 +538,15 @@ class DesignModel:
         )
 
     def why_not(self, blocks: _Blocks, ctrl: np.ndarray) -> str:
+        """Why a network is not determined (one phrase)."""
         n = blocks.vis.sum(axis=0)
         if np.any(n < 2):
             return f"{int(np.sum(n < 2))} of {self.K} targets are seen in fewer than two images"
+        nc = (blocks.vis & ctrl[None, :]).sum(axis=1)
+        if np.any(nc < MIN_CONTROL_PER_IMAGE):
+            return (
+                f"an image sees {int(nc.min())} control points; its resection needs {MIN_CONTROL_PER_IMAGE}"
+            )
         return "the datum is not determined (too few or collinear control points)"
 
     def reliability(self, blocks: _Blocks, ctrl: np.ndarray) -> tuple[float, float]:
@@ -593,7 +616,7 @@ def _arc(centre: float, span: float, n: int, d: float, h: float, rolls: Sequence
 
 def control_layouts(scene: Scene, *, max_control: int) -> list[tuple[str, tuple[int, ...]]]:
     """Candidate control layouts ``(rule, target ids)``: the scene format's rules (perimeter,
-    top_bottom, diagonal, corners) at counts 3, 4, 6, 8, 12, 16, ... up to ``max_control``
+    top_bottom, diagonal, corners) at counts 4, 5, 6, 8, 10, 12, 16, ... up to ``max_control``
     (grid targets), and the scene's own control cases; duplicates removed."""
     out: dict[tuple[int, ...], str] = {}
     for c in scene.control_cases:
@@ -601,7 +624,7 @@ def control_layouts(scene: Scene, *, max_control: int) -> list[tuple[str, tuple[
             out.setdefault(tuple(sorted(c.target_ids)), c.name)
     if scene.targets.grid_shape is not None:
         base = scene_to_dict(scene)
-        counts = [n for n in (3, 4, 6, 8, 12, 16, 24, 32) if n <= max_control]
+        counts = [n for n in (4, 5, 6, 8, 10, 12, 16, 24, 32) if n <= max_control]
         for rule in ("perimeter", "top_bottom", "diagonal", "corners"):
             for n in counts:
                 d = dict(base)
@@ -610,7 +633,7 @@ def control_layouts(scene: Scene, *, max_control: int) -> list[tuple[str, tuple[
                     case = parse_scene(d, file="<design>").control_cases[0]
                 except Exception:  # a count the rule cannot place on this grid
                     continue
-                if len(case.target_ids) >= 3:
+                if len(case.target_ids) >= MIN_CONTROL_PER_IMAGE:
                     out.setdefault(tuple(sorted(case.target_ids)), f"{rule}_{n}")
     return [(rule, ids) for ids, rule in out.items()]
 
@@ -631,7 +654,8 @@ def search_designs(
     """The search (docs/design.md): an exhaustive coarse grid over the image count (2 ..
     ``max_images``), the arc's span (multiples of ``azimuth_step_deg`` within the region's
     azimuths, centred on its middle), ``distances`` distances and ``heights`` heights across
-    the region, the rolls (0° only without self-calibration; 0/90° alternating too with it)
+    the region, the rolls (0° only without self-calibration; 0/90° alternating too with it,
+    where the scene format has a station roll: :func:`station_has_roll`)
     and the control layouts (:func:`control_layouts`); then, per (images, control points),
     a local refinement of the best design's span, distance and height (coordinate steps
     halved ``refine_rounds`` times, staying in the region).  The cost of a design is images +
@@ -652,7 +676,8 @@ def search_designs(
         if region.height_m[1] > region.height_m[0]
         else [region.height_m[0]]
     )
-    roll_sets = [(0.0,)] + ([(0.0, 90.0)] if model.P else [])
+    # rolled images help self-calibration; only where the scene format can write a roll
+    roll_sets = [(0.0,)] + ([(0.0, 90.0)] if model.P and station_has_roll() else [])
     layouts = control_layouts(scene, max_control=max_control)
     if not layouts:
         raise DesignError(
@@ -778,6 +803,11 @@ def _refine(model: DesignModel, p: Prediction, region: Region, *, rounds: int, s
     return best
 
 
+def station_has_roll() -> bool:
+    """Whether the scene format's :class:`~facadebench.scenes.scene.Station` has a ``roll_deg``."""
+    return "roll_deg" in {f.name for f in dataclasses.fields(Station)}
+
+
 def _check_visibility(model: DesignModel, region: Region) -> None:
     """One line when no station of the region sees the wall, or sees its dots too small."""
     az = np.linspace(*region.azimuth_deg, 7)
@@ -853,7 +883,7 @@ def design_scene(
     """The scene with the design's stations (``D01``, ...) and its control as case
     ``design`` (rule ``ids``); notes (e.g. rolls the scene format cannot hold yet)."""
     notes = []
-    has_roll = "roll_deg" in {f.name for f in dataclasses.fields(Station)}
+    has_roll = station_has_roll()
     stations = []
     for i, s in enumerate(design.stations):
         st = s.station(f"D{i + 1:02d}")
