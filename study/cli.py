@@ -370,9 +370,10 @@ def cmd_design(args: argparse.Namespace) -> int:
             raise CLIError("--sigma-mm: give the required check-point σ in mm (> 0), e.g. --sigma-mm 1")
         if args.max_images < 2:
             raise CLIError(f"--max-images: at least 2 (a network needs two images), got {args.max_images}")
-        if args.max_control < 3:
+        if args.max_control < dz.MIN_CONTROL_PER_IMAGE:
             raise CLIError(
-                f"--max-control: at least 3 (the datum needs three points), got {args.max_control}"
+                f"--max-control: at least {dz.MIN_CONTROL_PER_IMAGE} (each image is first oriented by a "
+                f"resection from the control), got {args.max_control}"
             )
     check_output(args.output, option="-o", folder=True)
     scene = load_scene(args.scene)

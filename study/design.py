@@ -551,8 +551,20 @@ class DesignModel:
 
     def reliability(self, blocks: _Blocks, ctrl: np.ndarray) -> tuple[float, float]:
         """Smallest redundancy number r_i = (Q_vv P)_ii over every observation (image
-        coordinates and control coordinates) and the largest effect on a check point (3-D, m)
-        of an undetectable blunder ``δ0 σ_i / √r_i`` in one image coordinate."""
+        coordinates, control coordinates, weighted camera parameters) and the largest effect on
+        a check point (3-D, m) of an undetectable blunder ``δ0 σ_i / √r_i`` in one image
+        coordinate (:meth:`observation_reliability`)."""
+        r, effect = self.observation_reliability(blocks, ctrl)
+        e3 = effect[:, ~ctrl]
+        return float(r.min()), float(e3.max()) if e3.size else float("nan")
+
+    def observation_reliability(self, blocks: _Blocks, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Redundancy numbers (n,) of every observation — first the image coordinates (image by
+        image, target by target, col then row), then the control coordinates, then the
+        weighted camera parameters — and (n_image_coordinates, K) the 3-D shift (m) of every
+        target caused by the largest undetectable blunder of each image coordinate,
+        ``Δx = Q Aᵀ P e_i ∇0_i`` with ``∇0_i = δ0 σ_i / √r_i``.  A dense inverse of the full
+        normal matrix (for reported designs, not the search)."""
         M, K, P = blocks.vis.shape[0], self.K, self.P
         D = 6 * M + P
         U = D + 3 * K
@@ -581,14 +593,12 @@ class DesignModel:
                 sig.append(1.0 / math.sqrt(self.camera_weight[j]))
         A = np.array(rows)
         w = 1.0 / np.asarray(sig) ** 2
-        N = A.T @ (w[:, None] * A)
-        Q = np.linalg.inv(N)
+        Q = np.linalg.inv(A.T @ (w[:, None] * A))
         QAt = Q @ A.T  # (U, n)
         r = 1.0 - w * np.einsum("nu,un->n", A, QAt)
         grad = DELTA0 * np.asarray(sig[:n_img]) / np.sqrt(np.maximum(r[:n_img], 1e-12))
         effect = QAt[D:, :n_img] * (w[:n_img] * grad)[None, :]  # (3K, n_img) m
-        e3 = np.linalg.norm(effect.reshape(K, 3, n_img), axis=1)[~ctrl]
-        return float(r.min()), float(e3.max()) if e3.size else float("nan")
+        return r, np.linalg.norm(effect.reshape(K, 3, n_img), axis=1).T
 
 
 # ------------------------------------------------------------------------- search
