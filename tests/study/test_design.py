@@ -244,8 +244,11 @@ def test_verify_prediction_against_the_render(tmp_path):
     """--verify on the quick wall at full resolution (1200 x 800 px), 8 spp, self-calibrating:
     the achieved a-posteriori σ is σ0 x the predicted σ within 10 % (the prediction is the
     same normal matrix with the detector model's σ; the adjustment's own σ and geometry
-    differ by the detections' actual σ, a few %), and σ0 within 0.6-1.6 (the detector's σ
-    model is calibrated to 0.9-1.1; with 2 images and ~20 targets σ0's own spread is ~15 %)."""
+    differ by the detections' actual σ, a few %); σ0 within 0.4-1.6 (the detector's σ model
+    is calibrated to 0.9-1.1, and with 2 images, 20 targets, 4 control points and 10 camera
+    parameters the redundancy is about 10, so σ0 itself spreads by 1/√20 = 22 %: ±2.7 of
+    those); the true 3-D RMSE below 2.5 x the achieved Sp (it is 1.0 x here: self-calibrated,
+    the a-posteriori σ is honest; a factor 2.5 over 16 check points is far outside chance)."""
     out = tmp_path / "v"
     argv = ["design", "quick", "--sigma-mm", "2", "--max-images", "2", "--ap", "brown", "-o", str(out)]
     assert main([*argv, "--verify", "--verify-scale", "1", "--verify-spp", "8", "-q"]) == 0
@@ -254,8 +257,8 @@ def test_verify_prediction_against_the_render(tmp_path):
     import json
 
     sigma0 = json.loads((out / "verify" / "adjustment" / "adjustment.json").read_text())["sigma0"]
-    assert 0.6 < sigma0 < 1.6
+    assert 0.4 < sigma0 < 1.6
     for fig in ("Sx", "Sy", "Sz", "Sp"):
         ratio = float(rows[fig]["achieved_sigma_mm"]) / (sigma0 * float(rows[fig]["predicted_mm"]))
         assert 0.9 < ratio < 1.1, (fig, ratio)
-        assert float(rows[fig]["true_rmse_mm"]) > 0
+    assert float(rows["Sp"]["true_rmse_mm"]) < 2.5 * float(rows["Sp"]["achieved_sigma_mm"])
