@@ -443,15 +443,18 @@ def cmd_design(args: argparse.Namespace) -> int:
         highlight=False,
     )
     if args.verify:
-        vrows, sigma0 = dz.verify_design(
-            dscene,
-            out / "verify",
-            resolution_scale=args.verify_scale,
-            spp=args.verify_spp,
-            ap=args.ap,
-            sigma_px=args.sigma_px,
-            progress=not args.quiet,
-        )
+        try:
+            vrows, sigma0 = dz.verify_design(
+                dscene,
+                out / "verify",
+                resolution_scale=args.verify_scale,
+                spp=args.verify_spp,
+                ap=args.ap,
+                sigma_px=args.sigma_px,
+                progress=not args.quiet,
+            )
+        except dz.DesignError as e:
+            raise CLIError(str(e)) from None
         dz.write_rows(out / "verification.csv", vrows, dz.VERIFY_COLUMNS)
         v = Table(
             title=escape(

@@ -1001,6 +1001,16 @@ def verify_design(
     import facadebench
     from facadebench.adjust.solver import SolverOptions
 
+    scaled = scene.replace(camera=scene.camera.scaled(resolution_scale))
+    model = DesignModel(scaled, sigma_px=sigma_px, ap=ap, spp=spp)
+    case = scene.control_case("design")
+    design = Design(stations=tuple(_candidate(s) for s in scene.stations), control_ids=tuple(case.target_ids))
+    pred = model.predict(design, reliability=False)
+    if not pred.ok:
+        raise DesignError(
+            f"--verify-scale {resolution_scale:g}: the design is not determined at that scale ({pred.reason}); "
+            "verify at a larger scale (1 is the design's own)"
+        )
     folder = Path(folder)
     imageset = folder / "imageset"
     facadebench.render_image_set(
@@ -1011,11 +1021,6 @@ def verify_design(
         imageset, control="design", ap=ap, out=folder / "adjustment", options=SolverOptions(weak="drop")
     )
     ev = facadebench.evaluate(folder / "adjustment")
-    scaled = scene.replace(camera=scene.camera.scaled(resolution_scale))
-    model = DesignModel(scaled, sigma_px=sigma_px, ap=ap, spp=spp)
-    case = scene.control_case("design")
-    design = Design(stations=tuple(_candidate(s) for s in scene.stations), control_ids=tuple(case.target_ids))
-    pred = model.predict(design, reliability=False)
     ach = list(ev.mean_sigma_m or (math.nan,) * 3) + [ev.mean_sp_m if ev.mean_sp_m is not None else math.nan]
     true = list(ev.rmse_m) + [ev.rmse_3d_m]
     predicted = list(pred.sigma_axis_rms_m) + [pred.sigma_rms_m]
