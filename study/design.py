@@ -86,8 +86,9 @@ PARETO_COLUMNS = (
     "control_rule",
     "control_ids",
 )
-#: The columns of ``networks.csv`` (``--evaluate``): one row per station pair and control case.
-NETWORK_COLUMNS = ("pair", "case", *PARETO_COLUMNS[:9])
+#: The columns of ``networks.csv`` (``--evaluate``): one row per station pair and control case;
+#: ``reason`` says why a network is not determined (empty when it is).
+NETWORK_COLUMNS = ("pair", "case", *PARETO_COLUMNS[:9], "reason")
 
 
 class DesignError(ValueError):
@@ -754,7 +755,7 @@ def search_designs(
                 step=(azimuth_step_deg, *_steps(region, distances, heights)),
             )
         )
-    front = _pareto(refined + [p for p in best.values() if p not in front])
+    front = _pareto(refined + [p for p in best.values() if all(p is not q for q in front)])
     front = tuple(model.predict(p.design) for p in front)
     meets = [p for p in front if 1e3 * p.sigma_max_m <= sigma_mm]
     chosen = min(meets, key=lambda p: (p.design.cost, p.sigma_max_m)) if meets else None
@@ -875,6 +876,7 @@ def evaluate_scene_networks(
                 Design(stations=sts, control_ids=tuple(case.target_ids), control_rule=case.name)
             )
             r = p.row()
+            r["reason"] = p.reason
             rows.append({"pair": f"{a}-{b}", "case": case.name, **{k: r[k] for k in NETWORK_COLUMNS[2:]}})
     return rows
 
