@@ -424,7 +424,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         raise CLIError(
             f"--sigma-mm {args.sigma_mm:g}: unreachable from the region; the best reachable is "
             f"{b['predicted_sigma_max_mm']:.3g} mm (worst check point) with {b['images']} images "
-            f"({b['span_deg']:.0f} deg arc, {b['distance_m']:.1f} m, {b['height_m']:.1f} m high) and "
+            f"({dz.describe_geometry(result.best.design)}) and "
             f"{b['control_points']} control points ({b['control_rule']}); see {out / 'pareto.csv'}"
         )
     chosen = result.chosen
@@ -435,8 +435,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     c = chosen.row()
     console.print(
         escape(
-            f"{out / 'design.toml'}: {c['images']} images on a {c['span_deg']:.0f} deg arc at "
-            f"{c['distance_m']:.1f} m, {c['height_m']:.1f} m high, {c['control_points']} control points "
+            f"{out / 'design.toml'}: {c['images']} images, {dz.describe_geometry(chosen.design)}, "
+            f"{c['control_points']} control points "
             f"({c['control_rule']}): predicted Sp {c['predicted_sigma_rms_mm']:.3f} mm RMS, "
             f"{c['predicted_sigma_max_mm']:.3f} mm worst"
         ),

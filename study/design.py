@@ -49,6 +49,9 @@ __all__ = [
     "FIT_SPP_RANGE",
     "control_layouts",
     "station_has_roll",
+    "describe_geometry",
+    "LAYOUTS",
+    "place_stations",
     "search_designs",
     "evaluate_scene_networks",
     "design_scene",
@@ -80,6 +83,7 @@ PARETO_COLUMNS = (
     "meets",
     "span_deg",
     "centre_azimuth_deg",
+    "layout",
     "distance_m",
     "height_m",
     "rolls_deg",
@@ -172,13 +176,20 @@ class CandidateStation:
 @dataclass(frozen=True)
 class Design:
     """A candidate network: stations and control target ids (``control_rule``: how they were
-    chosen, e.g. ``perimeter`` or the scene's case name); ``span_deg`` etc. describe the arc."""
+    chosen, e.g. ``perimeter`` or the scene's case name).  How the search placed the stations:
+    ``layout`` ``arc`` (on a circle of radius ``distance_m`` about the slope's origin) or
+    ``strip`` (on a line parallel to the wall's base line, ``distance_m`` in front of it),
+    evenly spread in azimuth over ``span_deg`` about ``centre_azimuth_deg``, at ``height_m``
+    (NaN where the design did not come from the search)."""
 
     stations: tuple[CandidateStation, ...]
     control_ids: tuple[int, ...]
     control_rule: str = "ids"
     span_deg: float = float("nan")
     centre_azimuth_deg: float = float("nan")
+    layout: str = ""
+    distance_m: float = float("nan")
+    height_m: float = float("nan")
 
     @property
     def images(self) -> int:
@@ -231,8 +242,11 @@ class Prediction:
             "meets": "" if sigma_mm is None else bool(1e3 * self.sigma_max_m <= sigma_mm),
             "span_deg": d.span_deg,
             "centre_azimuth_deg": d.centre_azimuth_deg,
-            "distance_m": float(np.mean([s.distance_m for s in st])),
-            "height_m": float(np.mean([s.height_m for s in st])),
+            "layout": d.layout,
+            "distance_m": d.distance_m
+            if math.isfinite(d.distance_m)
+            else float(np.mean([s.distance_m for s in st])),
+            "height_m": d.height_m if math.isfinite(d.height_m) else float(np.mean([s.height_m for s in st])),
             "rolls_deg": " ".join(f"{s.roll_deg:g}" for s in st),
             "control_rule": d.control_rule,
             "control_ids": " ".join(str(i) for i in d.control_ids),
@@ -618,11 +632,30 @@ class SearchResult:
     notes: tuple[str, ...] = field(default_factory=tuple)
 
 
-def _arc(centre: float, span: float, n: int, d: float, h: float, rolls: Sequence[float]) -> tuple:
+LAYOUTS = ("arc", "strip")
+
+
+def place_stations(
+    layout: str, centre: float, span: float, n: int, d: float, h: float, rolls: Sequence[float] = (0.0,)
+) -> tuple[CandidateStation, ...]:
+    """``n`` stations evenly spread in azimuth over ``span`` (deg) about ``centre``: on an arc
+    of radius ``d`` (m), or on a strip ``d`` in front of the base line (horizontal distance
+    ``d / sin(azimuth)``); ``h`` high, rolls cycling through ``rolls``."""
     az = centre + np.linspace(-span / 2, span / 2, n) if n > 1 else np.array([centre])
+    dist = d / np.sin(np.radians(az)) if layout == "strip" else np.full(n, d)
     return tuple(
-        CandidateStation(float(a), float(d), float(h), float(rolls[i % len(rolls)])) for i, a in enumerate(az)
+        CandidateStation(float(a), float(r), float(h), float(rolls[i % len(rolls)]))
+        for i, (a, r) in enumerate(zip(az, dist))
     )
+
+
+def describe_geometry(design: Design) -> str:
+    """The stations' placement in words, e.g. ``a 109 deg arc of radius 17.5 m, 1.6 m high``."""
+    if design.layout == "strip":
+        where = f"a strip {design.distance_m:.1f} m in front of the wall over {design.span_deg:.0f} deg"
+    else:
+        where = f"a {design.span_deg:.0f} deg arc of radius {design.distance_m:.1f} m"
+    return f"{where}, {design.height_m:.1f} m high"
 
 
 def control_layouts(scene: Scene, *, max_control: int) -> list[tuple[str, tuple[int, ...]]]:
@@ -692,20 +725,24 @@ def search_designs(
     layouts = control_layouts(scene, max_control=max_control)
     if not layouts:
         raise DesignError(
-            f"--max-control {max_control}: no control layout of at least 3 points fits; raise it"
+            f"--max-control {max_control}: no control layout of at least {MIN_CONTROL_PER_IMAGE} "
+            "points fits; raise it"
         )
     _check_visibility(model, region)
     ctrl_masks = np.array([np.isin(model.ids, ids) for _, ids in layouts])
     best: dict[tuple[int, int], Prediction] = {}
     n_cand = 0
     for n in range(2, max_images + 1):
-        geoms = [
-            _arc(centre, float(s), n, float(d), float(h), rolls)
+        params = [
+            (kind, float(s), float(d), float(h), rolls)
+            for kind in LAYOUTS
             for s in spans
             for d in ds
             for h in hs
             for rolls in roll_sets
+            if kind == "arc" or (az0 + (width - s) / 2 > 0 and az1 - (width - s) / 2 < 180)
         ]
+        geoms = [place_stations(k, centre, s, n, d, h, rolls) for k, s, d, h, rolls in params]
         pool = sorted(
             {st for g in geoms for st in g},
             key=lambda s: (s.azimuth_deg, s.distance_m, s.height_m, s.roll_deg),
@@ -730,12 +767,16 @@ def search_designs(
             if not len(sel):
                 continue
             g, c = pairs[sel[np.argmin(rms[sel])]]
+            kind, span, dist, hgt, _ = params[g]
             design = Design(
                 stations=geoms[g],
                 control_ids=tuple(int(i) for i in layouts[c][1]),
                 control_rule=layouts[c][0],
-                span_deg=float(spans[g // (len(ds) * len(hs) * len(roll_sets))]),
+                span_deg=span,
                 centre_azimuth_deg=centre,
+                layout=kind,
+                distance_m=dist,
+                height_m=hgt,
             )
             best[(n, int(nc))] = model.predict(design, reliability=False)
     if not best:
@@ -788,7 +829,7 @@ def _refine(model: DesignModel, p: Prediction, region: Region, *, rounds: int, s
     """Coordinate search on (span, distance, height) around ``p``'s design, steps halved each
     round; a move is kept when it lowers the RMS σ and stays in the region."""
     d = p.design
-    span, dist, hgt = d.span_deg, d.stations[0].distance_m, d.stations[0].height_m
+    span, dist, hgt = d.span_deg, d.distance_m, d.height_m
     rolls = [s.roll_deg for s in d.stations]
     az0, az1 = region.azimuth_deg
     best = p
@@ -801,12 +842,22 @@ def _refine(model: DesignModel, p: Prediction, region: Region, *, rounds: int, s
                 v[which] += sgn * st[which]
                 if not (0 < v[0] <= az1 - az0 + 1e-9):
                     continue
+                if d.layout == "strip" and not (
+                    0 < d.centre_azimuth_deg - v[0] / 2 < d.centre_azimuth_deg + v[0] / 2 < 180
+                ):
+                    continue
                 if not (region.distance_m[0] - 1e-9 <= v[1] <= region.distance_m[1] + 1e-9):
                     continue
                 if not (region.height_m[0] - 1e-9 <= v[2] <= region.height_m[1] + 1e-9):
                     continue
                 cand = dataclasses.replace(
-                    d, stations=_arc(d.centre_azimuth_deg, v[0], d.images, v[1], v[2], rolls), span_deg=v[0]
+                    d,
+                    stations=place_stations(
+                        d.layout, d.centre_azimuth_deg, v[0], d.images, v[1], v[2], rolls
+                    ),
+                    span_deg=v[0],
+                    distance_m=v[1],
+                    height_m=v[2],
                 )
                 q = model.predict(cand, reliability=False)
                 if q.ok and q.sigma_rms_m < best.sigma_rms_m:

@@ -262,3 +262,15 @@ def test_verify_prediction_against_the_render(tmp_path):
         ratio = float(rows[fig]["achieved_sigma_mm"]) / (sigma0 * float(rows[fig]["predicted_mm"]))
         assert 0.9 < ratio < 1.1, (fig, ratio)
     assert float(rows["Sp"]["true_rmse_mm"]) < 2.5 * float(rows["Sp"]["achieved_sigma_mm"])
+
+
+def test_strip_stations_stand_on_a_line_parallel_to_the_base_line():
+    """A strip d in front of the base line AB (the X axis): every station's Z is d, its
+    horizontal distance d / sin(azimuth); an arc keeps the radius."""
+    strip = dz.place_stations("strip", 90.0, 100.0, 5, 12.0, 1.6)
+    X = np.array([s.station("s").position for s in strip])
+    np.testing.assert_allclose(X[:, 2], 12.0, rtol=1e-12)
+    np.testing.assert_allclose(X[:, 1], 1.6)
+    assert [round(s.azimuth_deg, 9) for s in strip] == [40.0, 65.0, 90.0, 115.0, 140.0]
+    arc = dz.place_stations("arc", 90.0, 100.0, 5, 12.0, 1.6)
+    np.testing.assert_allclose(np.hypot(*np.array([s.station("s").position for s in arc])[:, [0, 2]].T), 12.0)
