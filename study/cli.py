@@ -368,6 +368,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     if not args.evaluate:
         if args.sigma_mm is None or not args.sigma_mm > 0:
             raise CLIError("--sigma-mm: give the required check-point σ in mm (> 0), e.g. --sigma-mm 1")
+        if not 0 <= args.min_redundancy < 1:
+            raise CLIError(f"--min-redundancy: a number in [0, 1), got {args.min_redundancy}")
         if args.max_images < 2:
             raise CLIError(f"--max-images: at least 2 (a network needs two images), got {args.max_images}")
         if args.max_control < dz.MIN_CONTROL_PER_IMAGE:
@@ -399,10 +401,11 @@ def cmd_design(args: argparse.Namespace) -> int:
             region=region,
             max_images=args.max_images,
             max_control=args.max_control,
+            min_redundancy=args.min_redundancy,
         )
     except dz.DesignError as e:
         raise CLIError(f"{args.scene}: {e}") from None
-    rows = [p.row(sigma_mm=args.sigma_mm) for p in result.pareto]
+    rows = [p.row(sigma_mm=args.sigma_mm, min_redundancy=args.min_redundancy) for p in result.pareto]
     dz.write_rows(out / "pareto.csv", rows, dz.PARETO_COLUMNS)
     dz.plot_pareto(out / "pareto.png", result)
     t = Table(title=escape(f"{scene.name}: Pareto front of {result.n_candidates} candidate networks"))
@@ -419,6 +422,15 @@ def cmd_design(args: argparse.Namespace) -> int:
             "yes" if r["meets"] else "no",
         )
     console.print(t)
+    precise = [p for p in result.pareto if p.meets(sigma_mm=args.sigma_mm)]
+    if result.chosen is None and precise:
+        b = max(precise, key=lambda p: p.min_redundancy)
+        raise CLIError(
+            f"--min-redundancy {args.min_redundancy:g}: unreachable with --sigma-mm {args.sigma_mm:g}; of the "
+            f"designs that meet it the most reliable has {b.min_redundancy:.3g} ({b.design.images} images, "
+            f"{dz.describe_geometry(b.design)}, {b.design.control_points} control points); allow more images "
+            f"(--max-images); see {out / 'pareto.csv'}"
+        )
     if result.chosen is None:
         b = result.best.row()
         raise CLIError(
@@ -856,6 +868,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--sigma-px",
         type=float,
         help="image noise σ per coordinate (px); default the detector's calibrated σ at each imaged dot size",
+    )
+    dz.add_argument(
+        "--min-redundancy",
+        type=float,
+        default=0.0,
+        help="a design must also have no redundancy number below this (e.g. 0.05: blunders detectable)",
     )
     dz.add_argument("--ap", default="none", help="self-calibration of the adjustment (as adjust --ap)")
     dz.add_argument("-o", "--output", required=True, help="folder for pareto.csv, pareto.png, design.toml")

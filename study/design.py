@@ -225,8 +225,12 @@ class Prediction:
     def ok(self) -> bool:
         return not self.reason
 
-    def row(self, *, sigma_mm: float | None = None) -> dict:
-        """The pareto.csv row (mm, deg)."""
+    def meets(self, *, sigma_mm: float, min_redundancy: float = 0.0) -> bool:
+        """Worst check-point Sp at most ``sigma_mm`` and no redundancy number below ``min_redundancy``."""
+        return bool(1e3 * self.sigma_max_m <= sigma_mm and self.min_redundancy >= min_redundancy)
+
+    def row(self, *, sigma_mm: float | None = None, min_redundancy: float = 0.0) -> dict:
+        """The pareto.csv row (mm, deg); ``meets`` empty without ``sigma_mm``."""
         d = self.design
         st = d.stations
         return {
@@ -239,7 +243,7 @@ class Prediction:
             "predicted_sz_rms_mm": 1e3 * self.sigma_axis_rms_m[2],
             "min_redundancy": self.min_redundancy,
             "max_blunder_object_mm": 1e3 * self.max_blunder_object_m,
-            "meets": "" if sigma_mm is None else bool(1e3 * self.sigma_max_m <= sigma_mm),
+            "meets": "" if sigma_mm is None else self.meets(sigma_mm=sigma_mm, min_redundancy=min_redundancy),
             "span_deg": d.span_deg,
             "centre_azimuth_deg": d.centre_azimuth_deg,
             "layout": d.layout,
@@ -687,6 +691,7 @@ def search_designs(
     *,
     sigma_mm: float,
     region: Region,
+    min_redundancy: float = 0.0,
     max_images: int = 6,
     max_control: int = 12,
     azimuth_step_deg: float = 5.0,
@@ -704,7 +709,7 @@ def search_designs(
     a local refinement of the best design's span, distance and height (coordinate steps
     halved ``refine_rounds`` times, staying in the region).  The cost of a design is images +
     control points; it meets the requirement when its worst check point's predicted Sp is at
-    most ``sigma_mm``."""
+    most ``sigma_mm`` and its smallest redundancy number at least ``min_redundancy``."""
     scene = model.scene
     az0, az1 = region.azimuth_deg
     centre = 0.5 * (az0 + az1)
@@ -798,7 +803,7 @@ def search_designs(
         )
     front = _pareto(refined + [p for p in best.values() if all(p is not q for q in front)])
     front = tuple(model.predict(p.design) for p in front)
-    meets = [p for p in front if 1e3 * p.sigma_max_m <= sigma_mm]
+    meets = [p for p in front if p.meets(sigma_mm=sigma_mm, min_redundancy=min_redundancy)]
     chosen = min(meets, key=lambda p: (p.design.cost, p.sigma_max_m)) if meets else None
     best_p = min(front, key=lambda p: (p.sigma_max_m, p.design.cost))
     return SearchResult(pareto=front, chosen=chosen, best=best_p, n_candidates=n_cand, sigma_mm=sigma_mm)

@@ -274,3 +274,20 @@ def test_strip_stations_stand_on_a_line_parallel_to_the_base_line():
     assert [round(s.azimuth_deg, 9) for s in strip] == [40.0, 65.0, 90.0, 115.0, 140.0]
     arc = dz.place_stations("arc", 90.0, 100.0, 5, 12.0, 1.6)
     np.testing.assert_allclose(np.hypot(*np.array([s.station("s").position for s in arc])[:, [0, 2]].T), 12.0)
+
+
+def test_min_redundancy_asks_for_a_reliable_design(tmp_path):
+    """Two images leave a blunder along the epipolar line undetectable (redundancy numbers
+    near 0): with --min-redundancy 0.01 the paper wall's cheapest design has three images or
+    more, and its smallest redundancy number is at least that."""
+    out = tmp_path / "r"
+    argv = ["design", "paper", "--sigma-mm", "1", "--max-images", "3", "--max-control", "6", "-o", str(out)]
+    assert main([*argv, "--min-redundancy", "0.01"]) == 0
+    scene = load_scene(str(out / "design.toml"))
+    assert len(scene.stations) == 3
+    with open(out / "pareto.csv") as f:
+        rows = list(csv.DictReader(f))
+    two = [r for r in rows if r["images"] == "2"]
+    assert two and all(float(r["min_redundancy"]) < 0.01 and r["meets"] == "False" for r in two)
+    chosen = [r for r in rows if r["images"] == "3" and r["meets"] == "True"]
+    assert chosen and all(float(r["min_redundancy"]) >= 0.01 for r in chosen)
