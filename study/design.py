@@ -995,6 +995,7 @@ def plot_pareto(path: str | os.PathLike, result: SearchResult) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     counts = sorted({p.design.control_points for p in result.pareto})
@@ -1026,6 +1027,9 @@ def plot_pareto(path: str | os.PathLike, result: SearchResult) -> None:
     ax.set_xlabel("images")
     ax.set_ylabel("predicted check-point Sp [mm] (o worst, x RMS)")
     ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
