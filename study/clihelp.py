@@ -21,6 +21,7 @@ EXAMPLES: dict[str, str] = {
     "study distortion": "facadebench study distortion -o out/distortion --quick",
     "demo": "facadebench demo -o out/demo",
     "lens": "facadebench lens wide-22mm -o out/lens",
+    "design": "facadebench design paper --sigma-mm 1 -o out/design",
 }
 
 
