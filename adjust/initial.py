@@ -2,8 +2,10 @@
 
 * :func:`resect` — exterior orientation of one image from ≥ 4 points with known coordinates:
   the measured pixels are turned into rays by the *nominal* lens (``lens.unproject``: the
-  nominal distortion is removed), OpenCV's ``solvePnP`` (SQPnP, any point layout, planar
-  included) solves the pinhole problem on the normalised rays, the pose is converted with
+  nominal distortion is removed; the direction as given, normalised: a fisheye's unit rays,
+  also beyond 90 deg), OpenCV's ``solvePnP`` (SQPnP, any point layout, planar included)
+  solves the pinhole problem on the normalised rays within :data:`MAX_PINHOLE_RAY_DEG` of
+  the axis (the rest are left to the refinement's later rounds and the intersection), the pose is converted with
   :func:`scenes.frames.photo_pose_from_colmap`, then refined by Gauss–Newton on the
   collinearity equations with the analytic Jacobians of :func:`facadebench.camera.observation_jacobians`.
 * :func:`intersect` — object points by forward intersection: the linear least-squares point
@@ -48,10 +50,24 @@ class InitialValueError(ValueError):
     """Initial values could not be found (names the image or point)."""
 
 
+#: Largest angle off the axis (deg) of a ray that :func:`_rays_cv` passes to OpenCV's
+#: pinhole solvers (normalised coordinates grow as tan of the angle; a fisheye's rays at and
+#: beyond 90 deg have none).
+MAX_PINHOLE_RAY_DEG = 85.0
+
+
 def _rays_cv(lens, sensor, pixel):
-    """Normalised OpenCV image coordinates (n, 2) of measured pixels through the nominal lens."""
-    d = lens.unproject(np.asarray(pixel, float), sensor=sensor, on_failure="nan")  # (x, y, -1) photo
-    return np.stack([d[:, 0], -d[:, 1]], axis=1)  # OpenCV frame (x, -y, 1)
+    """Normalised OpenCV image coordinates (n, 2) of measured pixels through the nominal lens;
+    NaN for rays more than :data:`MAX_PINHOLE_RAY_DEG` off the axis. ``unproject``'s direction
+    is used as given (z = -1 for most models, a unit ray for the fisheye, z >= 0 beyond 90
+    deg): (x, -y) / (-z) in the OpenCV frame."""
+    d = lens.unproject(np.asarray(pixel, float), sensor=sensor, on_failure="nan")  # photo frame
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    front = -d[:, 2] > math.cos(math.radians(MAX_PINHOLE_RAY_DEG))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.stack([d[:, 0], -d[:, 1]], axis=1) / -d[:, 2:3]  # OpenCV frame (x, -y, 1)
+    uv[~front] = np.nan
+    return uv
 
 
 def resect(
@@ -86,7 +102,7 @@ def resect(
     R_cw, _ = cv2.Rodrigues(rvec)
     X0, R_wc = frames.photo_pose_from_colmap(R_cw=R_cw, t=tvec.ravel())
     opk = np.array(frames.opk_from_rotation(R_wc), float)
-    p = frames.camera_from_world(X, X0=X0, R_wc=R_wc)
+    p = frames.camera_from_world(X[ok], X0=X0, R_wc=R_wc)  # the points whose rays were used
     if np.any(p[:, 2] >= 0):
         raise InitialValueError("space resection: points behind the camera (mirror solution)")
     if refine:

@@ -57,6 +57,8 @@ CSV_COLUMNS = (
     "n_edge",
     "incidence_deg",
     "focal_px",
+    "dot_noise",
+    "spp",
     "err_col_px",
     "err_row_px",
 )
@@ -88,6 +90,27 @@ def edge_width_px(img: np.ndarray, det) -> float:
     v = sample_bilinear(g, det.edge_points[:, 0] - x0, det.edge_points[:, 1] - y0)
     v = v[np.isfinite(v)]
     return float(abs(det.contrast) / np.mean(v)) if len(v) and np.mean(v) > 0 else float("nan")
+
+
+def dot_noise(img: np.ndarray, det) -> float:
+    """Noise on the dot's flat inside (grey levels): MAD of horizontal neighbour differences
+    of the pixels within 0.7 of the dot's ellipse, / sqrt(2); nan with fewer than 8 pairs."""
+    im = np.asarray(img, np.float32)
+    cx, cy, a, b, th = det.ellipse
+    x0, x1 = int(max(np.floor(cx - a), 0)), int(min(np.ceil(cx + a), im.shape[1] - 2))
+    y0, y1 = int(max(np.floor(cy - a), 0)), int(min(np.ceil(cy + a), im.shape[0] - 1))
+    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+    c, s = np.cos(th), np.sin(th)
+
+    def inside(x, y):
+        u, v = (x + 0.5 - cx) * c + (y + 0.5 - cy) * s, -(x + 0.5 - cx) * s + (y + 0.5 - cy) * c
+        return (u / a) ** 2 + (v / b) ** 2 <= 0.49
+
+    m = inside(xx, yy) & inside(xx + 1, yy)
+    if m.sum() < 8:
+        return float("nan")
+    d = im[yy[m], xx[m] + 1] - im[yy[m], xx[m]]
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
 def _scene(base: str, *, name: str, spp: int, scale: float, edit=None, replicate: int = 0):
@@ -147,6 +170,42 @@ FIT_SCENES = [
     ),
     _scene("paper", name="paper_half", spp=8, scale=0.5),
     _scene("paper", name="paper_08", spp=8, scale=0.8, replicate=1),
+    # higher spp (the render noise falls as 1 / sqrt(spp), the sensor's does not): the
+    # presets' own 32 and 64 spp and the study's 16
+    _scene("quick", name="quick_s32_r8", spp=32, scale=1.0, replicate=8),
+    _scene("quick", name="quick_s32_r9", spp=32, scale=1.0, replicate=9),
+    _scene("quick", name="quick_s64_r10", spp=64, scale=1.0, replicate=10),
+    _scene("quick", name="quick_s64_r11", spp=64, scale=1.0, replicate=11),
+    _scene("quick", name="quick_half_s32_r12", spp=32, scale=0.6, replicate=12),
+    _scene("quick", name="quick_big_s32_r13", spp=32, scale=1.0, edit=_big_dots, replicate=13),
+    _scene("quick", name="quick_big_half_s64_r14", spp=64, scale=0.5, edit=_big_dots, replicate=14),
+    _scene(
+        "quick",
+        name="quick_lowlight_s32_r15",
+        spp=32,
+        scale=1.0,
+        edit=_chain(_big_dots, _low_light),
+        replicate=15,
+    ),
+    _scene(
+        "quick",
+        name="quick_steep14_half_s32_r16",
+        spp=32,
+        scale=0.6,
+        edit=_chain(_big_dots, _steep_ring14),
+        replicate=16,
+    ),
+    _scene(
+        "quick",
+        name="quick_defocus_s32_r17",
+        spp=32,
+        scale=1.0,
+        edit=_chain(_big_dots, _defocus),
+        replicate=17,
+    ),
+    _scene("paper", name="paper_half_s16_r2", spp=16, scale=0.5, replicate=2),
+    _scene("paper", name="paper_06_s32_r3", spp=32, scale=0.6, replicate=3),
+    _scene("paper", name="paper_half_s64_r4", spp=64, scale=0.5, replicate=4),
 ]
 
 
@@ -178,7 +237,7 @@ def render(specs, work: Path) -> None:
         )
 
 
-def extract_rows(folder: Path, *, scene_name: str, family: str, focal_px: float) -> list[dict]:
+def extract_rows(folder: Path, *, scene_name: str, family: str, focal_px: float, spp: int) -> list[dict]:
     """Detect every image of an image set (default options) and match with its truth: one
     dict per matched detection (:data:`CSV_COLUMNS`)."""
     from facadebench.detect.observations import list_images, read_image
@@ -217,6 +276,8 @@ def extract_rows(folder: Path, *, scene_name: str, family: str, focal_px: float)
                     n_edge=det.n_edge,
                     incidence_deg=t[2],
                     focal_px=focal_px,
+                    dot_noise=dot_noise(img, det),
+                    spp=spp,
                     err_col_px=ec,
                     err_row_px=er,
                 )
@@ -232,7 +293,9 @@ def extract(specs, work: Path) -> None:
         folder = work / spec["name"]
         sc = load_scene(str(folder / "scene.toml"))
         f_px = sc.camera.lens.focal_px(sc.camera.sensor)
-        r = extract_rows(folder, scene_name=spec["name"], family=sc.targets.family, focal_px=f_px)
+        r = extract_rows(
+            folder, scene_name=spec["name"], family=sc.targets.family, focal_px=f_px, spp=spec["spp"]
+        )
         print(f"extract {spec['name']}: {len(r)} detections", flush=True)
         rows.extend(r)
     buf = io.StringIO()

@@ -42,6 +42,7 @@ __all__ = [
     "write_observations",
     "list_images",
     "check_image_size",
+    "nominal_focal_px",
 ]
 
 #: File name extensions :func:`detect_folder` reads (case-insensitive).
@@ -182,6 +183,7 @@ def detect_image(
     normals: dict[int, np.ndarray] | None = None,
     pencil: bool = False,
     refinement: str = "subpix",
+    focal_px: float | None = None,
 ) -> list[Observation]:
     """Detect and identify the targets of ``family`` in one image; rows sorted by target id.
 
@@ -192,8 +194,9 @@ def detect_image(
     ``normals`` (target id -> plane normal in the camera frame) with ``K`` or a lens the
     eccentricity bias, ``pencil`` the eccentricity without a pose.  ``refinement``: the
     marker corner refinement.  ``name`` fills the ``image`` column.  A ring target's
-    ``sigma_px`` is :func:`detect.sigma.calibrated_sigma_px` (the focal length from ``lens`` +
-    ``sensor`` or ``K`` where given).
+    ``sigma_px`` is :func:`detect.sigma.calibrated_sigma_px` with the focal length (px) from
+    ``lens`` + ``sensor``, else ``K``, else ``focal_px`` (what :func:`detect_folder` reads from
+    an image set's ``camera_nominal.json``), else the model's guess from the image width.
     """
     grey = _as_grey(image)
     rows: list[Observation] = []
@@ -216,8 +219,9 @@ def detect_image(
         return rows
     dets = detect_rings(grey, family, config, lens=lens, sensor=sensor, K=K, normals=normals, pencil=pencil)
     # sigma_px: the calibrated model of detect.sigma, not the conic fit's own (issue 16)
-    focal_px = lens.focal_px(sensor) if lens is not None and sensor is not None else None
-    if focal_px is None and K is not None:
+    if lens is not None and sensor is not None:
+        focal_px = lens.focal_px(sensor)
+    elif K is not None:
         focal_px = float(np.asarray(K, float)[0, 0])
     for d, sigma_px in zip(dets, calibrated_sigma_px(dets, image_width_px=grey.shape[1], focal_px=focal_px)):
         rows.append(
@@ -235,6 +239,19 @@ def detect_image(
             )
         )
     return rows
+
+
+def nominal_focal_px(folder: str | os.PathLike) -> tuple[float, int] | None:
+    """``(focal length (px), image width (px))`` of an image set's ``camera_nominal.json``
+    (:func:`formats.cameras.read_camera_file`); None where the folder has no such file. A
+    file that does not read raises its one-line ``ValueError``."""
+    from facadebench.formats.cameras import read_camera_file
+
+    path = Path(folder) / "camera_nominal.json"
+    if not path.is_file():
+        return None
+    cam = read_camera_file(path)
+    return float(cam.lens.focal_px(cam.sensor)), int(cam.sensor.width_px)
 
 
 def list_images(folder: str | os.PathLike) -> list[Path]:
@@ -281,6 +298,9 @@ def detect_folder(
     An unreadable file raises :class:`ImageReadError` naming it (``skip_unreadable``: skip
     it and go on).  ``options`` pass to :func:`detect_image` (``config``, ``lens``,
     ``sensor``, ``refinement``, ...); with a ``sensor``, an image of another size is refused.
+    Without ``lens``, ``sensor`` or ``K``, an image set's ``camera_nominal.json`` gives the
+    focal length of the ring targets' ``sigma_px`` (:func:`nominal_focal_px`; it corrects no
+    centre); a bare folder of images gets the model's guess from the image width.
 
     In an image set, every image is first checked against ``manifest.json`` and a changed
     one refused (:class:`formats.manifest.ChangedFileError`, one line) unless
@@ -293,6 +313,9 @@ def detect_folder(
     files = list_images(folder)
     _checked_files(folder, files, accept_changed)
     family = family or image_set_family(folder)
+    nominal = None
+    if not any(options.get(k) is not None for k in ("lens", "sensor", "K", "focal_px")):
+        nominal = nominal_focal_px(folder)
     rows: list[Observation] = []
     measured: dict[str, tuple] = {}
 
@@ -309,6 +332,8 @@ def detect_folder(
             if options.get("sensor") is not None:
                 check_image_size(p, img, options["sensor"])
             measured[p.stem] = (p, img.shape[1], img.shape[0])
+            if nominal is not None:  # the camera file's focal length, at this image's width
+                options["focal_px"] = nominal[0] * img.shape[1] / nominal[1]
             rows.extend(detect_image(img, family=family, name=p.stem, **options))
             if advance:
                 advance()

@@ -124,3 +124,41 @@ def test_initial_values_need_enough_known_points(net):
             control_xyz=ctrl,
             names=problem.images.names,
         )
+
+
+def test_resection_and_intersection_with_a_fisheye_beyond_90_degrees():
+    # issue 16: unproject of the opencv_fisheye model gives unit rays (z = -1 only for the
+    # other models), and rays at or beyond 90 deg have z >= 0. A camera at the origin looking
+    # down -Z (photo frame = world frame), 16 points from 10 to 100 deg off the axis; exact
+    # pixels of the true lens must give back the true pose and the points.
+    from facadebench.adjust.initial import intersect
+    from facadebench.camera import Sensor
+    from facadebench.camera.opencv_fisheye import OpenCVFisheyeLens
+
+    sensor = Sensor(1600, 1600, 0.005)
+    lens = OpenCVFisheyeLens(fx_px=480.0, fy_px=480.0, cx_px=800.0, cy_px=800.0, k1=0.02, k2=-0.003)
+    th = np.radians(np.linspace(10.0, 100.0, 16))
+    az = np.linspace(0.0, 2 * np.pi, 16, endpoint=False) * 1.37
+    dist = np.linspace(3.0, 5.0, 16)
+    p_cam = dist[:, None] * np.stack([np.sin(th) * np.cos(az), np.sin(th) * np.sin(az), -np.cos(th)], axis=1)
+    assert np.sum(p_cam[:, 2] >= 0) >= 2  # points at and beyond 90 deg
+    X0_true, opk_true = np.array([0.3, -0.2, 0.1]), np.array([0.05, -0.04, 0.3])
+    R = frames.rotation_from_opk(*opk_true)
+    X = X0_true + p_cam @ R.T
+    pix = lens.project(frames.camera_from_world(X, X0=X0_true, R_wc=R), sensor=sensor)
+    assert np.all(np.isfinite(pix))
+    X0, opk = resect(lens, sensor, pix, X)
+    # exact pixels, the true lens: the refinement converges to the truth (float64 rounding)
+    np.testing.assert_allclose(X0, X0_true, atol=1e-7)
+    np.testing.assert_allclose(opk, opk_true, atol=1e-9)
+    # rays beyond 90 deg as given: a second camera 1 m aside intersects every point
+    X0_b = X0_true + np.array([1.0, 0.0, 0.0])
+    pix_b = lens.project(frames.camera_from_world(X, X0=X0_b, R_wc=R), sensor=sensor)
+    d = np.concatenate([lens.unproject(p, sensor=sensor) @ R.T for p in (pix, pix_b)])
+    o = np.concatenate([np.broadcast_to(X0_true, X.shape), np.broadcast_to(X0_b, X.shape)])
+    ok_b = np.all(np.isfinite(pix_b), axis=1)
+    idx = np.r_[np.arange(16), np.where(ok_b, np.arange(16), -1)]
+    keep = idx >= 0
+    Xi, ok = intersect(o[keep], d[keep], idx[keep], 16)
+    np.testing.assert_allclose(Xi[ok], X[ok], atol=1e-6)
+    assert ok[p_cam[:, 2] >= 0].any()

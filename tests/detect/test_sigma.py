@@ -141,3 +141,40 @@ def test_refit_of_the_shipped_data_gives_the_shipped_model():
     assert json.loads((ROOT / "detect" / "data" / "sigma_model.json").read_text())["meta"][
         "n_detections"
     ] == len(sig_shipped)
+
+
+def test_an_image_set_gives_sigma_the_focal_length_of_its_camera_file(brown_scene, tmp_path):
+    # issue 16: sigma's eccentricity term scales as r^2 / f; in an image set f is the
+    # camera_nominal.json's (here 2.5 x the width, far from the 0.87 x width guess), and a
+    # bare folder of the same image keeps the guess
+    import cv2
+
+    from facadebench.formats.cameras import write_camera_file
+
+    img = brown_scene.image
+    h, w = img.shape
+    for d in (tmp_path / "set" / "images", tmp_path / "bare"):
+        d.mkdir(parents=True)
+        cv2.imwrite(str(d / "ST1.png"), np.clip(img * 255.0, 0, 255).astype(np.uint8))
+    f_px = 2.5 * w
+    pitch = 0.01
+    doc = {
+        "name": "test",
+        "model": "brown",
+        "width_px": w,
+        "height_px": h,
+        "pixel_pitch_mm": pitch,
+        "params": {"c_mm": f_px * pitch},
+    }
+    write_camera_file(tmp_path / "set" / "camera_nominal.json", doc)
+    grey = cv2.imread(str(tmp_path / "bare" / "ST1.png"), cv2.IMREAD_UNCHANGED)
+    dets = detect_rings(grey.astype(np.float32) / 255.0)
+    by_id = {d.target_id: d for d in dets}
+    for folder, focal in ((tmp_path / "set", f_px), (tmp_path / "bare", None)):
+        obs = read_observations(detect_folder(folder, family="ring12", progress=False))
+        want = calibrated_sigma_px([by_id[int(t)] for t in obs.target_id], image_width_px=w, focal_px=focal)
+        np.testing.assert_allclose(obs.sigma_px, want, rtol=1e-6)
+    # the two differ: the eccentricity term of the tilted dots is 2.9 x smaller with f = 2.5 w
+    guess = calibrated_sigma_px(list(by_id.values()), image_width_px=w)
+    right = calibrated_sigma_px(list(by_id.values()), image_width_px=w, focal_px=f_px)
+    assert np.max(guess / right) > 1.05
