@@ -5,7 +5,7 @@
   nominal distortion is removed; the direction as given, normalised: a fisheye's unit rays,
   also beyond 90 deg), OpenCV's ``solvePnP`` (SQPnP, any point layout, planar included)
   solves the pinhole problem on the normalised rays within :data:`MAX_PINHOLE_RAY_DEG` of
-  the axis (the rest are left to the refinement's later rounds and the intersection), the pose is converted with
+  the axis (the rest do not enter the pose; they are intersected like any point), the pose is converted with
   :func:`scenes.frames.photo_pose_from_colmap`, then refined by Gauss–Newton on the
   collinearity equations with the analytic Jacobians of :func:`facadebench.camera.observation_jacobians`.
 * :func:`intersect` — object points by forward intersection: the linear least-squares point

@@ -4,18 +4,23 @@
         [--only render|extract|fit] [--scenes NAME,...] [--plot docs/figures/detector_sigma.png]
 
 1. **render** every scene of :data:`FIT_SCENES` (variants of the presets that vary the imaged
-   dot radius, incidence, image noise, contrast, blur, spp and family; all Brown lenses) into
+   dot radius, incidence, image noise, contrast, blur, spp (4-64) and family; all Brown
+   lenses; every scene its own seeds) into
    ``WORK/<name>`` (default ``out/sigma``; a rerun resumes);
 2. **extract**: detect every image (default options: no camera, no normals, as
    ``facadebench detect`` and the paper study run it), match each detection with
-   ``truth/image_points.csv`` (same image and id, within 3 px), and write one row per
-   detection, what the detector measured (:data:`CSV_COLUMNS`; ``contrast``, ``noise``,
-   ``edge_width_px`` and ``rms_px`` are kept for other model forms, the shipped one does not
-   use them) and the true error, to ``detect/data/sigma_fit.csv.gz``;
-3. **fit** the model of :mod:`detect.sigma` by maximum likelihood of zero-mean normal errors
-   of both coordinates and write ``detect/data/sigma_model.json`` with the fit's date, the
-   data's SHA-256, this command and the normalised spread per scene; ``--plot PATH`` also
-   writes the figure of docs/conventions.md.
+   ``truth/image_points.csv`` (same image and id, within 3 px), detect again with the true
+   lens and plane normal (the raw minus that centre: the detection's true eccentricity and
+   distortion bias, ``ecc_col_px``, ``ecc_row_px``), and write one row per detection, what
+   the detector measured (:data:`CSV_COLUMNS`; ``contrast``, ``noise``, ``edge_width_px``
+   and ``flat_noise`` are kept for other model forms and to show that the render's noise
+   does not reach the dot's flat inside; ``spp`` only labels the checks per spp, a user's
+   photo has none), the bias and the true error, to ``detect/data/sigma_fit.csv.gz`` (with
+   ``--scenes``, the other scenes' rows of the table are kept);
+3. **fit** the model of :mod:`detect.sigma` by maximum likelihood (:func:`fit_ml`) and write
+   ``detect/data/sigma_model.json`` with the fit's date, the data's SHA-256, this command and
+   the normalised spread per scene and per preset and spp; ``--plot PATH`` also writes the
+   figure of docs/conventions.md.
 
 The held-out scene of the tests (``tests/detect/data/sigma_heldout.toml``) is none of these
 scenes, and the tests' draws of the presets (replicates 100+) are none of theirs.
@@ -57,8 +62,10 @@ CSV_COLUMNS = (
     "n_edge",
     "incidence_deg",
     "focal_px",
-    "dot_noise",
+    "flat_noise",
     "spp",
+    "ecc_col_px",
+    "ecc_row_px",
     "err_col_px",
     "err_row_px",
 )
@@ -93,8 +100,10 @@ def edge_width_px(img: np.ndarray, det) -> float:
 
 
 def dot_noise(img: np.ndarray, det) -> float:
-    """Noise on the dot's flat inside (grey levels): MAD of horizontal neighbour differences
-    of the pixels within 0.7 of the dot's ellipse, / sqrt(2); nan with fewer than 8 pairs."""
+    """Noise on the dot's flat inside (image units): 1.4826 x the MAD of the horizontal
+    neighbour differences of the pixels within 0.7 of the dot's ellipse, / sqrt(2); nan with
+    fewer than 8 pairs.  Kept to show that the render's Monte Carlo noise does not reach the
+    flat parts (the same at 4 and 64 spp: docs/conventions.md)."""
     im = np.asarray(img, np.float32)
     cx, cy, a, b, th = det.ellipse
     x0, x1 = int(max(np.floor(cx - a), 0)), int(min(np.ceil(cx + a), im.shape[1] - 2))
@@ -102,11 +111,12 @@ def dot_noise(img: np.ndarray, det) -> float:
     yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
     c, s = np.cos(th), np.sin(th)
 
-    def inside(x, y):
-        u, v = (x + 0.5 - cx) * c + (y + 0.5 - cy) * s, -(x + 0.5 - cx) * s + (y + 0.5 - cy) * c
+    def inside(x):
+        u = (x + 0.5 - cx) * c + (yy + 0.5 - cy) * s
+        v = -(x + 0.5 - cx) * s + (yy + 0.5 - cy) * c
         return (u / a) ** 2 + (v / b) ** 2 <= 0.49
 
-    m = inside(xx, yy) & inside(xx + 1, yy)
+    m = inside(xx) & inside(xx + 1)
     if m.sum() < 8:
         return float("nan")
     d = im[yy[m], xx[m] + 1] - im[yy[m], xx[m]]
@@ -237,12 +247,36 @@ def render(specs, work: Path) -> None:
         )
 
 
-def extract_rows(folder: Path, *, scene_name: str, family: str, focal_px: float, spp: int) -> list[dict]:
+def true_biases(img: np.ndarray, scene, R_wc: np.ndarray) -> dict[int, np.ndarray]:
+    """target id -> the raw centre minus the centre corrected with the true lens and the true
+    plane normal (px, (col, row)): the eccentricity (and distortion) bias of each detection."""
+    from facadebench.detect import bias
+    from facadebench.detect.ring import detect_rings
+
+    cam = scene.camera
+    n_cam = bias.normal_in_camera(scene.slope.normal, R_wc)
+    raw = {d.target_id: d for d in detect_rings(img, scene.targets.family)}
+    cor = detect_rings(
+        img, scene.targets.family, lens=cam.lens, sensor=cam.sensor, normals={t: n_cam for t in raw}
+    )
+    return {
+        d.target_id: np.array([raw[d.target_id].col_px - d.col_px, raw[d.target_id].row_px - d.row_px])
+        for d in cor
+        if d.target_id in raw
+    }
+
+
+def extract_rows(folder: Path, *, scene_name: str, scene, spp: int) -> list[dict]:
     """Detect every image of an image set (default options) and match with its truth: one
-    dict per matched detection (:data:`CSV_COLUMNS`)."""
+    dict per matched detection (:data:`CSV_COLUMNS`); ``scene`` the image set's own
+    (``scene.toml``: the rendered camera)."""
     from facadebench.detect.observations import list_images, read_image
     from facadebench.detect.ring import detect_rings
     from facadebench.formats.image_points import read_image_points
+
+    family = scene.targets.family
+    focal_px = scene.camera.lens.focal_px(scene.camera.sensor)
+    poses = json.loads((folder / "truth" / "cameras.json").read_text())["images"]
 
     tp = read_image_points(folder / "truth" / "image_points.csv")
     truth = {
@@ -253,6 +287,7 @@ def extract_rows(folder: Path, *, scene_name: str, family: str, focal_px: float,
     for p in list_images(folder):
         img = read_image(p)
         noise = image_noise_sigma(img)
+        ecc = true_biases(img, scene, np.array(poses[p.stem]["R_world_from_camera"], float))
         for det in detect_rings(img, family):
             t = truth.get((p.stem, det.target_id))
             if t is None:
@@ -276,7 +311,9 @@ def extract_rows(folder: Path, *, scene_name: str, family: str, focal_px: float,
                     n_edge=det.n_edge,
                     incidence_deg=t[2],
                     focal_px=focal_px,
-                    dot_noise=dot_noise(img, det),
+                    flat_noise=dot_noise(img, det),
+                    ecc_col_px=float(ecc[det.target_id][0]) if det.target_id in ecc else float("nan"),
+                    ecc_row_px=float(ecc[det.target_id][1]) if det.target_id in ecc else float("nan"),
                     spp=spp,
                     err_col_px=ec,
                     err_row_px=er,
@@ -285,29 +322,46 @@ def extract_rows(folder: Path, *, scene_name: str, family: str, focal_px: float,
     return rows
 
 
+def _kept_rows(specs) -> list[dict]:
+    """The rows of the existing fit table whose scene is a fit scene not in ``specs`` (an
+    extract of some scenes replaces theirs and keeps the rest); none from a table of other
+    columns."""
+    if not CSV_PATH.is_file():
+        return []
+    with gzip.open(CSV_PATH, "rt") as fh:
+        r = csv.DictReader(fh)
+        if tuple(r.fieldnames or ()) != CSV_COLUMNS:
+            return []
+        redo = {s["name"] for s in specs}
+        known = {s["name"] for s in FIT_SCENES}
+        return [row for row in r if row["scene"] in known and row["scene"] not in redo]
+
+
 def extract(specs, work: Path) -> None:
     from facadebench.scenes.scene import load_scene
 
+    kept = _kept_rows(specs)
     rows = []
     for spec in specs:
         folder = work / spec["name"]
         sc = load_scene(str(folder / "scene.toml"))
-        f_px = sc.camera.lens.focal_px(sc.camera.sensor)
-        r = extract_rows(
-            folder, scene_name=spec["name"], family=sc.targets.family, focal_px=f_px, spp=spec["spp"]
-        )
+        r = extract_rows(folder, scene_name=spec["name"], scene=sc, spp=spec["spp"])
         print(f"extract {spec['name']}: {len(r)} detections", flush=True)
         rows.extend(r)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CSV_COLUMNS)
-    for r in rows:
-        w.writerow([f"{r[c]:.6g}" if isinstance(r[c], float) else r[c] for c in CSV_COLUMNS])
+    fresh = [[f"{r[c]:.6g}" if isinstance(r[c], float) else r[c] for c in CSV_COLUMNS] for r in rows]
+    order = {s["name"]: k for k, s in enumerate(FIT_SCENES)}
+    table = fresh + [[r[c] for c in CSV_COLUMNS] for r in kept]
+    table.sort(key=lambda r: order[r[0]])  # stable: the fit scenes' order, then image order
+    for r in table:
+        w.writerow(r)
     DATA.mkdir(parents=True, exist_ok=True)
     with open(CSV_PATH, "wb") as fh:  # mtime 0: the same data gives the same bytes
         with gzip.GzipFile(fileobj=fh, mode="wb", mtime=0) as gz:
             gz.write(buf.getvalue().encode())
-    print(f"{CSV_PATH}: {len(rows)} rows")
+    print(f"{CSV_PATH}: {len(table)} rows ({len(kept)} kept of the scenes not extracted again)")
 
 
 def read_fit_table(path: Path = CSV_PATH) -> dict[str, np.ndarray]:
@@ -323,17 +377,33 @@ def read_fit_table(path: Path = CSV_PATH) -> dict[str, np.ndarray]:
 
 def _model(p: np.ndarray, meta=None):
     """The model of the fit's parameters (log fit_scale, radius and axis-ratio exponents,
-    log floor_px, log eccentricity_scale)."""
+    log misfit_px, log floor_px, log eccentricity_scale)."""
     from facadebench.detect.sigma import SigmaModel
 
     return SigmaModel(
-        float(np.exp(p[0])), float(p[1]), float(p[2]), float(np.exp(p[3])), float(np.exp(p[4])), meta=meta
+        float(np.exp(p[0])),
+        float(p[1]),
+        float(p[2]),
+        float(np.exp(p[3])),
+        float(np.exp(p[4])),
+        float(np.exp(p[5])),
+        meta=meta,
     )
 
 
 def _sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
     return model.sigma_px(
-        sigma_fit_px=t["sigma_fit_px"], a_px=t["a_px"], b_px=t["b_px"], eccentricity_px=_eccentricity(t)
+        sigma_fit_px=t["sigma_fit_px"],
+        rms_px=t["rms_px"],
+        a_px=t["a_px"],
+        b_px=t["b_px"],
+        eccentricity_px=_eccentricity(t),
+    )
+
+
+def _noise_sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
+    return model.noise_sigma_px(
+        sigma_fit_px=t["sigma_fit_px"], rms_px=t["rms_px"], a_px=t["a_px"], b_px=t["b_px"]
     )
 
 
@@ -343,21 +413,48 @@ def _eccentricity(t: dict[str, np.ndarray]) -> np.ndarray:
     return eccentricity_scale_px(a_px=t["a_px"], b_px=t["b_px"], focal_px=t["focal_px"])
 
 
-def fit_ml(t: dict[str, np.ndarray]) -> np.ndarray:
-    """Maximum likelihood of both coordinates ``e ~ N(0, sigma^2)`` of every row: minimises
-    ``sum 2 log sigma + (e_col^2 + e_row^2) / (2 sigma^2)`` over (log fit_scale,
-    radius_exponent, axis_ratio_exponent, log floor_px, log eccentricity_scale); returns them."""
+def _minimise(f, p0):
     from scipy.optimize import minimize
 
+    r = minimize(f, p0, method="Nelder-Mead", options=dict(maxiter=40000, xatol=1e-9, fatol=1e-10))
+    return minimize(f, r.x, method="BFGS").x
+
+
+def _scene_weights(scene: np.ndarray) -> np.ndarray:
+    """(n,) weights that give every fit scene the same total weight (mean 1): the paper
+    scenes have 7 x the detections of a quick scene and would set the fit alone."""
+    names, inv, counts = np.unique(scene, return_inverse=True, return_counts=True)
+    w = 1.0 / counts[inv]
+    return w * len(w) / w.sum()
+
+
+def fit_ml(t: dict[str, np.ndarray]) -> np.ndarray:
+    """Maximum likelihood of zero-mean normal errors of both coordinates, every scene weighted
+    alike (:func:`_scene_weights`), in two steps: the noise part (log fit_scale, radius and
+    axis-ratio exponents, log misfit_px, log floor_px) on the errors of the centres corrected
+    with the true camera and plane normal (``err - ecc``, the rows where that correction
+    exists), then log eccentricity_scale on the raw errors with the noise part fixed; each
+    step minimises ``sum w (2 log sigma + (e_col^2 + e_row^2) / (2 sigma^2))``.  Returns the
+    six parameters."""
+    ok = np.isfinite(t["ecc_col_px"]) & np.isfinite(t["ecc_row_px"])
+    tc = {k: v[ok] for k, v in t.items()}
+    wc = _scene_weights(tc["scene"])
+    ec2 = (tc["err_col_px"] - tc["ecc_col_px"]) ** 2 + (tc["err_row_px"] - tc["ecc_row_px"]) ** 2
+
+    def nll_noise(p):
+        v = _noise_sigma(_model(np.r_[p, 0.0]), tc) ** 2
+        return float(np.sum(wc * (np.log(v) + 0.5 * ec2 / v)))
+
+    pn = _minimise(nll_noise, np.array([0.3, 0.0, 0.0, np.log(0.02), np.log(0.001)]))
+    w = _scene_weights(t["scene"])
     e2 = t["err_col_px"] ** 2 + t["err_row_px"] ** 2
 
-    def nll(p):
-        v = _sigma(_model(p), t) ** 2
-        return float(np.sum(np.log(v) + 0.5 * e2 / v))
+    def nll(pk):
+        v = _sigma(_model(np.r_[pn, pk]), t) ** 2
+        return float(np.sum(w * (np.log(v) + 0.5 * e2 / v)))
 
-    p0 = np.array([0.0, 0.0, 0.0, np.log(0.005), 0.0])
-    r = minimize(nll, p0, method="Nelder-Mead", options=dict(maxiter=20000, xatol=1e-9, fatol=1e-10))
-    return minimize(nll, r.x, method="BFGS").x
+    pk = _minimise(nll, np.array([0.0]))
+    return np.r_[pn, pk]
 
 
 def shipped_sigma(t: dict[str, np.ndarray]) -> np.ndarray:
@@ -383,12 +480,29 @@ def spread_by_scene(t, sig) -> dict[str, list[float]]:
     return out
 
 
+def spread_by_spp(t, sig) -> dict[str, list[float]]:
+    """Per preset and spp (``quick_s32``, ...): [n, RMS of err_col / sigma, RMS of err_row / sigma]."""
+    out = {}
+    base = np.array([str(s).split("_")[0] for s in t["scene"]])
+    for b in dict.fromkeys(base):
+        for spp in sorted(set(t["spp"][base == b])):
+            m = (base == b) & (t["spp"] == spp)
+            zc, zr = t["err_col_px"][m] / sig[m], t["err_row_px"][m] / sig[m]
+            out[f"{b}_s{int(spp)}"] = [
+                int(m.sum()),
+                float(np.sqrt(np.mean(zc**2))),
+                float(np.sqrt(np.mean(zr**2))),
+            ]
+    return out
+
+
 def fit(plot: str | None = None) -> None:
     t = read_fit_table()
     p = fit_ml(t)
     sig = _sigma(_model(p), t)
     before = spread_by_scene(t, t["sigma_fit_px"])
     after = spread_by_scene(t, sig)
+    by_spp = spread_by_spp(t, sig)
     meta = {
         "date": _dt.date.today().isoformat(),
         "data": "detect/data/sigma_fit.csv.gz",
@@ -398,18 +512,22 @@ def fit(plot: str | None = None) -> None:
         "spread": "per scene: [n, RMS of err_col / sigma, RMS of err_row / sigma]",
         "spread_conic_fit_sigma": before,
         "spread_model_sigma": after,
+        "spread_model_sigma_by_spp": by_spp,
     }
     model = _model(p, meta)
     MODEL_PATH.write_text(json.dumps(model.to_dict(), indent=1) + "\n")
     print(
         f"fit_scale {model.fit_scale:.4f}, radius_exponent {model.radius_exponent:.4f}, "
-        f"axis_ratio_exponent {model.axis_ratio_exponent:.4f}, floor_px {model.floor_px:.5f}, "
+        f"axis_ratio_exponent {model.axis_ratio_exponent:.4f}, misfit_px "
+        f"{model.misfit_px:.5f}, floor_px {model.floor_px:.5f}, "
         f"eccentricity_scale {model.eccentricity_scale:.4f} ({len(sig)} detections)"
     )
     print(f"{'scene':20s} {'n':>5s}  conic-fit sigma col/row   model col/row")
     for s in before:
         b, a = before[s], after[s]
         print(f"{s:20s} {b[0]:5d}  {b[1]:6.2f} {b[2]:6.2f}             {a[1]:6.2f} {a[2]:6.2f}")
+    for k, v in by_spp.items():
+        print(f"{k:20s} {v[0]:5d}  model col/row {v[1]:6.2f} {v[2]:6.2f}")
     print(f"{MODEL_PATH} written")
     if plot:
         _plot(t, sig, plot)

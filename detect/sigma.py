@@ -1,19 +1,25 @@
 """Calibrated centre uncertainty of ring-target detections (issue 16): the ``sigma_px`` that
 ``observations.csv`` carries.
 
-The conic fit's own covariance (``RingDetection.sigma_px``) understates the centre error on
-rendered images by 1.3-4x: the edge points' noise is correlated over more than a pixel, the
-dot has a model error of a few thousandths of a pixel, and the perspective (eccentricity)
-bias is not corrected by default.  The model, fitted against the truth on rendered image sets
+The conic fit's own covariance (``RingDetection.sigma_px``) does not give the centre error of
+a rendered dot: part of the edge residual is a misfit that does not move the centre (it stays
+when the render's Monte Carlo noise falls with the spp), the noise that remains moves it more
+than the fit's covariance says, and the perspective (eccentricity) bias is not corrected by
+default.  The model, fitted against the truth on rendered image sets
 (``benchmarks/fit_detector_sigma.py``; data ``detect/data/sigma_fit.csv.gz``, coefficients
-``detect/data/sigma_model.json``), adds the three in quadrature (1-sigma per coordinate, px):
+``detect/data/sigma_model.json``), adds a noise part and the bias in quadrature (1-sigma per
+coordinate, px):
 
-    sigma_px^2 = (k r^p (a / b)^q sigma_fit)^2 + s0^2 + (kappa (r^2 / f) sin(2 alpha) / 2)^2
+    sigma_px^2 = (k r^p (a / b)^q sigma_fit sqrt(1 - (m / rms)^2))^2 + s0^2
+                 + (kappa (r^2 / f) sin(2 alpha) / 2)^2
 
-``sigma_fit`` the conic fit's sigma, ``a >= b`` the dot ellipse's semi-axes (px), ``r =
-sqrt(a b)`` the imaged dot radius, ``alpha = acos(b / a)`` its tilt and ``f`` the focal length in px (the lens's when it is known, else
-:data:`FOCAL_PER_WIDTH` x the image width).  docs/conventions.md (coded targets) gives the
-fit's figures and its checks.
+``sigma_fit`` the conic fit's sigma, ``rms`` its edge residual (px), ``m`` the misfit (px; the
+square root is kept at least :data:`MIN_NOISE_FRACTION`), ``a >= b`` the dot ellipse's
+semi-axes (px), ``r = sqrt(a b)`` the imaged dot radius, ``alpha = acos(b / a)`` its tilt and
+``f`` the focal length in px (the lens's when it is known, an image set's
+``camera_nominal.json``'s, else :data:`FOCAL_PER_WIDTH` x the image width).  The last term is
+dropped for a detection whose eccentricity the detector corrected (``normals``, ``pencil``).
+docs/conventions.md (coded targets) gives the fit's figures and its checks.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from .ring import RingDetection
 __all__ = [
     "FOCAL_PER_WIDTH",
     "MODEL_RESOURCE",
+    "MIN_NOISE_FRACTION",
     "SigmaModel",
     "calibrated_sigma_px",
     "eccentricity_scale_px",
@@ -45,8 +52,19 @@ MODEL_RESOURCE = "data/sigma_model.json"
 #: APS-C sensor (a 69 deg horizontal field).
 FOCAL_PER_WIDTH = 0.87
 
-_KEYS = ("fit_scale", "radius_exponent", "axis_ratio_exponent", "floor_px", "eccentricity_scale")
+_KEYS = (
+    "fit_scale",
+    "radius_exponent",
+    "axis_ratio_exponent",
+    "misfit_px",
+    "floor_px",
+    "eccentricity_scale",
+)
 _SIGNED = ("radius_exponent", "axis_ratio_exponent")
+
+#: Smallest share ``sqrt(1 - (m / rms)^2)`` of the conic fit's sigma the model keeps (an edge
+#: residual at or below the misfit ``m``).
+MIN_NOISE_FRACTION = 0.15
 
 
 def eccentricity_scale_px(
@@ -63,34 +81,52 @@ def eccentricity_scale_px(
 
 @dataclass(frozen=True)
 class SigmaModel:
-    """``sigma_px^2 = (fit_scale r^radius_exponent (a / b)^axis_ratio_exponent sigma_fit)^2 +
-    floor_px^2 + (eccentricity_scale e)^2`` with ``e`` from :func:`eccentricity_scale_px`
-    (module docstring); ``meta``: the fit's date, data hash, command and figures."""
+    """``sigma_px^2 = (fit_scale r^radius_exponent (a / b)^axis_ratio_exponent sigma_fit
+    sqrt(1 - (misfit_px / rms)^2))^2 + floor_px^2 + (eccentricity_scale e)^2`` with ``e`` from
+    :func:`eccentricity_scale_px` (module docstring); ``meta``: the fit's date, data hash,
+    command and figures."""
 
     fit_scale: float
     radius_exponent: float
     axis_ratio_exponent: float
+    misfit_px: float
     floor_px: float
     eccentricity_scale: float
     meta: Mapping[str, object] | None = None
+
+    def noise_sigma_px(
+        self,
+        *,
+        sigma_fit_px: np.ndarray | Sequence[float],
+        rms_px: np.ndarray | Sequence[float],
+        a_px: np.ndarray | Sequence[float],
+        b_px: np.ndarray | Sequence[float],
+    ) -> np.ndarray:
+        """(N,) the noise part (px, every term but the eccentricity bias's) of N detections:
+        conic-fit sigmas and edge residual RMS (px), semi-axes (px)."""
+        a = np.maximum(np.asarray(a_px, float), 1e-3)
+        b = np.maximum(np.asarray(b_px, float), 1e-3)
+        r, q = np.sqrt(a * b), np.maximum(a, b) / np.minimum(a, b)
+        rms = np.maximum(np.asarray(rms_px, float), 1e-12)
+        share = np.sqrt(np.maximum(1.0 - (self.misfit_px / rms) ** 2, MIN_NOISE_FRACTION**2))
+        k = self.fit_scale * r**self.radius_exponent * q**self.axis_ratio_exponent * share
+        s = k * np.asarray(sigma_fit_px, float)
+        return np.sqrt(s * s + self.floor_px**2)
 
     def sigma_px(
         self,
         *,
         sigma_fit_px: np.ndarray | Sequence[float],
+        rms_px: np.ndarray | Sequence[float],
         a_px: np.ndarray | Sequence[float],
         b_px: np.ndarray | Sequence[float],
         eccentricity_px: np.ndarray | Sequence[float],
     ) -> np.ndarray:
-        """(N,) sigma (px) from N conic-fit sigmas, semi-axes (px) and on-axis eccentricity
-        biases (px)."""
-        a = np.maximum(np.asarray(a_px, float), 1e-3)
-        b = np.maximum(np.asarray(b_px, float), 1e-3)
-        r, q = np.sqrt(a * b), np.maximum(a, b) / np.minimum(a, b)
-        k = self.fit_scale * r**self.radius_exponent * q**self.axis_ratio_exponent
-        s = k * np.asarray(sigma_fit_px, float)
+        """(N,) sigma (px): :meth:`noise_sigma_px` and the on-axis eccentricity biases
+        ``eccentricity_px`` (px; 0 where corrected) in quadrature."""
+        s = self.noise_sigma_px(sigma_fit_px=sigma_fit_px, rms_px=rms_px, a_px=a_px, b_px=b_px)
         e = self.eccentricity_scale * np.asarray(eccentricity_px, float)
-        return np.sqrt(s * s + self.floor_px**2 + e * e)
+        return np.sqrt(s * s + e * e)
 
     def to_dict(self) -> dict:
         d = {k: float(getattr(self, k)) for k in _KEYS}
@@ -131,7 +167,8 @@ def calibrated_sigma_px(
     """(N,) calibrated 1-sigma per-coordinate centre uncertainty (px) of ``detections``.
 
     ``focal_px``: the camera's focal length in px where known; None: :data:`FOCAL_PER_WIDTH`
-    x ``image_width_px``.  ``model``: default the shipped one (:func:`load_sigma_model`).
+    x ``image_width_px``.  ``model``: default the shipped one (:func:`load_sigma_model`).  A
+    detection whose eccentricity was corrected (``corrections``) has no eccentricity term.
     """
     if not detections:
         return np.zeros(0)
@@ -140,7 +177,15 @@ def calibrated_sigma_px(
     a = [d.ellipse[2] for d in detections]
     b = [d.ellipse[3] for d in detections]
     ecc = eccentricity_scale_px(a_px=a, b_px=b, focal_px=f)
-    return m.sigma_px(sigma_fit_px=[d.sigma_px for d in detections], a_px=a, b_px=b, eccentricity_px=ecc)
+    corrected = np.array([any(c.startswith("eccentricity") for c in d.corrections) for d in detections])
+    ecc = np.where(corrected, 0.0, ecc)
+    return m.sigma_px(
+        sigma_fit_px=[d.sigma_px for d in detections],
+        rms_px=[d.rms_px for d in detections],
+        a_px=a,
+        b_px=b,
+        eccentricity_px=ecc,
+    )
 
 
 def sigma_without_eccentricity_px(

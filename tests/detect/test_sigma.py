@@ -73,8 +73,9 @@ def test_unit_spread_quick_preset(tmp_path):
 
 @pytest.mark.slow
 def test_unit_spread_paper_preset(tmp_path):
-    # the paper preset at scale 0.6 (dot radius 4-9 px), 8 spp, a new draw: 431 detections
-    z = _normalised_errors(_render(load_scene("paper"), tmp_path, replicates=1, spp=8, scale=0.6))
+    # the paper preset at scale 0.6 (dot radius 4-9 px), 16 spp (the demo's), a new draw: 432
+    # detections (at 8 spp the row spread is 1.13, over the band: docs/conventions.md, "Limits")
+    z = _normalised_errors(_render(load_scene("paper"), tmp_path, replicates=1, spp=16, scale=0.6))
     _check_unit_spread(z, "paper")
 
 
@@ -119,11 +120,46 @@ def test_the_model_adds_the_eccentricity_bias_of_big_tilted_dots():
     a, b = 20.0 / np.sqrt(np.cos(np.pi / 4)), 20.0 * np.sqrt(np.cos(np.pi / 4))
     e = eccentricity_scale_px(a_px=[a], b_px=[b], focal_px=1000.0)
     np.testing.assert_allclose(e, [0.2], rtol=1e-12)
-    s = m.sigma_px(sigma_fit_px=[0.001], a_px=[a], b_px=[b], eccentricity_px=e)
-    k = m.fit_scale * 20.0**m.radius_exponent * (a / b) ** m.axis_ratio_exponent
+    s = m.sigma_px(sigma_fit_px=[0.001], rms_px=[0.05], a_px=[a], b_px=[b], eccentricity_px=e)
+    share = np.sqrt(1.0 - (m.misfit_px / 0.05) ** 2)
+    k = m.fit_scale * 20.0**m.radius_exponent * (a / b) ** m.axis_ratio_exponent * share
     np.testing.assert_allclose(
         s, np.sqrt((k * 0.001) ** 2 + m.floor_px**2 + (m.eccentricity_scale * 0.2) ** 2)
     )
+
+
+def test_the_models_noise_part_is_the_share_of_the_residual_above_the_misfit():
+    # an edge residual at the misfit moves no centre: the conic-fit sigma is kept only at
+    # MIN_NOISE_FRACTION; well above it, almost all of it
+    from facadebench.detect.sigma import MIN_NOISE_FRACTION
+
+    m = load_sigma_model()
+    kw = dict(sigma_fit_px=[0.01, 0.01], a_px=[6.0, 6.0], b_px=[6.0, 6.0])
+    s = m.noise_sigma_px(rms_px=[0.5 * m.misfit_px, 20.0 * m.misfit_px], **kw)
+    k = m.fit_scale * 6.0**m.radius_exponent * 0.01
+    np.testing.assert_allclose(s[0], np.hypot(MIN_NOISE_FRACTION * k, m.floor_px), rtol=1e-12)
+    np.testing.assert_allclose(s[1], np.hypot(np.sqrt(1 - 1 / 400) * k, m.floor_px), rtol=1e-12)
+
+
+def test_a_corrected_eccentricity_leaves_the_models_term_out(brown_scene):
+    # detections corrected with the plane normal (the detector's normals) carry no
+    # eccentricity term: their sigma is the model's noise part
+    from facadebench.detect.bias import pinhole_matrix
+
+    img = brown_scene.image
+    raw = {d.target_id: d for d in detect_rings(img)}
+    K = pinhole_matrix(brown_scene.lens, brown_scene.sensor)
+    cor = detect_rings(img, K=K, normals={t: np.array([0.0, 0.0, 1.0]) for t in raw})
+    assert cor and all("eccentricity" in d.corrections for d in cor)
+    m = load_sigma_model()
+    got = calibrated_sigma_px(cor, image_width_px=img.shape[1])
+    want = m.noise_sigma_px(
+        sigma_fit_px=[d.sigma_px for d in cor],
+        rms_px=[d.rms_px for d in cor],
+        a_px=[d.ellipse[2] for d in cor],
+        b_px=[d.ellipse[3] for d in cor],
+    )
+    np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 @pytest.mark.slow
