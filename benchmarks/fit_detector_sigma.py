@@ -541,16 +541,16 @@ def _plot(t, sig, path) -> None:
 
     err = np.sqrt(0.5 * (t["err_col_px"] ** 2 + t["err_row_px"] ** 2))
     fig, ax = plt.subplots(1, 2, figsize=(10, 4.2))
-    for s in dict.fromkeys(t["scene"]):
-        m = t["scene"] == s
-        ax[0].loglog(sig[m], err[m], ".", ms=2.5, alpha=0.6, label=str(s))
+    for spp in sorted(set(t["spp"])):
+        m = t["spp"] == spp
+        ax[0].loglog(sig[m], err[m], ".", ms=2.5, alpha=0.5, label=f"{int(spp)} spp")
     lim = [1e-3, 1.0]
     ax[0].plot(lim, lim, "k-", lw=0.8)
     ax[0].set_xlabel("model sigma (px)")
     ax[0].set_ylabel("|error| / sqrt 2 (px)")
-    ax[0].set_xlim(8e-3, 0.2)
+    ax[0].set_xlim(3e-3, 0.2)
     ax[0].set_ylim(5e-4, 0.3)
-    ax[0].legend(fontsize=6, markerscale=3)
+    ax[0].legend(fontsize=8, markerscale=4)
     # binned: RMS normalised error against predicted sigma (should be 1 everywhere)
     order = np.argsort(sig)
     bins = np.array_split(order, 12)
