@@ -150,8 +150,9 @@ def _draws(scene, base: Path, *, n: int, spp: int, scale: float = 1.0, stations=
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 16 open: sigma0 1.13 on the own scene; its bias-corrected centre errors are "
-    "1.33 x the model's sigma in col (a mean col error of +0.003 px in every image), 1.03 x in row",
+    reason="issue 16 open: sigma0 1.13 on the own scene; its bias-corrected centre errors are 1.33 x "
+    "the model's one sigma in col, 1.03 x in row: the noise is 30-50 % larger along the dots' minor axis "
+    "(col here), which one sigma per observation cannot carry (docs/conventions.md, Limits)",
 )
 def test_own_scene_metashape_self_calibration(tmp_path):
     # the scene of this project's design (another slope, camera, lens model, family and layout
