@@ -48,7 +48,6 @@ __all__ = [
     "detector_sigma_px",
     "FIT_SPP_RANGE",
     "control_layouts",
-    "station_has_roll",
     "describe_geometry",
     "LAYOUTS",
     "place_stations",
@@ -158,19 +157,20 @@ class CandidateStation:
     aim: tuple[float, float, float] | None = None
 
     def station(self, name: str) -> Station:
-        """The scene format's station (the roll is not part of it)."""
+        """The scene format's station, named ``name``."""
         return Station(
             name=name,
             azimuth_deg=float(self.azimuth_deg),
             distance_m=float(self.distance_m),
             height_m=float(self.height_m),
             aim=self.aim,
+            roll_deg=float(self.roll_deg),
         )
 
     def orientation(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         """``X0`` (3,) m and ``R_wc`` (3, 3) (``x_cam = R_wcᵀ (X − X0)``), rolled by roll_deg."""
         eo = scene.orientation(self.station("c"))
-        return eo.X0, eo.R_wc @ frames.rot_z(math.radians(self.roll_deg))
+        return eo.X0, eo.R_wc
 
 
 @dataclass(frozen=True)
@@ -704,7 +704,7 @@ def search_designs(
     ``max_images``), the arc's span (multiples of ``azimuth_step_deg`` within the region's
     azimuths, centred on its middle), ``distances`` distances and ``heights`` heights across
     the region, the rolls (0° only without self-calibration; 0/90° alternating too with it,
-    where the scene format has a station roll: :func:`station_has_roll`)
+    with it)
     and the control layouts (:func:`control_layouts`); then, per (images, control points),
     a local refinement of the best design's span, distance and height (coordinate steps
     halved ``refine_rounds`` times, staying in the region).  The cost of a design is images +
@@ -725,8 +725,8 @@ def search_designs(
         if region.height_m[1] > region.height_m[0]
         else [region.height_m[0]]
     )
-    # rolled images help self-calibration; only where the scene format can write a roll
-    roll_sets = [(0.0,)] + ([(0.0, 90.0)] if model.P and station_has_roll() else [])
+    # rolled images help self-calibration
+    roll_sets = [(0.0,)] + ([(0.0, 90.0)] if model.P else [])
     layouts = control_layouts(scene, max_control=max_control)
     if not layouts:
         raise DesignError(
@@ -870,11 +870,6 @@ def _refine(model: DesignModel, p: Prediction, region: Region, *, rounds: int, s
     return best
 
 
-def station_has_roll() -> bool:
-    """Whether the scene format's :class:`~facadebench.scenes.scene.Station` has a ``roll_deg``."""
-    return "roll_deg" in {f.name for f in dataclasses.fields(Station)}
-
-
 def _check_visibility(model: DesignModel, region: Region) -> None:
     """One line when no station of the region sees the wall, or sees its dots too small."""
     az = np.linspace(*region.azimuth_deg, 7)
@@ -938,8 +933,7 @@ def evaluate_scene_networks(
 
 
 def _candidate(st: Station) -> CandidateStation:
-    roll = float(getattr(st, "roll_deg", 0.0) or 0.0)
-    return CandidateStation(st.azimuth_deg, st.distance_m, st.height_m, roll, st.aim)
+    return CandidateStation(st.azimuth_deg, st.distance_m, st.height_m, st.roll_deg, st.aim)
 
 
 # -------------------------------------------------------------------------- output
@@ -949,20 +943,9 @@ def design_scene(
     scene: Scene, design: Design, *, control_sigma_m: Sequence[float] | None = None
 ) -> tuple[Scene, list[str]]:
     """The scene with the design's stations (``D01``, ...) and its control as case
-    ``design`` (rule ``ids``); notes (e.g. rolls the scene format cannot hold yet)."""
-    notes = []
-    has_roll = station_has_roll()
-    stations = []
-    for i, s in enumerate(design.stations):
-        st = s.station(f"D{i + 1:02d}")
-        if s.roll_deg:
-            if has_roll:
-                st = dataclasses.replace(st, roll_deg=s.roll_deg)
-            else:
-                notes.append(
-                    f"D{i + 1:02d}: roll {s.roll_deg:g}° not written (the scene format has no station roll)"
-                )
-        stations.append(st)
+    ``design`` (rule ``ids``); notes (none so far: every design the search makes is a scene)."""
+    notes: list[str] = []
+    stations = [s.station(f"D{i + 1:02d}") for i, s in enumerate(design.stations)]
     sigma = (
         tuple(control_sigma_m)
         if control_sigma_m is not None
