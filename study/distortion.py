@@ -225,14 +225,14 @@ NAMED_TRUTHS = {"opencv": _opencv_rational}
 COVER_MARGIN = 1.03
 
 
-def _covering_focal(design: str, sensor: Sensor) -> dict[str, float]:
+def _covering_focal(design: str, sensor: Sensor, *, focal_mm: float | None = None) -> dict[str, float]:
     """``{"focal_mm": F}`` scaling ``design`` (a shipped name or a CSV path) so its image circle
     covers ``sensor``'s corners (centred axis) with :data:`COVER_MARGIN`; {} where the design
-    covers them as it is."""
+    at ``focal_mm`` (None: as designed) covers them as it is."""
     from facadebench.camera.traced import TracedLens
     from facadebench.formats.prescription import read_design
 
-    lens = TracedLens.from_settings(read_design(design))
+    lens = TracedLens.from_settings(read_design(design), focal_mm=focal_mm)
     corners = sensor.photo_from_pixel(sensor.corner_pixels())
     need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
     if need <= lens.coverage_mm:
@@ -248,9 +248,9 @@ def truth_scene(network: Scene, spec: str) -> Scene:
     point 0.4 % and −0.3 % of the width and height off the centre); any other adjustable
     registry model: that model fitted (every group) to the paper camera's Brown lens over
     the sensor; a shipped design name or a prescription CSV (``traced``, ``[camera.traced]``)
-    at its own focal length (or, where that does not cover the sensor, scaled to cover its
-    corners with 3 % to spare: :data:`COVER_MARGIN`), ``NAME@F`` scaled to F mm, ``NAME@scene``
-    to the scene's nominal focal length.  Raises :class:`DistortionConfigError` (one line) for an unknown name."""
+    at its own focal length, ``NAME@scene`` scaled to the scene's nominal focal length (either,
+    where it does not cover the sensor's corners, scaled up until it does with 3 % to spare:
+    :data:`COVER_MARGIN`), ``NAME@F`` scaled to F mm (refused where it does not cover).  Raises :class:`DistortionConfigError` (one line) for an unknown name."""
     from facadebench.camera import LENS_MODELS
     from facadebench.camera.optics import DESIGN_NAMES
 
@@ -281,15 +281,17 @@ def truth_scene(network: Scene, spec: str) -> Scene:
         return _with_lens_entries(network, {"lens": name, **lens.scene_entries()})
     if name in DESIGN_NAMES or name.endswith(".csv"):
         table: dict[str, Any] = {"design": str(Path(name).resolve()) if name.endswith(".csv") else name}
-        if focal:
+        if focal and focal != "scene":
             try:
-                table["focal_mm"] = cam.nominal_focal_mm if focal == "scene" else float(focal)
+                table["focal_mm"] = float(focal)
             except ValueError:
                 raise DistortionConfigError(
                     f"truth {spec!r}: @{focal} is no focal length; use NAME@20 or NAME@scene"
                 ) from None
         else:
-            table.update(_covering_focal(table["design"], sensor))
+            if focal == "scene":
+                table["focal_mm"] = cam.nominal_focal_mm
+            table.update(_covering_focal(table["design"], sensor, focal_mm=table.get("focal_mm")))
         scene = _with_lens_entries(network, {"lens": "traced", "traced": table})
         # the printed focal length of a traced truth: its effective focal length
         return _with_lens_entries(
