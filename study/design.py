@@ -260,37 +260,42 @@ class Prediction:
 # ------------------------------------------------------------------ detector's σ model
 
 
-#: The sample counts of the detector's fit data (detect/data/sigma_fit.csv.gz): the conic-fit σ
-#: model of :func:`detector_sigma_px` is not extrapolated beyond them.
-FIT_SPP_RANGE = (4, 16)
+#: The sample counts of the detector's fit data (detect/data/sigma_fit.csv.gz, its ``spp``
+#: column): the σ of :func:`detector_sigma_px` is not extrapolated beyond them.
+FIT_SPP_RANGE = (4, 64)
 
 
 @lru_cache(maxsize=1)
 def _fit_sigma_vs_radius() -> tuple[float, float, float]:
-    """``log σ_fit = a + b log r + c log spp`` (least squares) over the detector's fit data
-    (detect/data/sigma_fit.csv.gz, its scenes' sample counts from benchmarks' FIT_SCENES
-    names: ``_s4`` 4, ``_s16``/full-scale ``big``, ``defocus``, ``lowlight``, ``steep14`` 16,
-    else 8)."""
+    """``log σ_noise = a + b log r + c log spp`` (least squares) over the detector's fit data
+    (detect/data/sigma_fit.csv.gz): ``σ_noise`` the shipped model's noise part
+    (:meth:`~facadebench.detect.sigma.SigmaModel.noise_sigma_px`) of each detection, ``r`` its
+    imaged radius, ``spp`` its render's sample count."""
+    from facadebench.detect.sigma import load_sigma_model
+
     raw = resources.files("facadebench.detect").joinpath("data/sigma_fit.csv.gz").read_bytes()
     rows = list(csv.DictReader(gzip.decompress(raw).decode().splitlines()))
-    spp16 = ("quick_s16", "quick_s16_r7", "quick_big", "quick_defocus", "quick_lowlight", "quick_steep14")
-    spp = np.array(
-        [4.0 if x["scene"] == "quick_s4_r1" else 16.0 if x["scene"] in spp16 else 8.0 for x in rows]
+
+    def col(name):
+        return np.array([float(x[name]) for x in rows])
+
+    a, b = col("a_px"), col("b_px")
+    noise = load_sigma_model().noise_sigma_px(
+        sigma_fit_px=col("sigma_fit_px"), rms_px=col("rms_px"), a_px=a, b_px=b
     )
-    r = np.sqrt([float(x["a_px"]) * float(x["b_px"]) for x in rows])
-    s = np.array([float(x["sigma_fit_px"]) for x in rows])
-    keep = (r > 0) & (s > 0)
+    r, spp = np.sqrt(a * b), col("spp")
+    keep = (r > 0) & (noise > 0) & (spp > 0)
     A = np.stack([np.ones(keep.sum()), np.log(r[keep]), np.log(spp[keep])], axis=1)
-    coef = np.linalg.lstsq(A, np.log(s[keep]), rcond=None)[0]
+    coef = np.linalg.lstsq(A, np.log(noise[keep]), rcond=None)[0]
     return float(coef[0]), float(coef[1]), float(coef[2])
 
 
 def detector_sigma_px(*, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, spp: int = 16) -> np.ndarray:
     """(N,) expected centre σ (px, per coordinate) of dots imaged with semi-axes ``a_px >=
     b_px`` (px) in a render of ``spp`` samples per pixel: the detector's calibrated model
-    (:mod:`facadebench.detect.sigma`, raw centres, eccentricity term included) at the
-    conic-fit σ its fit data show at that imaged radius and sample count (a power law in r
-    and spp fitted to ``detect/data/sigma_fit.csv.gz``; spp clipped to :data:`FIT_SPP_RANGE`)."""
+    (:mod:`facadebench.detect.sigma`, raw centres, eccentricity term included), its noise part
+    as its fit data show it at that imaged radius and sample count (a power law in r and spp
+    fitted to ``detect/data/sigma_fit.csv.gz``; spp clipped to :data:`FIT_SPP_RANGE`)."""
     from facadebench.detect.sigma import eccentricity_scale_px, load_sigma_model
 
     c0, c_r, c_spp = _fit_sigma_vs_radius()
@@ -298,9 +303,9 @@ def detector_sigma_px(*, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, sp
     b = np.asarray(b_px, float)
     r = np.sqrt(np.maximum(a * b, 1e-6))
     n = float(np.clip(spp, *FIT_SPP_RANGE))
-    sigma_fit = np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n))
-    ecc = eccentricity_scale_px(a_px=a, b_px=b, focal_px=focal_px)
-    return load_sigma_model().sigma_px(sigma_fit_px=sigma_fit, a_px=a, b_px=b, eccentricity_px=ecc)
+    noise = np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n))
+    ecc = load_sigma_model().eccentricity_scale * eccentricity_scale_px(a_px=a, b_px=b, focal_px=focal_px)
+    return np.sqrt(noise * noise + ecc * ecc)
 
 
 # ------------------------------------------------------------------------ the model
