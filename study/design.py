@@ -19,7 +19,7 @@ import dataclasses
 import gzip
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
@@ -148,13 +148,14 @@ def default_region(scene: Scene) -> Region:
 class CandidateStation:
     """One image of a candidate network: a station position (as the scene's stations) aimed
     at ``aim`` (object coordinates, m; None: the slope centre) and a roll about the optical
-    axis ``roll_deg``."""
+    axis ``roll_deg``; ``name``: the scene station it is, where it is one ("": a candidate)."""
 
     azimuth_deg: float
     distance_m: float
     height_m: float
     roll_deg: float = 0.0
     aim: tuple[float, float, float] | None = None
+    name: str = ""
 
     def station(self, name: str) -> Station:
         """The scene format's station, named ``name``."""
@@ -348,7 +349,10 @@ class DesignModel:
     each target's imaged size.  ``ap``: the self-calibration (as ``facadebench adjust --ap``;
     ``none`` holds the camera fixed).  ``control_sigma_m``: the survey σ per axis (default the
     first control case's).  ``spp``: the render's samples per pixel for the detector σ
-    (default the scene's ``render.spp``).
+    (default the scene's ``render.spp``).  ``observed_sigma_px``: σ (px) by ``(station name,
+    target id)`` of observations already made (e.g. an image set's ``observations.csv``):
+    they replace the predicted σ of those targets in the scene's own stations (the noise of a
+    network that was photographed, for comparing the design with its adjustment).
     """
 
     def __init__(
@@ -359,6 +363,7 @@ class DesignModel:
         ap: str = "none",
         control_sigma_m: Sequence[float] | None = None,
         spp: int | None = None,
+        observed_sigma_px: Mapping[tuple[str, int], float] | None = None,
     ) -> None:
         from facadebench.adjust.problem import ap_sigma
         from facadebench.detect.ring import RingConfig
@@ -372,6 +377,7 @@ class DesignModel:
         self.lens, self.sensor = cam.lens, cam.sensor
         self.focal_px = float(cam.focal_px)
         self.sigma_px = sigma_px
+        self.observed_sigma_px = dict(observed_sigma_px or {})
         self.spp = int(spp if spp is not None else scene.render.spp)
         sig = ap_sigma(self.lens, ap)
         self.free = np.flatnonzero(sig != 0)
@@ -430,6 +436,9 @@ class DesignModel:
             )
         else:
             sig = np.full(K, float(self.sigma_px))
+        if st.name and self.observed_sigma_px:
+            seen = [self.observed_sigma_px.get((st.name, int(t))) for t in self.ids]
+            sig = np.array([s if o is None else float(o) for s, o in zip(sig, seen)])
         J_c = J_c[..., self.free]
         good = vis & np.isfinite(J_X).all(axis=(1, 2)) & np.isfinite(J_eo).all(axis=(1, 2))
         good &= np.isfinite(J_c).all(axis=(1, 2))
@@ -938,7 +947,7 @@ def evaluate_scene_networks(
 
 
 def _candidate(st: Station) -> CandidateStation:
-    return CandidateStation(st.azimuth_deg, st.distance_m, st.height_m, st.roll_deg, st.aim)
+    return CandidateStation(st.azimuth_deg, st.distance_m, st.height_m, st.roll_deg, st.aim, name=st.name)
 
 
 # -------------------------------------------------------------------------- output

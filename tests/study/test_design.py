@@ -12,6 +12,7 @@ import pytest
 
 from facadebench.adjust.solver import adjust
 from facadebench.adjust.synthetic import synthetic_network
+from facadebench.formats.observations import read_observations
 from facadebench.scenes.scene import load_scene
 from facadebench.study import design as dz
 from facadebench.study.cli import main
@@ -47,13 +48,18 @@ def test_a_priori_sigma_is_the_full_adjustments_covariance(ap, names, case):
 
 
 def test_predicted_sigma_agrees_with_the_paper_study():
-    """The paper preset's 25 pairs x 4 control cases (without APs): σ0 of the reference run x
-    the design's a-priori σ (the detector's σ model at the reference's full resolution and
-    16 spp) is the study's a-posteriori Sx, Sy, Sz and Sp within 10 % (the issue's figure; the
-    spread observed is 0.95-1.07).  Same noise: the a-posteriori covariance is σ0² times the
-    a-priori one of the observations' σ, which the detector's model supplies."""
+    """The paper preset's 25 pairs x 4 control cases (without APs) at full resolution: σ0 of the
+    reference run x the design's a-priori σ is the study's a-posteriori Sx, Sy, Sz and Sp
+    (the a-posteriori covariance is σ0² times the a-priori one).  Same noise, as the issue
+    asks: the design takes the σ of the reference's own detections (its observations.csv)
+    for the targets they found, and its own visibility rule for which targets each image
+    sees.  What is left is the linearisation point (the truth here, the estimates there; 1e-4
+    of the geometry) and targets the two count differently: the issue's bound is 10 %; 2 % is
+    kept here (measured 0.999-1.002), so a lost or extra target in a pair still fails."""
     scene = load_scene(str(REFERENCE / "imageset" / "scene.toml"))
-    model = dz.DesignModel(scene, ap="none", spp=16)
+    o = read_observations(REFERENCE / "imageset" / "observations.csv")
+    seen = {(im, int(t)): float(s) for im, t, s in zip(o.image, o.target_id, o.sigma_px)}
+    model = dz.DesignModel(scene, ap="none", spp=16, observed_sigma_px=seen)
     rows = {(r["pair"], r["case"]): r for r in dz.evaluate_scene_networks(model)}
     with open(REFERENCE / "results.csv") as f:
         ref = [r for r in csv.DictReader(f) if r["ap"] == "none"]
@@ -68,7 +74,7 @@ def test_predicted_sigma_agrees_with_the_paper_study():
             ("predicted_sigma_rms_mm", "sp_m"),
         ):
             ratio = 1e-3 * p[mine] * s0 / float(r[theirs])
-            assert 0.9 <= ratio <= 1.1, (r["fixed"], r["other"], r["case"], theirs, ratio)
+            assert 0.98 <= ratio <= 1.02, (r["fixed"], r["other"], r["case"], theirs, ratio)
 
 
 def _three_image_network():
