@@ -22,6 +22,7 @@ z``; an object in front of the lens has ``z < 0``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import math
@@ -100,6 +101,14 @@ def _isfinite(x):
         return np.isfinite(x)
     dr = _drjit()
     return dr.isfinite(x)
+
+
+def _fma(a, b, c):
+    """``a * b + c``: one rounding on Dr.Jit (``dr.fma``), two on numpy."""
+    if _is_numpy(a, b, c):
+        return a * b + c
+    dr = _drjit()
+    return dr.fma(a, b, c)
 
 
 def _maximum(a, b):
@@ -376,6 +385,57 @@ class Design:
             with np.errstate(all="ignore"):  # a lost ray may divide by zero: it is masked
                 return self._trace(ox, oy, oz, dx, dy, dz, alive=alive, film_z_mm=film_z_mm, clip=clip)
         return self._trace(ox, oy, oz, dx, dy, dz, alive=alive, film_z_mm=film_z_mm, clip=clip)
+
+    def trace_lean(
+        self, ox: Components, oy: Components, oz: Components, dx: Components, dy: Components, dz: Components
+    ) -> tuple[Components, ...]:
+        """:meth:`trace` with the clear apertures, no film plane and no stop heights, in fewer
+        operations (for the render kernel of :mod:`facadebench.render.traced_sensor`, where the
+        trace is most of the camera's cost).  Same arguments; returns ``(x, y, z, dx, dy, dz,
+        alive)``, the same rays to the rounding of the components' precision
+        (tests/camera/test_trace_lean.py).
+
+        The same arithmetic as :meth:`trace`, rearranged: the cosine of incidence is the square
+        root of the discriminant (for a unit direction and the vertex-side root, ``-n·d = b - c t
+        = sqrt(b² - c cc)``), so Snell's ``1 - η²(1 - cos²)`` is ``1 - η² + η² disc``; a flat
+        surface is a plane crossing; the point is kept relative to the next vertex; products are
+        fused (``dr.fma``).  A ray that misses a sphere or is totally reflected gets NaN
+        components (the square root of a negative number), which fail the next aperture test
+        (or, after the last surface, the final ``dz == dz``): no separate masks.
+        """
+        c_all, t_all = self.curvature_per_mm, self.thickness_mm
+        n1_all, n2_all = self.ior_before, self.ior_after
+        x, y, pz = ox, oy, oz  # pz: z relative to the vertex of the surface met next
+        alive = True
+        with np.errstate(all="ignore") if _is_numpy(ox, oy, oz, dx, dy, dz) else contextlib.nullcontext():
+            for i in range(len(self)):
+                c = float(c_all[i])
+                if c == 0.0:
+                    t = -pz / dz
+                    x, y, pz = _fma(t, dx, x), _fma(t, dy, y), 0.0 * pz
+                    s, disc = dz, dz * dz  # cos_i of the normal (0, 0, -1)
+                else:
+                    b = dz - c * _fma(x, dx, _fma(y, dy, pz * dz))
+                    cc = _fma(c, _fma(x, x, _fma(y, y, pz * pz)), -2.0 * pz)
+                    disc = _fma(b, b, -c * cc)
+                    s = _sqrt(disc)
+                    pos = b > 0.0
+                    # the root on the vertex side, in the form without cancellation (as trace)
+                    t = _select(pos, cc / _select(pos, b + s, 1.0), (b - s) * (1.0 / c))
+                    x, y, pz = _fma(t, dx, x), _fma(t, dy, y), _fma(t, dz, pz)
+                r = 0.5 * float(self.aperture_diameter_mm[i])
+                alive = alive & (_fma(x, x, y * y) <= r * r)  # false for NaN
+                n1, n2 = float(n1_all[i]), float(n2_all[i])
+                if n1 != n2:
+                    eta = n1 / n2
+                    g = eta * s - _sqrt(_fma(eta * eta, disc, 1.0 - eta * eta))
+                    gc = g * c  # the normal is (c x, c y, c z - 1)
+                    dx, dy, dz = _fma(eta, dx, gc * x), _fma(eta, dy, gc * y), _fma(eta, dz, _fma(gc, pz, -g))
+                if i + 1 < len(self):
+                    pz = pz - float(t_all[i])
+            alive = alive & (dz == dz)  # a ray totally reflected at the last surface
+        z = pz + float(self.vertex_z_mm[-1])
+        return x, y, z, dx, dy, dz, alive
 
     def _trace(self, ox, oy, oz, dx, dy, dz, *, alive, film_z_mm, clip, masks=None):
         c_all, z_v = self.curvature_per_mm, self.vertex_z_mm

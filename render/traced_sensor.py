@@ -16,8 +16,9 @@ film, origin at the first vertex, mm):
    film point on the +x axis, one per film-radius interval, gathered from a table), rotated to
    the film point's azimuth.
 3. The ray from the film point toward it is traced backward through every surface
-   (:meth:`Design.reversed`, the arithmetic of :meth:`Design.trace`: Snell's law, rays outside
-   a clear aperture, missing a sphere or totally reflected are lost and get weight 0).
+   (:meth:`Design.reversed`, :meth:`Design.trace_lean`: the rays of :meth:`Design.trace` in
+   fewer kernel operations; Snell's law, rays outside a clear aperture, missing a sphere or
+   totally reflected are lost and get weight 0).
 4. A surviving ray leaves the front surface into object space: lens frame -> camera frame
    (``z_cam = z_lens - entrance_pupil_z_mm``) -> world (mm -> m, ``R_wc``, ``X0``).
 
@@ -109,11 +110,21 @@ def _backward(design: Design, film_z_mm: float, fx, fy, px, py):
     rev = design.reversed()
     length = design.length_mm
     dx, dy, dz = px - fx, py - fy, 0.0 * fx + (length - film_z_mm)
-    inv = 1.0 / ((dx * dx + dy * dy + dz * dz) ** 0.5)
+    inv = 1.0 / _sqrt(dx * dx + dy * dy + dz * dz)
     dx, dy, dz = dx * inv, dy * inv, dz * inv
     # the reversed design's frame: z_rev = L - z (a reflection; the axial symmetry keeps x, y)
-    x, y, zr, ex, ey, ez, alive, _, _ = rev.trace(fx, fy, 0.0 * fx + (length - film_z_mm), dx, dy, -dz)
+    x, y, zr, ex, ey, ez, alive = rev.trace_lean(fx, fy, 0.0 * fx + (length - film_z_mm), dx, dy, -dz)
     return x, y, length - zr, ex, ey, -ez, alive
+
+
+def _sqrt(v):
+    """Square root of numpy or Dr.Jit values (``** 0.5`` on Dr.Jit is ``exp2(0.5 log2 v)``: about
+    100 kernel operations instead of one)."""
+    if isinstance(v, (np.ndarray, np.generic, float, int)):
+        return np.sqrt(v)
+    import drjit as dr
+
+    return dr.sqrt(v)
 
 
 def backward_trace(lens: LensModel, fx: Any, fy: Any, px: Any, py: Any) -> tuple[Any, ...]:
@@ -235,7 +246,7 @@ def sample_exit_pupil(
     unit samples ``(u, v)``: ``(x, y)`` mm on the rear-vertex plane and the box area (mm², the
     inverse pdf).  numpy, or Dr.Jit with ``gather(fx, fy, r, n)`` returning the box of each
     sample's interval and the cosine and sine of its azimuth."""
-    r = (fx * fx + fy * fy) ** 0.5
+    r = _sqrt(fx * fx + fy * fy)
     n = len(bounds.x0)
     if gather is None:
         idx = np.minimum((r * (1.0 / bounds.r_step_mm)).astype(np.int64), n - 1)
