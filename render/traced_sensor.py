@@ -112,8 +112,9 @@ def _backward(design: Design, film_z_mm: float, fx, fy, px, py):
     dx, dy, dz = px - fx, py - fy, 0.0 * fx + (length - film_z_mm)
     inv = 1.0 / _sqrt(dx * dx + dy * dy + dz * dz)
     dx, dy, dz = dx * inv, dy * inv, dz * inv
-    # the reversed design's frame: z_rev = L - z (a reflection; the axial symmetry keeps x, y)
-    x, y, zr, ex, ey, ez, alive = rev.trace_lean(fx, fy, 0.0 * fx + (length - film_z_mm), dx, dy, -dz)
+    # the reversed design's frame: z_rev = L - z (a reflection; the axial symmetry keeps x, y);
+    # the ray starts where it crosses the rear-vertex plane, z_rev = 0: (px, py)
+    x, y, zr, ex, ey, ez, alive = rev.trace_lean(px, py, 0.0 * px, dx, dy, -dz)
     return x, y, length - zr, ex, ey, -ez, alive
 
 
@@ -332,7 +333,8 @@ def _define_class():
             self.R = [[opaque(R[i, j]) for j in range(3)] for i in range(3)]
             self.X0 = [opaque(M[i, 3]) for i in range(3)]
             b = self.bounds
-            self.tables = [mi.Float(np.asarray(t, np.float32)) for t in (b.x0, b.x1, b.y0, b.y1)]
+            # one row (x0, x1, y0, y1) per film-radius interval: one packet gather per sample
+            self.table = mi.Float(np.stack([b.x0, b.x1, b.y0, b.y1], axis=1).astype(np.float32).ravel())
             self.m_needs_sample_3 = True
 
         def _rotate(self, x, y, z):
@@ -345,7 +347,8 @@ def _define_class():
 
         def _gather(self, fx, fy, r, n):
             idx = mi.UInt32(dr.minimum(r * (1.0 / self.bounds.r_step_mm), float(n - 1)))
-            x0, x1, y0, y1 = (dr.gather(mi.Float, t, idx) for t in self.tables)
+            box = dr.gather(mi.Vector4f, self.table, idx)
+            x0, x1, y0, y1 = box.x, box.y, box.z, box.w
             pos = r > 0.0
             inv = 1.0 / dr.select(pos, r, 1.0)
             return x0, x1, y0, y1, dr.select(pos, fx * inv, 1.0), dr.select(pos, fy * inv, 0.0)
@@ -363,7 +366,7 @@ def _define_class():
             bx, by, area = sample_exit_pupil(b, fx, fy, sample3.x, sample3.y, gather=self._gather)
             film_z = float(lens.film_z_mm)
             x, y, z, ex, ey, ez, alive = _backward(lens.design, film_z, fx, fy, bx, by)
-            alive = alive & (area > 0.0) & dr.isfinite(ex) & dr.isfinite(ez)
+            alive = alive & (area > 0.0)  # a passing ray of trace_lean has finite components
             d_axial = film_z - b.rear_z_mm
             gx, gy = bx - fx, by - fy
             l2 = gx * gx + gy * gy + d_axial * d_axial
@@ -374,6 +377,7 @@ def _define_class():
             ex, ey = dr.select(alive, ex, 0.0), dr.select(alive, ey, 0.0)
             ez = dr.select(alive, ez, -1.0)
             origin = mi.Point3f(self.X0[0], self.X0[1], self.X0[2]) + self._rotate(x, y, zc) * 1e-3
+            # normalised: after 13 refractions in float32 the direction's length is 1 ± 2.5e-6
             ray = mi.Ray3f(origin, dr.normalize(self._rotate(ex, ey, ez)), time, wavelengths)
             ray.maxt = dr.select(alive, ray.maxt, 0.0)  # a lost ray meets nothing (weight 0)
             return ray, weight * w
