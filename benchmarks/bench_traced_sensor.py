@@ -1,6 +1,6 @@
 """Speed of the traced sensor against Mitsuba's built-in ``perspective`` camera.
 
-``.venv/bin/python benchmarks/bench_traced_sensor.py [--scene quick] [--design wide-22mm] [--width 600] [--spp 16] [--repeat 3]``
+``.venv/bin/python benchmarks/bench_traced_sensor.py [--scene quick] [--design wide-22mm] [--width 600] [--spp 16] [--repeat 3] [--llvm-vector-width 32]``
 
 Renders one station of a scene with the same film, sampler, integrator and scene content
 through (a) the built-in ``perspective`` sensor (same pose, the horizontal field of view of the
@@ -11,7 +11,8 @@ sensor in an empty scene (a constant sky only), which is the sensor's own cost: 
 gather and the trace through every surface, with next to no integrator work.
 Prints the median wall time of ``mi.render`` + transfer over ``--repeat`` runs after one
 warm-up render (kernel compilation excluded; the three renders interleaved), the ratio to (a) and the fraction of the traced
-sensor's samples that pass the lens.
+sensor's samples that pass the lens.  ``--llvm-vector-width``: the lanes of Dr.Jit's LLVM
+kernels for every render of the run (an experiment, docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -42,7 +43,40 @@ def _time(mi, scene_dicts, spp, repeat):
     return first, [statistics.median(ts) for ts in times]
 
 
-def run(scene_name="quick", design="wide-22mm", width=600, spp=16, repeat=3, f_number=8.0, variant=None):
+def set_llvm_vector_width(width: int) -> int:
+    """Set the lanes of Dr.Jit's LLVM kernels (an experiment: Dr.Jit 1.5 has no Python call for
+    it, so this calls its C++ ``jit_llvm_set_target`` through ctypes, keeping the detected CPU
+    and features).  Call it after the variant is set and before the first render: changing it
+    after kernels have run crashes the process.  Returns the width before."""
+    import ctypes
+    import pathlib
+
+    import drjit
+
+    lib = ctypes.CDLL(str(pathlib.Path(drjit.__file__).parent / "libdrjit-core.so"))
+    lib._Z21jit_llvm_vector_widthv.restype = ctypes.c_uint32
+    lib._Z19jit_llvm_target_cpuv.restype = ctypes.c_char_p
+    lib._Z24jit_llvm_target_featuresv.restype = ctypes.c_char_p
+    before = int(lib._Z21jit_llvm_vector_widthv())
+    cpu, features = lib._Z19jit_llvm_target_cpuv(), lib._Z24jit_llvm_target_featuresv()
+    lib._Z19jit_llvm_set_targetPKcS0_j(
+        ctypes.c_char_p(cpu), ctypes.c_char_p(features), ctypes.c_uint32(width)
+    )
+    if int(lib._Z21jit_llvm_vector_widthv()) != width:
+        raise RuntimeError(f"--llvm-vector-width {width}: Dr.Jit kept {before} lanes; use 4, 8, 16 or 32")
+    return before
+
+
+def run(
+    scene_name="quick",
+    design="wide-22mm",
+    width=600,
+    spp=16,
+    repeat=3,
+    f_number=8.0,
+    variant=None,
+    llvm_vector_width=None,
+):
     from facadebench.camera import TracedLens
     from facadebench.formats.prescription import read_design
     from facadebench.render import build
@@ -50,6 +84,11 @@ def run(scene_name="quick", design="wide-22mm", width=600, spp=16, repeat=3, f_n
 
     var = build.ensure_variant(variant)
     import mitsuba as mi
+
+    if llvm_vector_width:
+        if not var.startswith("llvm_"):
+            raise ValueError(f"--llvm-vector-width: the variant {var} is not an LLVM one")
+        set_llvm_vector_width(llvm_vector_width)
 
     scene = load_scene(scene_name)
     st = scene.stations[0]
@@ -95,6 +134,7 @@ def run(scene_name="quick", design="wide-22mm", width=600, spp=16, repeat=3, f_n
         f"{scene_name} {st.name}: {fmt.width_px} x {fmt.height_px} px, {spp} spp, {var}, "
         f"path max_depth {scene.render.max_depth}; {design} at {d.efl_mm:.1f} mm f/{f_number:g}, "
         f"focus {focus_m:.2f} m; {passing:.0%} of the traced samples pass the lens"
+        + (f"; LLVM vector width {llvm_vector_width}" if llvm_vector_width else "")
     )
     for name, first, med in rows:
         print(f"  {name:26s} first {first:6.3f} s   median {med:6.3f} s   x{med / ref:5.2f}")
@@ -110,8 +150,14 @@ def main(argv=None):
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--f-number", type=float, default=8.0)
     p.add_argument("--variant", default=None)
+    p.add_argument(
+        "--llvm-vector-width",
+        type=int,
+        default=None,
+        help="lanes of the LLVM kernels (an experiment; Dr.Jit picks 16 on AVX-512, 8 on AVX2)",
+    )
     a = p.parse_args(argv)
-    run(a.scene, a.design, a.width, a.spp, a.repeat, a.f_number, a.variant)
+    run(a.scene, a.design, a.width, a.spp, a.repeat, a.f_number, a.variant, a.llvm_vector_width)
 
 
 if __name__ == "__main__":
