@@ -37,30 +37,34 @@ def test_lean_trace_gives_the_rays_of_trace_on_numpy(name, backward):
         np.testing.assert_allclose(got[k][ok], ref[k][ok], atol=1e-9, rtol=0)
 
 
-def test_lean_trace_is_trace_to_float32_precision_on_drjit(mitsuba_llvm):
-    """The traced sensor's case: rays from film points to the rear-vertex plane of the reversed
-    wide-22mm, on Dr.Jit float32 arrays, against the float64 numpy trace.  Positions agree to
-    2e-5 mm and directions to 2e-6 (float32 has 7 digits: 1e-6 mm at 20 mm, accumulated over 13
-    surfaces; Design.trace on float32 itself is off by as much), the masks exactly."""
+@pytest.mark.parametrize("name", DESIGN_NAMES)
+def test_lean_trace_is_trace_to_float32_precision_on_drjit(mitsuba_llvm, name):
+    """The traced sensor's case: rays from film points (the back focal distance behind the rear
+    vertex, out to twice the rear clear radius) to points of the rear-vertex plane, backward
+    through the design, on Dr.Jit float32 arrays, against the float64 numpy trace; the masks
+    agree exactly.  Positions within 3e-5 mm and directions within 1e-5: float32 carries 7
+    digits (1e-6 mm at 20 mm), accumulated over up to 13 surfaces.  Measured: positions
+    5e-6 to 1.9e-5 mm, as ``Design.trace`` on float32 (8e-6 to 1.7e-5); directions 8e-7 to
+    1.7e-6, but 7.2e-6 through the fisheye (``trace`` 2.9e-6), where the cosine of a grazing
+    incidence, the square root of a small discriminant, loses digits."""
     import drjit as dr
 
     Float = dr.llvm.ad.Float
-    d = read_design("wide-22mm").reversed()
+    d = read_design(name)
+    film_z = -float(d.bfd_mm)
+    d = d.reversed()
     rng = np.random.default_rng(7)
-    n = 4000
-    film_z = -15.0  # 15 mm behind the rear vertex (about the back focal distance)
-    fx, fy = rng.uniform(-16.0, 16.0, n), rng.uniform(-11.0, 11.0, n)
-    px, py = rng.uniform(-5.0, 5.0, n), rng.uniform(-5.0, 5.0, n)
+    n = 20_000
+    r = 0.5 * float(d.aperture_diameter_mm[0])
+    fx, fy = rng.uniform(-2 * r, 2 * r, n), rng.uniform(-2 * r, 2 * r, n)
+    px, py = rng.uniform(-r, r, n), rng.uniform(-r, r, n)
     dx, dy, dz = px - fx, py - fy, np.full(n, -film_z)
     norm = np.sqrt(dx * dx + dy * dy + dz * dz)
     rays = (fx, fy, np.full(n, film_z), dx / norm, dy / norm, dz / norm)
     ref = d.trace(*rays)
     got32 = d.trace_lean(*(Float(np.asarray(v, np.float32)) for v in rays))
-    old32 = d.trace(*(Float(np.asarray(v, np.float32)) for v in rays))
-    alive = np.asarray(got32[6])
-    np.testing.assert_array_equal(alive, ref[6])
-    assert min(ref[6].sum(), (~ref[6]).sum()) >= 400
+    np.testing.assert_array_equal(np.asarray(got32[6]), ref[6])
+    assert min(ref[6].sum(), (~ref[6]).sum()) >= 500  # both passing and lost rays are compared
     ok = ref[6]
-    for k, tol in zip(range(6), (2e-5, 2e-5, 2e-5, 2e-6, 2e-6, 2e-6), strict=True):
+    for k, tol in zip(range(6), (3e-5, 3e-5, 3e-5, 1e-5, 1e-5, 1e-5), strict=True):
         np.testing.assert_allclose(np.asarray(got32[k])[ok], ref[k][ok], atol=tol, rtol=0)
-        np.testing.assert_allclose(np.asarray(old32[k])[ok], ref[k][ok], atol=tol, rtol=0)
