@@ -229,15 +229,16 @@ def _covering_focal(design: str, sensor: Sensor, *, focal_mm: float | None = Non
     """``{"focal_mm": F}`` scaling ``design`` (a shipped name or a CSV path) so its image circle
     covers ``sensor``'s corners (centred axis) with :data:`COVER_MARGIN`; {} where the design
     at ``focal_mm`` (None: as designed) covers them as it is."""
-    from facadebench.camera.traced import TracedLens
     from facadebench.formats.prescription import read_design
 
-    lens = TracedLens.from_settings(read_design(design), focal_mm=focal_mm)
+    d = read_design(design)
+    d = d if focal_mm is None else d.scaled(focal_mm=focal_mm)
     corners = sensor.photo_from_pixel(sensor.corner_pixels())
     need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
-    if need <= lens.coverage_mm:
+    have = d.coverage_mm()
+    if need <= have:
         return {}
-    return {"focal_mm": lens.focal_mm(sensor) * need / lens.coverage_mm * COVER_MARGIN}
+    return {"focal_mm": d.efl_mm * need / have * COVER_MARGIN}
 
 
 def truth_scene(network: Scene, spec: str) -> Scene:
