@@ -26,6 +26,9 @@ __all__ = [
     "NominalFit",
     "lens_report",
     "fit_model",
+    "fit_continued",
+    "fit_rotation",
+    "rotate",
     "fit_nominal",
     "relative_illumination",
     "GRID_COLUMNS",
@@ -230,6 +233,123 @@ def fit_model(
     lens = cls.from_vector(x)
     err = lens.project(rays, sensor=sensor, on_failure="nan") - pixels
     return lens, err
+
+
+def rotate(rays: np.ndarray, rotvec_rad: np.ndarray) -> np.ndarray:
+    """``rays`` (n, 3) rotated by the rotation vector ``rotvec_rad`` (3,) (axis × angle, rad;
+    Rodrigues): ``R d`` with ``R = exp([ω]×)``, the same frame in and out."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(np.asarray(rotvec_rad, float)).apply(np.asarray(rays, float))
+
+
+def fit_rotation(
+    lens: LensModel,
+    *,
+    pixels: np.ndarray,
+    rays: np.ndarray,
+    sensor: Sensor,
+    iterations: int = 8,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation of the camera frame that best aligns ``lens``'s image of ``rays`` (n, 3)
+    with ``pixels`` (n, 2): ``ω`` (3,) rad minimising ``Σ |lens.project(R(ω) d) − pixel|²`` (Gauss–
+    Newton from 0; points the lens cannot image are left out).  The *implied rotation* of a
+    projection difference (docs/distortion.md): a camera's principal point trades against its
+    exterior orientation's rotation, so two lenses that differ by it image the object alike.
+    Returns ``ω`` and the linearised rotation Jacobian ``A`` (n, 2, 3) px/rad of every ray at
+    ``ω`` (NaN where the lens cannot image it)."""
+    d = np.asarray(rays, float)
+    g = np.asarray(pixels, float)
+    w = np.zeros(3)
+
+    def lin(w):
+        rd = rotate(d, w)
+        with np.errstate(all="ignore"):
+            r, J_p, _ = lens.reprojection_jacobians(g, rd, sensor=sensor)
+        # left perturbation R ← exp([δ]×) R: δ(R d) = δ × (R d) = −[R d]× δ
+        skew = np.zeros((len(d), 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -rd[:, 2], rd[:, 1], -rd[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = rd[:, 2], -rd[:, 1], rd[:, 0]
+        return r, -np.einsum("nij,njk->nik", J_p, skew)
+
+    for _ in range(iterations):
+        r, A = lin(w)
+        ok = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(A), axis=(1, 2))
+        if np.count_nonzero(ok) < 2:
+            return np.zeros(3), np.full((len(d), 2, 3), np.nan)
+        step = np.linalg.lstsq(A[ok].reshape(-1, 3), -r[ok].reshape(-1), rcond=None)[0]
+        w = w + step
+        if np.max(np.abs(step)) < 1e-14:
+            break
+    _, A = lin(w)
+    return w, A
+
+
+def _continuation(cls, groups: tuple[str, ...]) -> list[tuple[str, ...]]:
+    """The steps of :func:`fit_continued`: the model's presets (in their order) whose free
+    parameters all are free in ``groups``, then ``groups`` itself where it is none of them."""
+
+    def free(gs):
+        names = [g for g in gs if g in cls.param_names]
+        return set(cls.group_indices(*[g for g in gs if g not in names])) | {
+            cls.param_names.index(n) for n in names
+        }
+
+    target = free(groups)
+    steps = [tuple(gr) for gr in cls.ap_presets.values() if free(gr) <= target]
+    if not steps or free(steps[-1]) != target:
+        steps.append(tuple(groups))
+    return steps
+
+
+def fit_continued(
+    model: str,
+    groups: tuple[str, ...],
+    *,
+    pixels: np.ndarray,
+    rays: np.ndarray,
+    sensor: Sensor,
+    focal_mm: float,
+    rotation: bool = False,
+) -> tuple[LensModel, np.ndarray]:
+    """The noise-free best fit of ``model`` with ``groups`` free (:func:`fit_model`'s arguments),
+    by continuation: the printed prior's pinhole first (preset ``none``), then each preset of
+    the model whose free parameters are all among ``groups`` (in the model's order), each
+    started from the previous fit, then ``groups`` itself: what ``facadebench lens`` fits
+    (:func:`lens_report`), so a preset's result is that preset's lens_fit.csv row.  (A direct
+    fit of rational or fisheye terms from the prior can stall in a local minimum.)
+    ``rotation``: the camera frame may rotate as well (:func:`fit_rotation`, alternated with
+    the lens fit: the implied-rotation freedom of the study's projection difference).  Returns
+    the lens and its reprojection errors (n, 2) px (of the rotated rays with ``rotation``)."""
+    cls = LENS_MODELS[model]
+    d = np.asarray(rays, float)
+    fitted, err = fit_model(model, (), pixels=pixels, rays=d, sensor=sensor, focal_mm=focal_mm)
+    for step in _continuation(cls, tuple(groups)):
+        fitted, err = fit_model(
+            model, step, pixels=pixels, rays=d, sensor=sensor, focal_mm=focal_mm, start=fitted
+        )
+    if rotation:
+        w = np.zeros(3)
+        for _ in range(3):
+            dw, _ = fit_rotation(fitted, pixels=pixels, rays=rotate(d, w), sensor=sensor)
+            w = _compose(dw, w)
+            fitted, err = fit_model(
+                model,
+                tuple(groups),
+                pixels=pixels,
+                rays=rotate(d, w),
+                sensor=sensor,
+                focal_mm=focal_mm,
+                start=fitted,
+            )
+    return fitted, err
+
+
+def _compose(dw: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The rotation vector of ``R(dw) R(w)``."""
+    from scipy.spatial.transform import Rotation
+
+    return (Rotation.from_rotvec(dw) * Rotation.from_rotvec(w)).as_rotvec()
 
 
 def _fit_presets(name: str, *, pixels: np.ndarray, rays: np.ndarray, sensor: Sensor, focal_mm: float):

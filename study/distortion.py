@@ -52,6 +52,7 @@ __all__ = [
     "truth_scene",
     "distortion_jobs",
     "distortion_job",
+    "fit_floor_rms_px",
     "run_distortion_study",
 ]
 
@@ -438,7 +439,6 @@ def _start_camera(job: dict, imageset: Path, truth_scene_: Scene, out: Path) -> 
 def _evaluate_fit(job: dict, out: Path) -> dict:
     from facadebench.adjust.io import run_adjustment
     from facadebench.adjust.solver import SolverOptions
-    from facadebench.camera.lens_fit import fit_model
     from facadebench.study import distortion_stats as ds
     from facadebench.study.evaluate import evaluate_points, read_points_csv, read_truth_targets
 
@@ -477,21 +477,17 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov)
     rays = truth.unproject(pd.pixels, sensor=sensor, on_failure="nan")
     ok = np.all(np.isfinite(rays), axis=1)
-    # the least-squares problem has local minima (thin prism, rational terms): fitted from the
-    # printed prior and from the adjusted lens, the better of the two
-    floors = []
-    for st in (None, fitted):
-        _, floor_err = fit_model(
-            job["lens_model"],
-            groups,
-            pixels=pd.pixels[ok],
-            rays=rays[ok],
-            sensor=sensor,
-            focal_mm=scene.camera.nominal_focal_mm,
-            start=st,
-        )
-        floors.append(float(np.sqrt(np.nanmean(np.sum(floor_err**2, axis=1)))))
-    floor = min(floors)
+    # the noise-free floor: the continuation of `facadebench lens` (preset by preset, each from
+    # the previous: a direct fit of rational / fisheye terms can stall), with the same freedom
+    # as proj_diff (the implied rotation), on the same grid: floor ≤ proj_diff_rms_px
+    floor = fit_floor_rms_px(
+        job["lens_model"],
+        groups,
+        pixels=pd.pixels[ok],
+        rays=rays[ok],
+        sensor=sensor,
+        focal_mm=scene.camera.nominal_focal_mm,
+    )
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy (not
     # × σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)
@@ -539,9 +535,32 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         # beside results.csv (row.json, the report): the noise level and the predicted σ
         "sigma_px": sigma_px,
         "proj_diff_sigma_px": pd.sigma_px,
+        "proj_diff_hull_sigma_px": pd.hull_sigma_px,
+        "implied_rotation_deg": float(np.degrees(np.linalg.norm(pd.implied_rotation_rad))),
     }
     _write_detail(out, res, pd, fitted, truth, sensor)
     return row
+
+
+def fit_floor_rms_px(
+    model: str,
+    groups: tuple[str, ...],
+    *,
+    pixels: np.ndarray,
+    rays: np.ndarray,
+    sensor: Sensor,
+    focal_mm: float,
+) -> float:
+    """``fit_floor_rms_px``: the RMS (px) over ``pixels`` (n, 2) of the noise-free fit of
+    ``model`` with ``groups`` free to the truth's ``rays`` (n, 3, camera frame) imaged there,
+    the camera frame free to rotate as in :func:`~facadebench.study.distortion_stats.proj_diff`
+    (:func:`facadebench.camera.lens_fit.fit_continued`: the continuation of ``facadebench lens``)."""
+    from facadebench.camera.lens_fit import fit_continued
+
+    _, err = fit_continued(
+        model, tuple(groups), pixels=pixels, rays=rays, sensor=sensor, focal_mm=focal_mm, rotation=True
+    )
+    return float(np.sqrt(np.nanmean(np.sum(err**2, axis=1))))
 
 
 def _cross_validate(job: dict, res, fit, out: Path, *, sensor) -> float:

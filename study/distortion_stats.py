@@ -1,7 +1,7 @@
 """The statistics of the distortion study (docs/distortion.md): pure functions, each tested.
 
-* :func:`proj_diff`: the fitted lens against the truth lens over a dense grid of rays (the
-  same exterior orientation: both in the camera frame), over the sensor and over the
+* :func:`proj_diff`: the fitted lens against the truth lens over a dense grid of rays, after
+  the implied rotation between the two camera frames, over the sensor and over the
   observed region's convex hull, with its standard deviation predicted from the parameter
   covariance;
 * :func:`pattern_p`: a χ² test of systematic residuals (cell means over a grid on the sensor
@@ -60,8 +60,8 @@ def sensor_grid(sensor: Sensor, *, columns: int = 61) -> np.ndarray:
 class ProjDiff:
     """The fitted projection minus the truth's on a grid of rays.
 
-    ``pixels`` (n, 2): the grid (where the truth images each ray); ``diff_px`` (n, 2): fitted −
-    truth along (col, row), NaN where either lens cannot image the ray; ``rms_px`` / ``max_px``:
+    ``pixels`` (n, 2): the grid (where the truth images each ray); ``diff_px`` (n, 2): fitted
+    (after the implied rotation) − truth along (col, row), NaN where either lens cannot image the ray; ``rms_px`` / ``max_px``:
     of the vector lengths over the finite grid points; ``hull_*``: the same over the grid
     points inside the observations' convex hull (NaN without a hull); ``sigma_px``: the
     predicted standard deviation of the difference (the RMS over the grid of the per-point σ of
@@ -76,6 +76,8 @@ class ProjDiff:
     hull_max_px: float
     sigma_px: float
     hull_sigma_px: float
+    #: the implied rotation (rotation vector, rad) of the fitted camera frame against the truth's
+    implied_rotation_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def _inside_hull(points: np.ndarray, hull_of: np.ndarray) -> np.ndarray:
@@ -103,31 +105,61 @@ def proj_diff(
     observed_px: np.ndarray | None = None,
     cov: np.ndarray | None = None,
     columns: int = 61,
+    implied_rotation: bool = True,
 ) -> ProjDiff:
-    """Compare two lenses on the same camera-frame rays (module docstring).
+    """Compare two lenses on the same object-space rays, after the implied rotation
+    (docs/distortion.md, "Projection difference").
 
-    The rays are the truth's: ``truth.unproject`` of a :func:`sensor_grid` (``columns``
-    across; any registry lens, a traced one included, projects and unprojects directions);
-    each is imaged through ``fitted`` and the difference taken against the grid pixel.
-    ``observed_px`` (m, 2): the observed image points, whose convex hull bounds the observed
-    region.  ``cov`` (P, P): the a-posteriori covariance of ``fitted``'s parameters (its
-    :attr:`param_names` order, zero rows for fixed ones): propagated through the projection's
-    parameter Jacobian ``J`` (2, P) per ray, the per-point variance is ``tr(J cov Jᵀ)``.
+    The rays ``d`` are the truth's: ``truth.unproject`` of a :func:`sensor_grid` (``columns``
+    across; any registry lens, a traced one included, projects and unprojects directions).
+    A self-calibration trades the principal point against the exterior orientation's rotation
+    (a shift of the one and a turn of the other image the object alike), so the fitted camera
+    frame is the truth's turned by a small rotation ``R``: as mrcal's projection difference,
+    ``R`` (``implied_rotation_rad``) is fitted by least squares over the grid points of the
+    observed region (inside the convex hull of ``observed_px`` (m, 2); the whole grid without
+    it) to align ``fitted.project(R d)`` with the grid pixels
+    (:func:`facadebench.camera.lens_fit.fit_rotation`), and ``diff_px`` is
+    ``fitted.project(R d) − pixel`` (``implied_rotation=False``: ``R = I``).
+    ``cov`` (P, P): the a-posteriori covariance of ``fitted``'s parameters (its
+    :attr:`param_names` order, zero rows for fixed ones).  A parameter error δp moves the
+    projection by ``J δp`` (J (2, P) per ray) and the fitted rotation by the least-squares
+    ``δω = −(A_Hᵀ A_H)⁻¹ A_Hᵀ J_H δp`` (A (2, 3) the rotation Jacobian, H the region's
+    points): the difference moves by ``J̃ δp`` with ``J̃ = J − A (A_Hᵀ A_H)⁻¹ A_Hᵀ J_H``, the
+    Jacobian projected onto the complement of the rotation's directions; the per-point
+    variance is ``tr(J̃ cov J̃ᵀ)``.
     """
+    from facadebench.camera.lens_fit import fit_rotation, rotate
+
     g = sensor_grid(sensor, columns=columns)
     rays = truth.unproject(g, sensor=sensor, on_failure="nan")
     ok = np.all(np.isfinite(rays), axis=1)
-    diff = np.full_like(g, np.nan)
-    var = np.full(len(g), np.nan)
-    with np.errstate(all="ignore"):
-        q = fitted.project(rays[ok], sensor=sensor, on_failure="nan")
-        diff[ok] = q - g[ok]
-        if cov is not None:
-            _, _, J = fitted.reprojection_jacobians(g[ok], rays[ok], sensor=sensor)
-            var[ok] = np.einsum("nip,pq,niq->n", J, np.asarray(cov, float), J)
     inside = (
         _inside_hull(g, np.asarray(observed_px, float)) if observed_px is not None else np.zeros(len(g), bool)
     )
+    region = inside if (observed_px is not None and inside.any()) else np.ones(len(g), bool)
+    w = np.zeros(3)
+    if implied_rotation:
+        fit_on = ok & region
+        w, _ = fit_rotation(fitted, pixels=g[fit_on], rays=rays[fit_on], sensor=sensor)
+    diff = np.full_like(g, np.nan)
+    var = np.full(len(g), np.nan)
+    with np.errstate(all="ignore"):
+        rd = rotate(rays[ok], w)
+        q = fitted.project(rd, sensor=sensor, on_failure="nan")
+        diff[ok] = q - g[ok]
+        if cov is not None:
+            J = np.full((len(g), 2, len(fitted.param_names)), np.nan)
+            _, _, J[ok] = fitted.reprojection_jacobians(g[ok], rd, sensor=sensor)
+            if implied_rotation:
+                _, A = fit_rotation(fitted, pixels=g[ok], rays=rd, sensor=sensor, iterations=0)
+                Af = np.full((len(g), 2, 3), np.nan)
+                Af[ok] = A
+                h = ok & region & np.all(np.isfinite(Af), axis=(1, 2)) & np.all(np.isfinite(J), axis=(1, 2))
+                if np.count_nonzero(h) >= 2:
+                    AH, JH = Af[h].reshape(-1, 3), J[h].reshape(-1, J.shape[2])
+                    M = np.linalg.lstsq(AH, JH, rcond=None)[0]  # (3, P)
+                    J = J - np.einsum("nik,kp->nip", Af, M)
+            var = np.einsum("nip,pq,niq->n", J, np.asarray(cov, float), J)
     rms, mx = _rms_max(diff)
     hrms, hmx = _rms_max(diff[inside])
 
@@ -145,6 +177,7 @@ def proj_diff(
         hull_max_px=hmx,
         sigma_px=sig(np.ones(len(g), bool)),
         hull_sigma_px=sig(inside),
+        implied_rotation_rad=tuple(float(v) for v in w),
     )
 
 

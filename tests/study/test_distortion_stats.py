@@ -34,7 +34,11 @@ def test_proj_diff_of_a_lens_with_itself_is_zero_and_of_a_scaled_focal_length_is
     assert same.rms_px < 1e-9 and same.max_px < 1e-9
     eps = 1e-3
     d = proj_diff(
-        pinhole(20.0 * (1 + eps)), truth, sensor=SENSOR, observed_px=[[0, 0], [300, 0], [300, 200], [0, 200]]
+        pinhole(20.0 * (1 + eps)),
+        truth,
+        sensor=SENSOR,
+        observed_px=[[0, 0], [300, 0], [300, 200], [0, 200]],
+        implied_rotation=False,  # the raw comparison in the same camera frame
     )
     # a pinhole whose focal length is (1 + ε) times the truth's images every ray ε times
     # farther from the principal point (the sensor centre): diff = ε (q − centre), exactly
@@ -148,3 +152,85 @@ def test_proj_diff_against_a_traced_truth_is_the_noise_free_fit_error():
     # the same rays through the same lens: proj_diff is the fit's own error on that grid
     assert d.rms_px == pytest.approx(math.sqrt(np.mean(np.sum(err**2, axis=1))), rel=1e-9)
     assert 0 < d.rms_px < d.max_px
+
+
+def _turned_fit(tilt_rad):
+    """The brown truth of the quick-like SENSOR and its refit (every group) to the truth's rays
+    turned by ``tilt_rad`` (a rotation about the x axis): what a self-calibration returns when
+    its exterior orientation absorbed that turn (the principal point moves against it)."""
+    from facadebench.camera.lens_fit import fit_model, rotate
+
+    paper = LENS_MODELS["brown"].printed_prior(20.0, SENSOR).replace(k1_per_mm2=-2e-4, k2_per_mm4=1e-7)
+    g = sensor_grid(SENSOR)
+    w0 = np.array([tilt_rad, 0.0, 0.0])
+    rays = rotate(paper.unproject(g, sensor=SENSOR), w0)
+    groups = ("c", "principal_point", "radial", "decentering")
+    fitted, err = fit_model("brown", groups, pixels=g, rays=rays, sensor=SENSOR, focal_mm=20.0)
+    return paper, fitted, w0, float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+
+
+def test_proj_diff_after_the_implied_rotation_does_not_count_a_turned_camera_frame():
+    truth, fitted, w0, fit_rms_px = _turned_fit(math.radians(0.3))
+    raw = proj_diff(fitted, truth, sensor=SENSOR, implied_rotation=False)
+    d = proj_diff(fitted, truth, sensor=SENSOR)
+    # 0.3° at c / pitch = 510 px is a 2.7 px shift: the raw comparison sees it (the principal
+    # point took it up where the turn is a shift)
+    assert raw.rms_px > 2.0
+    # after the implied rotation (fitted over the whole grid: no hull given) only what the lens
+    # model cannot absorb of the turn remains: at most the refit's own error, which is the
+    # difference at the rotation w0 itself (least squares over the rotation can only lower it)
+    assert d.rms_px <= fit_rms_px * (1 + 1e-6)
+    assert d.rms_px < 0.05 * raw.rms_px
+    # the fitted rotation is the turn itself (to 1 %)
+    assert np.linalg.norm(np.array(d.implied_rotation_rad) - w0) < 0.01 * np.linalg.norm(w0)
+
+
+def test_proj_diff_sigma_projects_out_the_rotation_directions():
+    truth = pinhole()
+    names = truth.param_names
+    cov = np.zeros((len(names),) * 2)
+    for n in ("xp_mm", "yp_mm"):
+        i = names.index(n)
+        cov[i, i] = 0.01**2  # mm: 0.26 px of principal point
+    raw = proj_diff(truth, truth, sensor=SENSOR, cov=cov, implied_rotation=False)
+    d = proj_diff(truth, truth, sensor=SENSOR, cov=cov)
+    # a principal-point error shifts every pixel alike: σ = √2 · 0.01 mm / pitch, exactly
+    assert raw.sigma_px == pytest.approx(math.sqrt(2) * 0.01 / SENSOR.pixel_pitch_mm, rel=1e-9)
+    # a rotation shifts the image by f·δω at the centre, by f·δω / cos²θ at the field angle θ:
+    # after the best rotation only that difference remains (θ ≤ 37° on this sensor at 20 mm:
+    # a fraction well below a half of the shift)
+    assert d.sigma_px < 0.5 * raw.sigma_px
+    # a focal-length error is radial: no rotation takes any of it up over the symmetric grid
+    i = names.index("c_mm")
+    cov_c = np.zeros_like(cov)
+    cov_c[i, i] = 0.01**2
+    a = proj_diff(truth, truth, sensor=SENSOR, cov=cov_c)
+    b = proj_diff(truth, truth, sensor=SENSOR, cov=cov_c, implied_rotation=False)
+    assert a.sigma_px == pytest.approx(b.sigma_px, rel=1e-9)
+
+
+def test_the_study_floor_is_the_lens_verbs_figure_on_a_traced_truth():
+    from facadebench.camera import AP_PRESETS, TracedLens
+    from facadebench.camera.lens_fit import lens_report
+    from facadebench.formats.prescription import read_design
+    from facadebench.scenes.scene import load_scene
+    from facadebench.study.distortion import fit_floor_rms_px
+
+    sensor = load_scene("quick").camera.sensor
+    design = read_design("fisheye-10mm")
+    rows = {r.ap: r for r in lens_report(design, sensor).fits}
+    truth = TracedLens.from_settings(design)  # as `facadebench lens` traces it
+    g = sensor_grid(sensor)
+    rays = truth.unproject(g, sensor=sensor, on_failure="nan")
+    ok = np.all(np.isfinite(rays), axis=1)
+    for preset in ("opencv_fisheye", "opencv_full"):
+        model, groups = AP_PRESETS[preset]
+        floor = fit_floor_rms_px(
+            model, tuple(groups), pixels=g[ok], rays=rays[ok], sensor=sensor, focal_mm=design.efl_mm
+        )
+        # the same continuation on the same grid: the same figure; the study's rotation
+        # freedom can only lower it, and on a centred, symmetric lens it finds nothing to take
+        assert floor <= rows[preset].rms_px * (1 + 1e-9)
+        assert floor == pytest.approx(rows[preset].rms_px, rel=1e-6)
+    # the figures themselves (docs/lenses.md): a fisheye model follows the fisheye to 1e-4 px
+    assert rows["opencv_fisheye"].rms_px < 1e-3
