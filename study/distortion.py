@@ -50,6 +50,8 @@ __all__ = [
     "model_prior",
     "covers",
     "truth_scene",
+    "focus_distance_m",
+    "TRUTH_F_NUMBER",
     "distortion_jobs",
     "distortion_job",
     "fit_floor_rms_px",
@@ -241,6 +243,57 @@ def _covering_focal(design: str, sensor: Sensor, *, focal_mm: float | None = Non
     return {"focal_mm": lens.focal_mm(sensor) * need / lens.coverage_mm * COVER_MARGIN}
 
 
+#: a traced truth's default aperture: a calibration is photographed stopped down (a design
+#: that cannot reach it: its fastest f-number)
+TRUTH_F_NUMBER = 8.0
+
+
+def focus_distance_m(network: Scene) -> float:
+    """The median distance (m) from the network's stations to their aim points (the slope
+    centre where a station names none): where a traced truth is focused by default."""
+    centre = network.slope.centre
+    d = [
+        float(np.linalg.norm((np.asarray(st.aim, float) if st.aim is not None else centre) - st.position))
+        for st in network.stations
+    ]
+    return float(np.median(d))
+
+
+def _traced_settings(network: Scene, design: str, spec: str, options: list[str]) -> dict[str, float]:
+    """``f_number`` and ``focus_distance_m`` of a traced truth: :data:`TRUTH_F_NUMBER` (the
+    design's fastest where it cannot reach it) and :func:`focus_distance_m`, or what the
+    spec's options ``:fN`` (``:f8``, ``:f/5.6``) and ``:focus=D`` (m; ``:focus=inf``) set."""
+    from facadebench.formats.prescription import read_design
+
+    fastest = read_design(design).fastest_f_number()
+    out = {
+        "f_number": TRUTH_F_NUMBER if fastest <= TRUTH_F_NUMBER else float(fastest),
+        "focus_distance_m": round(focus_distance_m(network), 3),
+    }
+    for opt in options:
+        try:
+            if opt.startswith("focus="):
+                v = opt[len("focus=") :]
+                out["focus_distance_m"] = 0.0 if v == "inf" else float(v)
+                if v != "inf" and not out["focus_distance_m"] > 0:
+                    raise ValueError
+            elif opt.startswith("f"):
+                out["f_number"] = float(opt[1:].lstrip("/"))
+                if out["f_number"] < fastest * (1 - 1e-9):
+                    raise DistortionConfigError(
+                        f"truth {spec!r}: :{opt}: the design is no faster than f/{fastest:.3g}; use :f{fastest:.3g} or slower"
+                    )
+            else:
+                raise ValueError
+        except DistortionConfigError:
+            raise
+        except ValueError:
+            raise DistortionConfigError(
+                f"truth {spec!r}: option :{opt} is neither :fN (f-number, e.g. :f8) nor :focus=D (m, or :focus=inf)"
+            ) from None
+    return out
+
+
 def truth_scene(network: Scene, spec: str) -> Scene:
     """The network scene with the truth lens ``spec`` as its camera's lens.
 
@@ -257,7 +310,12 @@ def truth_scene(network: Scene, spec: str) -> Scene:
 
     cam = network.camera
     sensor = cam.sensor
-    name, _, focal = spec.partition("@")
+    base, *options = spec.split(":")
+    name, _, focal = base.partition("@")
+    if options and not (name in DESIGN_NAMES or name.endswith(".csv")):
+        raise DistortionConfigError(
+            f"truth {spec!r}: :{':'.join(options)} sets a traced truth's aperture or focus; {name} is no design"
+        )
     if name in LENS_MODELS and LENS_MODELS[name].adjustable:
         paper = load_scene("paper").camera
         brown = paper.lens.for_sensor(paper.sensor, sensor)
@@ -281,7 +339,8 @@ def truth_scene(network: Scene, spec: str) -> Scene:
             )
         return _with_lens_entries(network, {"lens": name, **lens.scene_entries()})
     if name in DESIGN_NAMES or name.endswith(".csv"):
-        table: dict[str, Any] = {"design": str(Path(name).resolve()) if name.endswith(".csv") else name}
+        design = str(Path(name).resolve()) if name.endswith(".csv") else name
+        table: dict[str, Any] = {"design": design, **_traced_settings(network, design, spec, options)}
         if focal and focal != "scene":
             try:
                 table["focal_mm"] = float(focal)

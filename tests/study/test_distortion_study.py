@@ -120,6 +120,9 @@ def test_a_rerun_reuses_every_fit_and_a_truth_that_cannot_render_is_a_listed_fai
         (["--models", "brown:nosuchgroup"], "no group or parameter 'nosuchgroup'"),
         (["--folds", "1"], "folds: must be >= 2"),
         (["--cases", "case1,case2"], "one control case"),
+        (["--truth", "wide-22mm@scene:f1"], "no faster than f/2.87"),
+        (["--truth", "wide-22mm:focus=near"], "option :focus=near is neither"),
+        (["--truth", "brown:f8"], "sets a traced truth's aperture or focus"),
     ],
 )
 def test_bad_study_input_is_one_line(tmp_path, capsys, args, needle):
@@ -127,3 +130,25 @@ def test_bad_study_input_is_one_line(tmp_path, capsys, args, needle):
     err = capsys.readouterr().err.strip()
     assert needle in err and "\n" not in err
     assert not (tmp_path / "o" / "results.csv").exists()
+
+
+def test_a_traced_truth_is_stopped_down_and_focused_on_the_network():
+    import numpy as np
+
+    from facadebench.scenes.scene import load_scene
+    from facadebench.study.distortion import TRUTH_F_NUMBER, focus_distance_m, truth_scene
+    from facadebench.study.distortion_network import calibration_network
+
+    net = calibration_network(load_scene("quick"))
+    # quick: three stations 5.5 m from O at 1.5 m height, each rolled and at 0.6 × (the near
+    # ring), all aimed at the slope centre: the median of their nine distances to it
+    centre = net.slope.centre
+    d = sorted(float(np.linalg.norm(centre - st.position)) for st in net.stations)
+    assert focus_distance_m(net) == pytest.approx(d[4], rel=1e-12)
+    lens = truth_scene(net, "wide-22mm@scene").camera.lens
+    assert lens.f_number == TRUTH_F_NUMBER == 8.0
+    assert lens.focus_distance_m == pytest.approx(d[4], abs=1e-3)  # written to the mm
+    # focused nearer than infinity: the film moves back from the infinity focus
+    inf = truth_scene(net, "wide-22mm@scene:focus=inf").camera.lens
+    assert inf.focus_distance_m == 0.0 and lens.film_z_mm > inf.film_z_mm
+    assert truth_scene(net, "wide-22mm@scene:f/5.6").camera.lens.f_number == 5.6
