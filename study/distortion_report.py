@@ -150,6 +150,39 @@ def _figures(out: Path, truth: str, good: dict | None, bad: dict | None, rows: l
     return lines
 
 
+def _truth_settings(out: Path, truths: list[str]) -> list[str]:
+    """The "Truth lenses" section: each truth's lens as its image set's scene.toml describes it
+    (a traced truth's f-number and focus distance among its settings)."""
+    from facadebench.scenes.loader import SceneError
+    from facadebench.scenes.scene import load_scene
+
+    lines = []
+    for t in truths:
+        path = out / "truths" / _safe(t) / "imageset" / "scene.toml"
+        try:
+            lens = load_scene(str(path)).camera.lens
+        except (OSError, SceneError, ValueError):
+            continue
+        parts = []
+        for table, entries in lens.scene_entries().items():
+            vals = ", ".join(
+                f"{k} {v:.6g}" if isinstance(v, float) else f"{k} {v}"
+                for k, v in (entries.items() if isinstance(entries, dict) else [(table, entries)])
+            )
+            parts.append(f"[{table}] {vals}")
+        lines.append(f"- `{t}`: `{lens.name}` lens; " + "; ".join(parts))
+    if not lines:
+        return []
+    head = [
+        "## Truth lenses",
+        "",
+        "A traced truth is stopped down (f/8, or the design's fastest) and focused at the median "
+        "station-to-aim distance unless its name sets otherwise (`NAME:fN:focus=D`, docs/distortion.md).",
+        "",
+    ]
+    return head + lines + [""]
+
+
 def write_distortion_report(
     out: Path,
     *,
@@ -176,6 +209,7 @@ def write_distortion_report(
             f"{np.median(sig):.4f} px (range {min(sig):.4f}–{max(sig):.4f} px over the truths).",
             "",
         ]
+    lines += _truth_settings(out, truths)
     lines += [
         "## The rule",
         "",
@@ -184,7 +218,8 @@ def write_distortion_report(
         "6 × 4 grid over the sensor and radial/tangential means in 5 rings against zero with their standard "
         f"errors, one χ² test), (2) it can follow the truth lens to within {PROJ_DIFF_FRACTION:g} σ_px "
         f"(`fit_floor_rms_px` < {PROJ_DIFF_FRACTION:g} σ_px, the noise-free best) and (3) the fitted lens "
-        "differs from the truth's over the sensor by no more than the noise explains (`proj_diff_rms_px` ≤ "
+        "differs from the truth's over the sensor, after the implied rotation of the camera frame, by no more "
+        "than the noise explains (`proj_diff_rms_px` ≤ "
         f"max({PROJ_DIFF_FRACTION:g} σ_px, 2 × its σ predicted from the parameter covariance)); otherwise "
         "**inadequate**, with every failed condition as the reason (docs/distortion.md).",
         "",
