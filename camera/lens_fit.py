@@ -223,11 +223,7 @@ def fit_model(
 
     if req:
         solve(req, target)
-    names = [g for g in groups if g in cls.param_names]  # a parameter name frees that parameter
-    free = sorted(
-        set(cls.group_indices(*[g for g in groups if g not in names]))
-        | {cls.param_names.index(n) for n in names}
-    )
+    free = _free_indices(cls, tuple(groups))
     if free:
         solve(free, pixels)
     lens = cls.from_vector(x)
@@ -329,20 +325,80 @@ def fit_continued(
             model, step, pixels=pixels, rays=d, sensor=sensor, focal_mm=focal_mm, start=fitted
         )
     if rotation:
-        w = np.zeros(3)
-        for _ in range(3):
-            dw, _ = fit_rotation(fitted, pixels=pixels, rays=rotate(d, w), sensor=sensor)
-            w = _compose(dw, w)
-            fitted, err = fit_model(
-                model,
-                tuple(groups),
-                pixels=pixels,
-                rays=rotate(d, w),
-                sensor=sensor,
-                focal_mm=focal_mm,
-                start=fitted,
-            )
+        fitted, err = _fit_with_rotation(
+            fitted, _free_indices(cls, tuple(groups)), pixels=pixels, rays=d, sensor=sensor
+        )
     return fitted, err
+
+
+def _free_indices(cls, groups: tuple[str, ...]) -> list[int]:
+    """The parameter indices ``groups`` (group or parameter names) free, sorted."""
+    names = [g for g in groups if g in cls.param_names]  # a parameter name frees that parameter
+    return sorted(
+        set(cls.group_indices(*[g for g in groups if g not in names]))
+        | {cls.param_names.index(n) for n in names}
+    )
+
+
+def _fit_with_rotation(
+    lens: LensModel,
+    free: list[int],
+    *,
+    pixels: np.ndarray,
+    rays: np.ndarray,
+    sensor: Sensor,
+    iterations: int = 50,
+) -> tuple[LensModel, np.ndarray]:
+    """The lens's ``free`` parameters and a rotation ``R`` of the rays fitted jointly, from
+    ``lens`` and ``R = I``: least squares on ``lens.project(R d) − pixel`` (Gauss–Newton on the
+    parameters and a left perturbation of ``R``, step halving; a principal point and a rotation
+    are nearly degenerate, which an alternation of the two would crawl along).  Returns the
+    lens and its errors (n, 2) px on the rotated rays."""
+    cls = type(lens)
+    g = np.asarray(pixels, float)
+    d = np.asarray(rays, float)
+    x = lens.to_vector().astype(float)
+    w = np.zeros(3)
+
+    def residual(x, w):
+        with np.errstate(all="ignore"):
+            r = cls.from_vector(x).project(rotate(d, w), sensor=sensor, on_failure="nan") - g
+        return r
+
+    def cost(r):
+        return float(np.sum(np.nan_to_num(r, nan=1e6) ** 2))
+
+    c0 = cost(residual(x, w))
+    for _ in range(iterations):
+        cur = cls.from_vector(x)
+        wn, A = fit_rotation(cur, pixels=g, rays=rotate(d, w), sensor=sensor, iterations=0)
+        with np.errstate(all="ignore"):
+            r, _, J = cur.reprojection_jacobians(g, rotate(d, w), sensor=sensor)
+        ok = (
+            np.all(np.isfinite(r), axis=1)
+            & np.all(np.isfinite(A), axis=(1, 2))
+            & np.all(np.isfinite(J), axis=(1, 2))
+        )
+        M = np.concatenate([J[ok][..., free], A[ok]], axis=2).reshape(-1, len(free) + 3)
+        scale = np.linalg.norm(M, axis=0)
+        scale[scale == 0] = 1.0
+        step = np.linalg.lstsq(M / scale, -r[ok].reshape(-1), rcond=None)[0] / scale
+        t = 1.0
+        for _ in range(12):
+            x1 = x.copy()
+            x1[free] += t * step[: len(free)]
+            w1 = _compose(t * step[len(free) :], w)
+            c1 = cost(residual(x1, w1))
+            if c1 < c0:
+                break
+            t *= 0.5
+        else:
+            break
+        done = c0 - c1 <= 1e-14 * max(c0, 1e-300)
+        x, w, c0 = x1, w1, c1
+        if done:
+            break
+    return cls.from_vector(x), residual(x, w)
 
 
 def _compose(dw: np.ndarray, w: np.ndarray) -> np.ndarray:

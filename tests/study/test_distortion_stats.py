@@ -234,3 +234,31 @@ def test_the_study_floor_is_the_lens_verbs_figure_on_a_traced_truth():
         assert floor == pytest.approx(rows[preset].rms_px, rel=1e-6)
     # the figures themselves (docs/lenses.md): a fisheye model follows the fisheye to 1e-4 px
     assert rows["opencv_fisheye"].rms_px < 1e-3
+
+
+def test_the_floor_with_the_rotation_freedom_bounds_every_lens_of_the_model():
+    from facadebench.camera.lens_fit import fit_continued, fit_model, rotate
+    from facadebench.study.distortion import fit_floor_rms_px
+
+    # the paper-like Brown truth with K3 and decentering; K1–K2 cannot follow the decentering,
+    # a turn of the camera frame follows much of it (a tilt is decentering-like)
+    truth = (
+        LENS_MODELS["brown"]
+        .printed_prior(20.0, SENSOR)
+        .replace(k1_per_mm2=-2e-4, k2_per_mm4=1e-7, k3_per_mm6=-1e-10, p1_per_mm=2e-5, p2_per_mm=-3e-5)
+    )
+    g = sensor_grid(SENSOR)
+    rays = truth.unproject(g, sensor=SENSOR)
+    groups = ("c", "principal_point", "k1_per_mm2", "k2_per_mm4")
+    kw = dict(pixels=g, rays=rays, sensor=SENSOR, focal_mm=20.0)
+    floor = fit_floor_rms_px("brown", groups, **kw)
+    _, e0 = fit_continued("brown", groups, **kw)
+    # the rotation can only lower the fixed-frame floor
+    assert floor <= math.sqrt(np.mean(np.sum(e0**2, axis=1))) * (1 + 1e-9)
+    # every K1–K2 lens, compared after its implied rotation over the whole grid (the floor's
+    # grid), differs from the truth by at least the floor: lenses fitted to turned frames
+    for tilt in (0.0, 0.002, -0.005):
+        lens, _ = fit_model(
+            "brown", groups, pixels=g, rays=rotate(rays, [tilt, 0.5 * tilt, 0]), sensor=SENSOR, focal_mm=20.0
+        )
+        assert floor <= proj_diff(lens, truth, sensor=SENSOR).rms_px * (1 + 1e-6)
