@@ -850,7 +850,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument(
         "--truth",
         help="distortion: truth lenses, comma-separated (default brown,opencv,wide-22mm@scene,"
-        "dgauss-50mm@scene,fisheye-10mm)",
+        "dgauss-50mm@scene,fisheye-10mm); a traced design is set to f/8 focused on the network, "
+        "NAME[@F|@scene][:fN][:focus=D|inf] overrides",
     )
     st.add_argument(
         "--models", help="distortion: candidate models, comma-separated (default: every named candidate)"
