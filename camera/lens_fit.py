@@ -30,6 +30,7 @@ __all__ = [
     "fit_rotation",
     "rotate",
     "fit_nominal",
+    "covering_focal_mm",
     "relative_illumination",
     "GRID_COLUMNS",
 ]
@@ -159,6 +160,20 @@ def relative_illumination(design: Design, theta_deg: np.ndarray, *, samples: int
             factor = s * design.efl_mm**2 / (h[1] * dh) if np.all(np.isfinite(h)) else 0.0
         out[k] = area / area0 * factor
     return out
+
+
+def covering_focal_mm(
+    design: Design, sensor: Sensor, *, focal_mm: float | None = None, margin: float
+) -> float | None:
+    """The focal length (mm) that scales ``design`` so its image circle (the traced lens's
+    coverage, centred axis) reaches ``margin`` times the sensor's farthest corner; None where
+    the design at ``focal_mm`` (None: as designed) covers the corners as it is."""
+    lens = TracedLens.from_settings(design, focal_mm=focal_mm)
+    corners = sensor.photo_from_pixel(sensor.corner_pixels())
+    need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
+    if need <= lens.coverage_mm:
+        return None
+    return lens.focal_mm(sensor) * need / lens.coverage_mm * margin
 
 
 def _grid(sensor: Sensor) -> np.ndarray:

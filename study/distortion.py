@@ -232,15 +232,11 @@ def _covering_focal(design: str, sensor: Sensor, *, focal_mm: float | None = Non
     """``{"focal_mm": F}`` scaling ``design`` (a shipped name or a CSV path) so its image circle
     covers ``sensor``'s corners (centred axis) with :data:`COVER_MARGIN`; {} where the design
     at ``focal_mm`` (None: as designed) covers them as it is."""
-    from facadebench.camera.traced import TracedLens
+    from facadebench.camera.lens_fit import covering_focal_mm
     from facadebench.formats.prescription import read_design
 
-    lens = TracedLens.from_settings(read_design(design), focal_mm=focal_mm)
-    corners = sensor.photo_from_pixel(sensor.corner_pixels())
-    need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
-    if need <= lens.coverage_mm:
-        return {}
-    return {"focal_mm": lens.focal_mm(sensor) * need / lens.coverage_mm * COVER_MARGIN}
+    f = covering_focal_mm(read_design(design), sensor, focal_mm=focal_mm, margin=COVER_MARGIN)
+    return {} if f is None else {"focal_mm": f}
 
 
 #: a traced truth's default aperture: a calibration is photographed stopped down (a design

@@ -152,3 +152,13 @@ def test_a_traced_truth_is_stopped_down_and_focused_on_the_network():
     inf = truth_scene(net, "wide-22mm@scene:focus=inf").camera.lens
     assert inf.focus_distance_m == 0.0 and lens.film_z_mm > inf.film_z_mm
     assert truth_scene(net, "wide-22mm@scene:f/5.6").camera.lens.f_number == 5.6
+
+
+@pytest.mark.slow
+def test_the_report_states_each_truth_lens(study):
+    out, _ = study
+    text = (out / "report.md").read_text()
+    assert "## Truth lenses" in text
+    # the paper camera's Brown lens, as its image set's scene.toml holds it (c = 20.35 mm)
+    assert "- `brown`: `brown` lens; [params] c_mm 20.35" in text
+    assert "- `opencv`: `opencv` lens; [params]" in text and "k4 0.2" in text
