@@ -26,7 +26,11 @@ __all__ = [
     "NominalFit",
     "lens_report",
     "fit_model",
+    "fit_continued",
+    "fit_rotation",
+    "rotate",
     "fit_nominal",
+    "covering_focal_mm",
     "relative_illumination",
     "GRID_COLUMNS",
 ]
@@ -158,6 +162,20 @@ def relative_illumination(design: Design, theta_deg: np.ndarray, *, samples: int
     return out
 
 
+def covering_focal_mm(
+    design: Design, sensor: Sensor, *, focal_mm: float | None = None, margin: float
+) -> float | None:
+    """The focal length (mm) that scales ``design`` so its image circle (the traced lens's
+    coverage, centred axis) reaches ``margin`` times the sensor's farthest corner; None where
+    the design at ``focal_mm`` (None: as designed) covers the corners as it is."""
+    lens = TracedLens.from_settings(design, focal_mm=focal_mm)
+    corners = sensor.photo_from_pixel(sensor.corner_pixels())
+    need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
+    if need <= lens.coverage_mm:
+        return None
+    return lens.focal_mm(sensor) * need / lens.coverage_mm * margin
+
+
 def _grid(sensor: Sensor) -> np.ndarray:
     rows = max(3, round(GRID_COLUMNS * sensor.height_px / sensor.width_px))
     g = np.meshgrid(np.linspace(0, sensor.width_px, GRID_COLUMNS), np.linspace(0, sensor.height_px, rows))
@@ -220,16 +238,189 @@ def fit_model(
 
     if req:
         solve(req, target)
-    names = [g for g in groups if g in cls.param_names]  # a parameter name frees that parameter
-    free = sorted(
-        set(cls.group_indices(*[g for g in groups if g not in names]))
-        | {cls.param_names.index(n) for n in names}
-    )
+    free = _free_indices(cls, tuple(groups))
     if free:
         solve(free, pixels)
     lens = cls.from_vector(x)
     err = lens.project(rays, sensor=sensor, on_failure="nan") - pixels
     return lens, err
+
+
+def rotate(rays: np.ndarray, rotvec_rad: np.ndarray) -> np.ndarray:
+    """``rays`` (n, 3) rotated by the rotation vector ``rotvec_rad`` (3,) (axis × angle, rad;
+    Rodrigues): ``R d`` with ``R = exp([ω]×)``, the same frame in and out."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(np.asarray(rotvec_rad, float)).apply(np.asarray(rays, float))
+
+
+def fit_rotation(
+    lens: LensModel,
+    *,
+    pixels: np.ndarray,
+    rays: np.ndarray,
+    sensor: Sensor,
+    iterations: int = 8,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation of the camera frame that best aligns ``lens``'s image of ``rays`` (n, 3)
+    with ``pixels`` (n, 2): ``ω`` (3,) rad minimising ``Σ |lens.project(R(ω) d) − pixel|²`` (Gauss–
+    Newton from 0; points the lens cannot image are left out).  The *implied rotation* of a
+    projection difference (docs/distortion.md): a camera's principal point trades against its
+    exterior orientation's rotation, so two lenses that differ by it image the object alike.
+    Returns ``ω`` and the linearised rotation Jacobian ``A`` (n, 2, 3) px/rad of every ray at
+    ``ω`` (NaN where the lens cannot image it)."""
+    d = np.asarray(rays, float)
+    g = np.asarray(pixels, float)
+    w = np.zeros(3)
+
+    def lin(w):
+        rd = rotate(d, w)
+        with np.errstate(all="ignore"):
+            r, J_p, _ = lens.reprojection_jacobians(g, rd, sensor=sensor)
+        # left perturbation R ← exp([δ]×) R: δ(R d) = δ × (R d) = −[R d]× δ
+        skew = np.zeros((len(d), 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -rd[:, 2], rd[:, 1], -rd[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = rd[:, 2], -rd[:, 1], rd[:, 0]
+        return r, -np.einsum("nij,njk->nik", J_p, skew)
+
+    for _ in range(iterations):
+        r, A = lin(w)
+        ok = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(A), axis=(1, 2))
+        if np.count_nonzero(ok) < 2:
+            return np.zeros(3), np.full((len(d), 2, 3), np.nan)
+        step = np.linalg.lstsq(A[ok].reshape(-1, 3), -r[ok].reshape(-1), rcond=None)[0]
+        w = w + step
+        if np.max(np.abs(step)) < 1e-14:
+            break
+    _, A = lin(w)
+    return w, A
+
+
+def _continuation(cls, groups: tuple[str, ...]) -> list[tuple[str, ...]]:
+    """The steps of :func:`fit_continued`: the model's presets (in their order) whose free
+    parameters all are free in ``groups``, then ``groups`` itself where it is none of them."""
+
+    def free(gs):
+        names = [g for g in gs if g in cls.param_names]
+        return set(cls.group_indices(*[g for g in gs if g not in names])) | {
+            cls.param_names.index(n) for n in names
+        }
+
+    target = free(groups)
+    steps = [tuple(gr) for gr in cls.ap_presets.values() if free(gr) <= target]
+    if not steps or free(steps[-1]) != target:
+        steps.append(tuple(groups))
+    return steps
+
+
+def fit_continued(
+    model: str,
+    groups: tuple[str, ...],
+    *,
+    pixels: np.ndarray,
+    rays: np.ndarray,
+    sensor: Sensor,
+    focal_mm: float,
+    rotation: bool = False,
+) -> tuple[LensModel, np.ndarray]:
+    """The noise-free best fit of ``model`` with ``groups`` free (:func:`fit_model`'s arguments),
+    by continuation: the printed prior's pinhole first (preset ``none``), then each preset of
+    the model whose free parameters are all among ``groups`` (in the model's order), each
+    started from the previous fit, then ``groups`` itself: what ``facadebench lens`` fits
+    (:func:`lens_report`), so a preset's result is that preset's lens_fit.csv row.  (A direct
+    fit of rational or fisheye terms from the prior can stall in a local minimum.)
+    ``rotation``: the camera frame may rotate as well (:func:`fit_rotation`, alternated with
+    the lens fit: the implied-rotation freedom of the study's projection difference).  Returns
+    the lens and its reprojection errors (n, 2) px (of the rotated rays with ``rotation``)."""
+    cls = LENS_MODELS[model]
+    d = np.asarray(rays, float)
+    fitted, err = fit_model(model, (), pixels=pixels, rays=d, sensor=sensor, focal_mm=focal_mm)
+    for step in _continuation(cls, tuple(groups)):
+        fitted, err = fit_model(
+            model, step, pixels=pixels, rays=d, sensor=sensor, focal_mm=focal_mm, start=fitted
+        )
+    if rotation:
+        fitted, err = _fit_with_rotation(
+            fitted, _free_indices(cls, tuple(groups)), pixels=pixels, rays=d, sensor=sensor
+        )
+    return fitted, err
+
+
+def _free_indices(cls, groups: tuple[str, ...]) -> list[int]:
+    """The parameter indices ``groups`` (group or parameter names) free, sorted."""
+    names = [g for g in groups if g in cls.param_names]  # a parameter name frees that parameter
+    return sorted(
+        set(cls.group_indices(*[g for g in groups if g not in names]))
+        | {cls.param_names.index(n) for n in names}
+    )
+
+
+def _fit_with_rotation(
+    lens: LensModel,
+    free: list[int],
+    *,
+    pixels: np.ndarray,
+    rays: np.ndarray,
+    sensor: Sensor,
+    iterations: int = 50,
+) -> tuple[LensModel, np.ndarray]:
+    """The lens's ``free`` parameters and a rotation ``R`` of the rays fitted jointly, from
+    ``lens`` and ``R = I``: least squares on ``lens.project(R d) − pixel`` (Gauss–Newton on the
+    parameters and a left perturbation of ``R``, step halving; a principal point and a rotation
+    are nearly degenerate, which an alternation of the two would crawl along).  Returns the
+    lens and its errors (n, 2) px on the rotated rays."""
+    cls = type(lens)
+    g = np.asarray(pixels, float)
+    d = np.asarray(rays, float)
+    x = lens.to_vector().astype(float)
+    w = np.zeros(3)
+
+    def residual(x, w):
+        with np.errstate(all="ignore"):
+            r = cls.from_vector(x).project(rotate(d, w), sensor=sensor, on_failure="nan") - g
+        return r
+
+    def cost(r):
+        return float(np.sum(np.nan_to_num(r, nan=1e6) ** 2))
+
+    c0 = cost(residual(x, w))
+    for _ in range(iterations):
+        cur = cls.from_vector(x)
+        wn, A = fit_rotation(cur, pixels=g, rays=rotate(d, w), sensor=sensor, iterations=0)
+        with np.errstate(all="ignore"):
+            r, _, J = cur.reprojection_jacobians(g, rotate(d, w), sensor=sensor)
+        ok = (
+            np.all(np.isfinite(r), axis=1)
+            & np.all(np.isfinite(A), axis=(1, 2))
+            & np.all(np.isfinite(J), axis=(1, 2))
+        )
+        M = np.concatenate([J[ok][..., free], A[ok]], axis=2).reshape(-1, len(free) + 3)
+        scale = np.linalg.norm(M, axis=0)
+        scale[scale == 0] = 1.0
+        step = np.linalg.lstsq(M / scale, -r[ok].reshape(-1), rcond=None)[0] / scale
+        t = 1.0
+        for _ in range(12):
+            x1 = x.copy()
+            x1[free] += t * step[: len(free)]
+            w1 = _compose(t * step[len(free) :], w)
+            c1 = cost(residual(x1, w1))
+            if c1 < c0:
+                break
+            t *= 0.5
+        else:
+            break
+        done = c0 - c1 <= 1e-14 * max(c0, 1e-300)
+        x, w, c0 = x1, w1, c1
+        if done:
+            break
+    return cls.from_vector(x), residual(x, w)
+
+
+def _compose(dw: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The rotation vector of ``R(dw) R(w)``."""
+    from scipy.spatial.transform import Rotation
+
+    return (Rotation.from_rotvec(dw) * Rotation.from_rotvec(w)).as_rotvec()
 
 
 def _fit_presets(name: str, *, pixels: np.ndarray, rays: np.ndarray, sensor: Sensor, focal_mm: float):

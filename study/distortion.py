@@ -50,8 +50,11 @@ __all__ = [
     "model_prior",
     "covers",
     "truth_scene",
+    "focus_distance_m",
+    "TRUTH_F_NUMBER",
     "distortion_jobs",
     "distortion_job",
+    "fit_floor_rms_px",
     "run_distortion_study",
 ]
 
@@ -229,16 +232,62 @@ def _covering_focal(design: str, sensor: Sensor, *, focal_mm: float | None = Non
     """``{"focal_mm": F}`` scaling ``design`` (a shipped name or a CSV path) so its image circle
     covers ``sensor``'s corners (centred axis) with :data:`COVER_MARGIN`; {} where the design
     at ``focal_mm`` (None: as designed) covers them as it is."""
+    from facadebench.camera.lens_fit import covering_focal_mm
     from facadebench.formats.prescription import read_design
 
-    d = read_design(design)
-    d = d if focal_mm is None else d.scaled(focal_mm=focal_mm)
-    corners = sensor.photo_from_pixel(sensor.corner_pixels())
-    need = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
-    have = d.coverage_mm()
-    if need <= have:
-        return {}
-    return {"focal_mm": d.efl_mm * need / have * COVER_MARGIN}
+    f = covering_focal_mm(read_design(design), sensor, focal_mm=focal_mm, margin=COVER_MARGIN)
+    return {} if f is None else {"focal_mm": f}
+
+
+#: a traced truth's default aperture: a calibration is photographed stopped down (a design
+#: that cannot reach it: its fastest f-number)
+TRUTH_F_NUMBER = 8.0
+
+
+def focus_distance_m(network: Scene) -> float:
+    """The median distance (m) from the network's stations to their aim points (the slope
+    centre where a station names none): where a traced truth is focused by default."""
+    centre = network.slope.centre
+    d = [
+        float(np.linalg.norm((np.asarray(st.aim, float) if st.aim is not None else centre) - st.position))
+        for st in network.stations
+    ]
+    return float(np.median(d))
+
+
+def _traced_settings(network: Scene, design: str, spec: str, options: list[str]) -> dict[str, float]:
+    """``f_number`` and ``focus_distance_m`` of a traced truth: :data:`TRUTH_F_NUMBER` (the
+    design's fastest where it cannot reach it) and :func:`focus_distance_m`, or what the
+    spec's options ``:fN`` (``:f8``, ``:f/5.6``) and ``:focus=D`` (m; ``:focus=inf``) set."""
+    from facadebench.formats.prescription import read_design
+
+    fastest = read_design(design).fastest_f_number()
+    out = {
+        "f_number": TRUTH_F_NUMBER if fastest <= TRUTH_F_NUMBER else float(fastest),
+        "focus_distance_m": round(focus_distance_m(network), 3),
+    }
+    for opt in options:
+        try:
+            if opt.startswith("focus="):
+                v = opt[len("focus=") :]
+                out["focus_distance_m"] = 0.0 if v == "inf" else float(v)
+                if v != "inf" and not out["focus_distance_m"] > 0:
+                    raise ValueError
+            elif opt.startswith("f"):
+                out["f_number"] = float(opt[1:].lstrip("/"))
+                if out["f_number"] < fastest * (1 - 1e-9):
+                    raise DistortionConfigError(
+                        f"truth {spec!r}: :{opt}: the design is no faster than f/{fastest:.3g}; use :f{fastest:.3g} or slower"
+                    )
+            else:
+                raise ValueError
+        except DistortionConfigError:
+            raise
+        except ValueError:
+            raise DistortionConfigError(
+                f"truth {spec!r}: option :{opt} is neither :fN (f-number, e.g. :f8) nor :focus=D (m, or :focus=inf)"
+            ) from None
+    return out
 
 
 def truth_scene(network: Scene, spec: str) -> Scene:
@@ -257,7 +306,12 @@ def truth_scene(network: Scene, spec: str) -> Scene:
 
     cam = network.camera
     sensor = cam.sensor
-    name, _, focal = spec.partition("@")
+    base, *options = spec.split(":")
+    name, _, focal = base.partition("@")
+    if options and not (name in DESIGN_NAMES or name.endswith(".csv")):
+        raise DistortionConfigError(
+            f"truth {spec!r}: :{':'.join(options)} sets a traced truth's aperture or focus; {name} is no design"
+        )
     if name in LENS_MODELS and LENS_MODELS[name].adjustable:
         paper = load_scene("paper").camera
         brown = paper.lens.for_sensor(paper.sensor, sensor)
@@ -281,7 +335,8 @@ def truth_scene(network: Scene, spec: str) -> Scene:
             )
         return _with_lens_entries(network, {"lens": name, **lens.scene_entries()})
     if name in DESIGN_NAMES or name.endswith(".csv"):
-        table: dict[str, Any] = {"design": str(Path(name).resolve()) if name.endswith(".csv") else name}
+        design = str(Path(name).resolve()) if name.endswith(".csv") else name
+        table: dict[str, Any] = {"design": design, **_traced_settings(network, design, spec, options)}
         if focal and focal != "scene":
             try:
                 table["focal_mm"] = float(focal)
@@ -439,7 +494,6 @@ def _start_camera(job: dict, imageset: Path, truth_scene_: Scene, out: Path) -> 
 def _evaluate_fit(job: dict, out: Path) -> dict:
     from facadebench.adjust.io import run_adjustment
     from facadebench.adjust.solver import SolverOptions
-    from facadebench.camera.lens_fit import fit_model
     from facadebench.study import distortion_stats as ds
     from facadebench.study.evaluate import evaluate_points, read_points_csv, read_truth_targets
 
@@ -478,21 +532,17 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov)
     rays = truth.unproject(pd.pixels, sensor=sensor, on_failure="nan")
     ok = np.all(np.isfinite(rays), axis=1)
-    # the least-squares problem has local minima (thin prism, rational terms): fitted from the
-    # printed prior and from the adjusted lens, the better of the two
-    floors = []
-    for st in (None, fitted):
-        _, floor_err = fit_model(
-            job["lens_model"],
-            groups,
-            pixels=pd.pixels[ok],
-            rays=rays[ok],
-            sensor=sensor,
-            focal_mm=scene.camera.nominal_focal_mm,
-            start=st,
-        )
-        floors.append(float(np.sqrt(np.nanmean(np.sum(floor_err**2, axis=1)))))
-    floor = min(floors)
+    # the noise-free floor: the continuation of `facadebench lens` (preset by preset, each from
+    # the previous: a direct fit of rational / fisheye terms can stall), with the same freedom
+    # as proj_diff (the implied rotation), on the same grid: floor ≤ proj_diff_rms_px
+    floor = fit_floor_rms_px(
+        job["lens_model"],
+        groups,
+        pixels=pd.pixels[ok],
+        rays=rays[ok],
+        sensor=sensor,
+        focal_mm=scene.camera.nominal_focal_mm,
+    )
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy (not
     # × σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)
@@ -540,9 +590,32 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         # beside results.csv (row.json, the report): the noise level and the predicted σ
         "sigma_px": sigma_px,
         "proj_diff_sigma_px": pd.sigma_px,
+        "proj_diff_hull_sigma_px": pd.hull_sigma_px,
+        "implied_rotation_deg": float(np.degrees(np.linalg.norm(pd.implied_rotation_rad))),
     }
     _write_detail(out, res, pd, fitted, truth, sensor)
     return row
+
+
+def fit_floor_rms_px(
+    model: str,
+    groups: tuple[str, ...],
+    *,
+    pixels: np.ndarray,
+    rays: np.ndarray,
+    sensor: Sensor,
+    focal_mm: float,
+) -> float:
+    """``fit_floor_rms_px``: the RMS (px) over ``pixels`` (n, 2) of the noise-free fit of
+    ``model`` with ``groups`` free to the truth's ``rays`` (n, 3, camera frame) imaged there,
+    the camera frame free to rotate as in :func:`~facadebench.study.distortion_stats.proj_diff`
+    (:func:`facadebench.camera.lens_fit.fit_continued`: the continuation of ``facadebench lens``)."""
+    from facadebench.camera.lens_fit import fit_continued
+
+    _, err = fit_continued(
+        model, tuple(groups), pixels=pixels, rays=rays, sensor=sensor, focal_mm=focal_mm, rotation=True
+    )
+    return float(np.sqrt(np.nanmean(np.sum(err**2, axis=1))))
 
 
 def _cross_validate(job: dict, res, fit, out: Path, *, sensor) -> float:
