@@ -8,8 +8,10 @@ compute that bias with the normal-based formula of :mod:`facadebench.detect.bias
 in the pinhole image, and the pole of the plane's vanishing line minus the conic's centre is
 the correction (distorted back into the real image).  :func:`adjust_with_eccentricity` applies
 it to every observation, drops the σ model's eccentricity term from those observations' σ
-(:func:`facadebench.detect.sigma.sigma_without_eccentricity_px`: it is corrected, no longer an
-error) and adjusts again with the same solver.
+(:func:`facadebench.detect.sigma.sigma_without_eccentricity_px`; of a 2x2 covariance each
+axis's term along the predicted ellipse's axes,
+:func:`facadebench.detect.sigma.covariance_without_eccentricity_px2`: it is corrected, no
+longer an error) and adjusts again with the same solver.
 
 Frames: object space (the scene's world frame, m); camera frame photogrammetric (x right, y up,
 z backward); pixels ``(col, row)`` of the real image.
@@ -26,7 +28,11 @@ import numpy as np
 
 from facadebench.detect.bias import circle_centre_image, distort_points, pinhole_matrix, vanishing_line
 from facadebench.detect.conic import ConicFitError, ellipse_from_conic
-from facadebench.detect.sigma import eccentricity_scale_px, sigma_without_eccentricity_px
+from facadebench.detect.sigma import (
+    covariance_without_eccentricity_px2,
+    eccentricity_scale_px,
+    sigma_without_eccentricity_px,
+)
 from facadebench.scenes import frames
 
 from .problem import Observations, Problem
@@ -35,6 +41,7 @@ from .results import AdjustmentResult
 __all__ = [
     "EccentricityPass",
     "point_normals",
+    "eccentricity_corrections_and_axes_px",
     "eccentricity_corrections_px",
     "adjust_with_eccentricity",
 ]
@@ -80,18 +87,31 @@ def _circle_conic(
 def eccentricity_corrections_px(
     problem: Problem, result: AdjustmentResult, *, dot_radius_m: float, neighbours: int = NEIGHBOURS
 ) -> tuple[np.ndarray, np.ndarray]:
+    """Eccentricity correction of every observation of ``problem`` from ``result``'s state:
+    the first two of :func:`eccentricity_corrections_and_axes_px`."""
+    corr, ecc, _ = eccentricity_corrections_and_axes_px(
+        problem, result, dot_radius_m=dot_radius_m, neighbours=neighbours
+    )
+    return corr, ecc
+
+
+def eccentricity_corrections_and_axes_px(
+    problem: Problem, result: AdjustmentResult, *, dot_radius_m: float, neighbours: int = NEIGHBOURS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Eccentricity correction of every observation of ``problem`` from ``result``'s state.
 
-    Returns ``(correction_px (n, 2), eccentricity_px (n,))``: what to add to each observed
-    centre (image of the dot's centre minus the centre of its imaged ellipse, real pixels);
-    and the σ model's on-axis eccentricity magnitude ``(r^2 / f) sin(2 alpha) / 2`` of the
-    predicted ellipse (px, :func:`facadebench.detect.sigma.eccentricity_scale_px`).  Rows of
-    points or images the result did not adjust (or a dot behind its camera) are 0.
+    Returns ``(correction_px (n, 2), eccentricity_px (n,), angle_deg (n,))``: what to add to
+    each observed centre (image of the dot's centre minus the centre of its imaged ellipse,
+    real pixels); the σ model's on-axis eccentricity magnitude ``(r^2 / f) sin(2 alpha) / 2``
+    of the predicted ellipse (px, :func:`facadebench.detect.sigma.eccentricity_scale_px`); and
+    the direction of its major axis (degrees from +col toward +row, in pinhole pixels).  Rows
+    of points or images the result did not adjust (or a dot behind its camera) are 0.
     """
     obs = problem.observations
     n = len(obs)
     corr = np.zeros((n, 2))
     ecc = np.zeros(n)
+    angle = np.zeros(n)
     normals = point_normals(result.xyz, neighbours=neighbours)
     R = frames.rotation_from_opk(result.eo[:, 3], result.eo[:, 4], result.eo[:, 5])
     for i in range(n):
@@ -108,7 +128,7 @@ def eccentricity_corrections_px(
         n_cam = R[m].T @ nw
         C = _circle_conic(K, p_cam, n_cam, dot_radius_m)
         try:
-            cx, cy, a, b, _ = ellipse_from_conic(C)
+            cx, cy, a, b, theta = ellipse_from_conic(C)
             centre = circle_centre_image(C, vanishing_line(n_cam, K))
         except (ConicFitError, ValueError, np.linalg.LinAlgError):
             continue
@@ -117,7 +137,8 @@ def eccentricity_corrections_px(
         if np.all(np.isfinite(d)):
             corr[i] = d
             ecc[i] = float(eccentricity_scale_px(a_px=[a], b_px=[b], focal_px=float(K[0, 0]))[0])
-    return corr, ecc
+            angle[i] = math.degrees(theta)  # a >= b: the major axis
+    return corr, ecc, angle
 
 
 @dataclass(frozen=True)
@@ -165,9 +186,18 @@ def adjust_with_eccentricity(
         raise ValueError("adjust_with_eccentricity: the first adjustment failed; nothing to correct from")
     if not (math.isfinite(dot_radius_m) and dot_radius_m > 0):
         raise ValueError(f"adjust_with_eccentricity: dot_radius_m must be > 0, got {dot_radius_m!r}")
-    corr, ecc = eccentricity_corrections_px(problem, first, dot_radius_m=dot_radius_m, neighbours=neighbours)
+    corr, ecc, angle = eccentricity_corrections_and_axes_px(
+        problem, first, dot_radius_m=dot_radius_m, neighbours=neighbours
+    )
     o = problem.observations
     sigma = sigma_without_eccentricity_px(o.sigma_px, eccentricity_px=ecc)
-    obs = Observations(o.image, o.point, o.pixel + corr, sigma)
+    cov = None
+    if o.covariance_px2 is not None:
+        # each axis's eccentricity term out of the 2x2 covariance, along the predicted ellipse
+        cov = o.covariance_px2.copy()
+        k = np.flatnonzero(np.isfinite(cov[:, 0, 0]))
+        cov[k] = covariance_without_eccentricity_px2(cov[k], eccentricity_px=ecc[k], angle_deg=angle[k])
+        sigma[k] = np.sqrt(0.5 * (cov[k, 0, 0] + cov[k, 1, 1]))
+    obs = Observations(o.image, o.point, o.pixel + corr, sigma, cov)
     second = solve(first.warm_start(problem).replace(observations=obs))
     return EccentricityPass(result=second, first=first, correction_px=corr, sigma_px=sigma)

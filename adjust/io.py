@@ -325,6 +325,7 @@ def build_problem(
     point = np.searchsorted(ids, tid)
     pixel = obs.pixel_px[sel]
     sigma_px = obs.sigma_px[sel]
+    cov_px2 = obs.covariance_px2()[sel]  # NaN rows: isotropic sigma_px
 
     # camera and its self-calibration choice
     lens, sensor = cam["lens"], cam["sensor"]
@@ -353,7 +354,7 @@ def build_problem(
         from .solver import check_problem
 
         dummy = Problem(
-            observations=Observations(image, point, pixel, sigma_px),
+            observations=Observations(image, point, pixel, sigma_px, cov_px2),
             images=Images(
                 names=tuple(names),
                 camera=np.zeros(len(names), np.int64),
@@ -374,7 +375,7 @@ def build_problem(
     unknown = ~np.all(np.isfinite(xyz), axis=1)
     xyz = np.where(unknown[:, None], np.nanmean(xyz, axis=0) if np.any(~unknown) else 0.0, xyz)
     problem = Problem(
-        observations=Observations(image, point, pixel, sigma_px),
+        observations=Observations(image, point, pixel, sigma_px, cov_px2),
         images=Images(
             names=tuple(names), camera=np.zeros(len(names), np.int64), X0=iv.eo[:, :3], opk=iv.eo[:, 3:]
         ),

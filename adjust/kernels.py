@@ -47,7 +47,7 @@ def accumulate(
     JX: np.ndarray,
     Jeo: np.ndarray,
     Jp: np.ndarray,
-    w: np.ndarray,
+    W: np.ndarray,
     pt: np.ndarray,
     pt_free: np.ndarray,
     gidx: np.ndarray,
@@ -62,8 +62,9 @@ def accumulate(
     """Whiten one run of observations and add it to the normal equations (in place).
 
     ``o`` (m,): the run's observations (model order); ``r`` (m, 2) px, ``JX`` (m, 2, 3),
-    ``Jeo`` (m, 2, 6), ``Jp`` (m, 2, P) its unwhitened residuals and Jacobians; ``w`` (n,) the
-    weights 1/σ_px, ``pt`` (n,), ``pt_free`` (K, 3) the free point axes, ``gidx`` (n, q) (−1:
+    ``Jeo`` (m, 2, 6), ``Jp`` (m, 2, P) its unwhitened residuals and Jacobians; ``W`` (n, 2, 2)
+    each observation's whitening matrix (``Wᵀ W = Σ⁻¹``; an off-diagonal 0 is skipped, so
+    ``I / σ`` gives exactly the scalar weighting), ``pt`` (n,), ``pt_free`` (K, 3) the free point axes, ``gidx`` (n, q) (−1:
     fixed or no such column, q ≥ 6 + P).  Writes rows ``o`` of ``r_all`` (n, 2), ``Jc_all``
     (n, 2, q) (fixed columns zero), ``JX_all`` (n, 2, 3) (fixed axes zero) and ``Wb`` (n, q, 3)
     ``= Jcᵀ JX``; adds ``Jcᵀ r`` to ``gc`` (nc,) and per point ``JXᵀ JX`` to ``V`` (K, 3, 3),
@@ -74,15 +75,25 @@ def accumulate(
     for t in range(m):
         oo = o[t]
         k = pt[oo]
-        wt = w[oo]
-        r0 = r[t, 0] * wt
-        r1 = r[t, 1] * wt
+        w00, w01, w10, w11 = W[oo, 0, 0], W[oo, 0, 1], W[oo, 1, 0], W[oo, 1, 1]
+        r0 = r[t, 0] * w00
+        r1 = r[t, 1] * w11
+        if w01 != 0.0:
+            r0 += w01 * r[t, 1]
+        if w10 != 0.0:
+            r1 += w10 * r[t, 0]
         r_all[oo, 0] = r0
         r_all[oo, 1] = r1
         for a in range(3):
-            f = wt if pt_free[k, a] else 0.0
-            JX_all[oo, 0, a] = JX[t, 0, a] * f
-            JX_all[oo, 1, a] = JX[t, 1, a] * f
+            f = 1.0 if pt_free[k, a] else 0.0
+            x0 = JX[t, 0, a] * w00
+            x1 = JX[t, 1, a] * w11
+            if w01 != 0.0:
+                x0 += w01 * JX[t, 1, a]
+            if w10 != 0.0:
+                x1 += w10 * JX[t, 0, a]
+            JX_all[oo, 0, a] = x0 * f
+            JX_all[oo, 1, a] = x1 * f
         for a in range(3):
             xa0, xa1 = JX_all[oo, 0, a], JX_all[oo, 1, a]
             gp[k, a] += xa0 * r0 + xa1 * r1
@@ -93,12 +104,17 @@ def accumulate(
             if g < 0:
                 c0 = 0.0
                 c1 = 0.0
-            elif j < 6:
-                c0 = Jeo[t, 0, j] * wt
-                c1 = Jeo[t, 1, j] * wt
             else:
-                c0 = Jp[t, 0, j - 6] * wt
-                c1 = Jp[t, 1, j - 6] * wt
+                if j < 6:
+                    u0, u1 = Jeo[t, 0, j], Jeo[t, 1, j]
+                else:
+                    u0, u1 = Jp[t, 0, j - 6], Jp[t, 1, j - 6]
+                c0 = u0 * w00
+                c1 = u1 * w11
+                if w01 != 0.0:
+                    c0 += w01 * u1
+                if w10 != 0.0:
+                    c1 += w10 * u0
             Jc_all[oo, 0, j] = c0
             Jc_all[oo, 1, j] = c1
             if g >= 0:
@@ -322,9 +338,8 @@ def warm_up() -> None:
         np.zeros((K, 3, 3)),
         np.zeros((K, 3)),
     )
-    accumulate(
-        np.arange(n, dtype=np.int64), r, JX, Jeo, Jp, np.ones(n), pt, np.ones((K, 3), bool), gidx, *out
-    )
+    W = np.tile(np.eye(2), (n, 1, 1))
+    accumulate(np.arange(n, dtype=np.int64), r, JX, Jeo, Jp, W, pt, np.ones((K, 3), bool), gidx, *out)
     ptr, order = point_csr(pt, K)
     Vinv = np.tile(np.eye(3), (K, 1, 1))
     for e in (0, 7):

@@ -48,6 +48,8 @@ __all__ = [
     "Points",
     "Problem",
     "ap_sigma",
+    "unwhiten",
+    "whiten",
 ]
 
 #: a-priori σ of a free unknown (no observation of it)
@@ -96,12 +98,17 @@ def _sigma_array(a, shape, *, name: str) -> np.ndarray:
 class Observations:
     """Image observations, one row each: ``image`` and ``point`` are indices into
     :attr:`Problem.images` and :attr:`Problem.points`; ``pixel`` (N, 2) ``(col, row)`` px;
-    ``sigma_px`` (N,) the a-priori σ of each of the two coordinates (px, > 0)."""
+    ``sigma_px`` (N,) the a-priori σ of each of the two coordinates (px, > 0);
+    ``covariance_px2`` (N, 2, 2) optional: each observation's a-priori 2×2 covariance (px²,
+    ``(col, row)``, symmetric positive definite), a NaN row (or None: all rows) meaning the
+    isotropic ``sigma_px² I``.  The adjustment weights each observation by its inverse
+    covariance through :attr:`whitening`."""
 
     image: np.ndarray
     point: np.ndarray
     pixel: np.ndarray
     sigma_px: np.ndarray
+    covariance_px2: np.ndarray | None = None
 
     def __post_init__(self):
         image = _frozen(self.image, np.int64, name="observations.image")
@@ -117,18 +124,79 @@ class Observations:
             raise ValueError("observations: image, point, pixel and sigma_px must have the same length")
         if np.any(sigma <= 0):
             raise ValueError("observations.sigma_px: every σ must be > 0")
+        cov = self.covariance_px2
+        if cov is not None:
+            cov = np.array(cov, dtype=np.float64)
+            if cov.shape != (n, 2, 2):
+                raise ValueError(f"observations.covariance_px2: shape must be ({n}, 2, 2), got {cov.shape}")
+            given = np.all(np.isfinite(cov), axis=(1, 2))
+            c = cov[given]
+            if np.any(c[:, 0, 1] != c[:, 1, 0]) or np.any(
+                (c[:, 0, 0] <= 0) | (c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] ** 2 <= 0)
+            ):
+                raise ValueError(
+                    "observations.covariance_px2: every given 2×2 covariance must be symmetric positive definite"
+                )
+            cov[~given] = np.nan
+            if not np.any(given):
+                cov = None
+            else:
+                cov.setflags(write=False)
         object.__setattr__(self, "image", image)
         object.__setattr__(self, "point", point)
         object.__setattr__(self, "pixel", pixel)
         object.__setattr__(self, "sigma_px", sigma)
+        object.__setattr__(self, "covariance_px2", cov)
 
     def __len__(self) -> int:
         return len(self.image)
 
+    @property
+    def whitening(self) -> np.ndarray:
+        """(N, 2, 2) upper-triangular ``W`` with ``Wᵀ W = Σ⁻¹`` per observation: the whitened
+        residual ``W v`` has unit covariance, its first component the col residual given the
+        row (``(v_col − ρ σ_col / σ_row v_row) / (σ_col √(1 − ρ²))``), its second ``v_row /
+        σ_row``.  An isotropic row is exactly ``I / sigma_px``."""
+        n = len(self)
+        W = np.zeros((n, 2, 2))
+        w = 1.0 / self.sigma_px
+        W[:, 0, 0] = w
+        W[:, 1, 1] = w
+        if self.covariance_px2 is not None:
+            k = np.flatnonzero(np.isfinite(self.covariance_px2[:, 0, 0]))
+            c = self.covariance_px2[k]
+            s_col, s_row = np.sqrt(c[:, 0, 0]), np.sqrt(c[:, 1, 1])
+            rho = c[:, 0, 1] / (s_col * s_row)
+            root = np.sqrt(1.0 - rho * rho)
+            W[k, 0, 0] = 1.0 / (s_col * root)
+            W[k, 0, 1] = -rho / (s_row * root)
+            W[k, 1, 1] = 1.0 / s_row
+        return W
+
     def subset(self, keep: ArrayLike) -> Observations:
         """The observations where the boolean mask (or index array) ``keep`` selects."""
         keep = np.asarray(keep)
-        return Observations(self.image[keep], self.point[keep], self.pixel[keep], self.sigma_px[keep])
+        cov = None if self.covariance_px2 is None else self.covariance_px2[keep]
+        return Observations(self.image[keep], self.point[keep], self.pixel[keep], self.sigma_px[keep], cov)
+
+
+def whiten(W: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(n, 2) ``W v`` per row of residuals ``v`` (n, 2) px with upper-triangular whitening
+    matrices ``W`` (n, 2, 2) (:attr:`Observations.whitening`); a zero off-diagonal adds
+    nothing, so ``I / σ`` gives exactly ``v / σ``."""
+    z = v * W[:, [0, 1], [0, 1]]
+    off = W[:, 0, 1] != 0.0
+    z[off, 0] += W[off, 0, 1] * v[off, 1]
+    return z
+
+
+def unwhiten(W: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(n, 2) ``W⁻¹ z``: the residuals (px) of whitened ones ``z`` (n, 2) (:func:`whiten`)."""
+    v1 = z[:, 1] / W[:, 1, 1]
+    v0 = z[:, 0].copy()
+    off = W[:, 0, 1] != 0.0
+    v0[off] -= W[off, 0, 1] * v1[off]
+    return np.stack([v0 / W[:, 0, 0], v1], axis=1)
 
 
 @dataclass(frozen=True)

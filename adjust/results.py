@@ -34,6 +34,7 @@ from facadebench.scenes import frames
 
 from . import kernels
 from .linalg import inv_scaled
+from .problem import unwhiten
 
 if TYPE_CHECKING:  # the solver imports this module (lazily) to build its result
     from .problem import Problem
@@ -414,7 +415,7 @@ def build_result(
     xyz = np.where(model.pt_keep[:, None], state.X, np.nan)
 
     # residuals in pixels
-    r_model = sys.r / model.w[:, None]
+    r_model = unwhiten(model.W, sys.r)
     reproj = np.full((n_obs, 2), np.nan)
     sign = np.ones((n_obs, 2))
     R = frames.rotation_from_opk(state.eo[:, 3], state.eo[:, 4], state.eo[:, 5])

@@ -73,7 +73,7 @@ from facadebench.scenes import frames
 
 from . import kernels
 from .linalg import solve_scaled
-from .problem import Camera, Problem
+from .problem import Camera, Problem, whiten
 
 if TYPE_CHECKING:  # the results module is imported when a result is built
     from .results import AdjustmentResult
@@ -191,7 +191,9 @@ class _Model:
         self.img = o.image[self.obs_index]
         self.pt = o.point[self.obs_index]
         self.pixel = o.pixel[self.obs_index]
-        self.w = 1.0 / o.sigma_px[self.obs_index]
+        # per observation its whitening W (Wᵀ W = Σ⁻¹, upper triangular; I / σ isotropic); a
+        # "correction" residual with signs S per (col, row) is whitened by S W S
+        self.W = np.ascontiguousarray(o.whitening[self.obs_index])
         self.img_keep = img_keep
         self.pt_keep = pt_keep
         M, K = len(pr.images), len(pr.points)
@@ -272,6 +274,9 @@ class _Model:
                 axis=1,
             )
             self.groups.append((c, sel, gidx))
+            if residual == "correction":
+                sgn = np.asarray(pr.cameras[c].lens.residual_colrow_sign, dtype=np.float64)
+                self.W[sel] *= sgn[None, :, None] * sgn[None, None, :]
 
         # global per-observation camera-side column indices (padded to the widest camera)
         self.q = 6 + max(len(ci) for ci in self.cam_index)
@@ -358,7 +363,7 @@ class _Model:
                 lenses[c], self.problem.cameras[c].sensor, self.pixel[sel], p_cam, self.residual_kind
             )
             rr[p_cam[:, 2] >= 0] = np.nan
-            r[sel] = rr * self.w[sel, None]
+            r[sel] = whiten(self.W[sel], rr)
         return r
 
     def cost(self, state):
@@ -429,7 +434,7 @@ class _Model:
                     _c(JX),
                     _c(Jeo),
                     _c(Jp),
-                    self.w,
+                    self.W,
                     self.pt,
                     self.pt_free,
                     self.gidx,
@@ -458,7 +463,12 @@ class _Model:
         cost = 0.5 * (np.sum(r_all**2) + np.sum(rc**2) + np.sum(rp**2))
         # rounding noise of the cost: each residual is a difference of pixel coordinates of
         # size |pixel| computed in some 16 roundings; Σ r δr with independent δr
-        scale = np.maximum(np.abs(self.pixel), 1.0) * self.w[:, None]
+        mag = np.maximum(np.abs(self.pixel), 1.0)
+        W = self.W
+        scale = np.stack(
+            [mag[:, 0] * np.abs(W[:, 0, 0]) + mag[:, 1] * np.abs(W[:, 0, 1]), mag[:, 1] * np.abs(W[:, 1, 1])],
+            axis=1,
+        )
         cost_noise = 16.0 * np.finfo(float).eps * float(np.sqrt(np.sum((r_all * scale) ** 2)))
         return _System(
             U=U,

@@ -218,6 +218,8 @@ def write_image_set(
             angle_deg=nan,
             contrast=nan,
             quality=np.ones(n),
+            sigma_minor_px=nan,
+            sigma_major_px=nan,
         ),
     )
     cam = problem.cameras[0]

@@ -376,23 +376,52 @@ def read_fit_table(path: Path = CSV_PATH) -> dict[str, np.ndarray]:
 
 
 def _model(p: np.ndarray, meta=None):
-    """The model of the fit's parameters (log fit_scale, radius and axis-ratio exponents,
-    log misfit_px, log floor_px, log eccentricity_scale)."""
+    """The model of the fit's parameters (log fit_scale, radius exponent, minor and major
+    axis-ratio exponents, log misfit_px, log (floor_px - MIN_FLOOR_PX), log minor and major
+    eccentricity_scale)."""
     from facadebench.detect.sigma import SigmaModel
 
     return SigmaModel(
         float(np.exp(p[0])),
         float(p[1]),
         float(p[2]),
-        float(np.exp(p[3])),
+        float(p[3]),
         float(np.exp(p[4])),
-        float(np.exp(p[5])),
+        float(MIN_FLOOR_PX + np.exp(p[5])),
+        float(np.exp(p[6])),
+        float(np.exp(p[7])),
         meta=meta,
     )
 
 
+#: Smallest floor_px the fit gives: the likelihood of the fit data alone lets it fall to 0
+#: (the misfit share carries the smallest sigmas), a centre finer than this no rendered set
+#: measures.
+MIN_FLOOR_PX = 1e-3
+
+
+def axis_unit_vectors(t: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 2) unit vectors (col, row) of each row's minor and of its major ellipse axis (the
+    major axis at ``theta_rad`` from +col toward +row)."""
+    th = t["theta_rad"]
+    major = np.stack([np.cos(th), np.sin(th)], axis=1)
+    minor = np.stack([-np.sin(th), np.cos(th)], axis=1)
+    return minor, major
+
+
+def axis_errors(t: dict[str, np.ndarray], *, corrected: bool = False) -> np.ndarray:
+    """(n, 2) each row's true centre error (px) projected on its minor (column 0) and major
+    axis (column 1); ``corrected``: of the bias-corrected centre (``err - ecc``)."""
+    e = np.stack([t["err_col_px"], t["err_row_px"]], axis=1)
+    if corrected:
+        e = e - np.stack([t["ecc_col_px"], t["ecc_row_px"]], axis=1)
+    minor, major = axis_unit_vectors(t)
+    return np.stack([np.sum(e * minor, axis=1), np.sum(e * major, axis=1)], axis=1)
+
+
 def _sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
-    return model.sigma_px(
+    """(n, 2) the model's sigma along the minor and the major axis (px)."""
+    return model.axis_sigma_px(
         sigma_fit_px=t["sigma_fit_px"],
         rms_px=t["rms_px"],
         a_px=t["a_px"],
@@ -402,7 +431,7 @@ def _sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def _noise_sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
-    return model.noise_sigma_px(
+    return model.axis_noise_sigma_px(
         sigma_fit_px=t["sigma_fit_px"], rms_px=t["rms_px"], a_px=t["a_px"], b_px=t["b_px"]
     )
 
@@ -428,71 +457,91 @@ def _scene_weights(scene: np.ndarray) -> np.ndarray:
     return w * len(w) / w.sum()
 
 
+def _nll(w: np.ndarray, e: np.ndarray, sig: np.ndarray) -> float:
+    """``sum w sum_axes (log sigma + e^2 / (2 sigma^2))`` of (n, 2) errors and sigmas."""
+    v = sig * sig
+    return float(np.sum(w[:, None] * (0.5 * np.log(v) + 0.5 * e * e / v)))
+
+
 def fit_ml(t: dict[str, np.ndarray]) -> np.ndarray:
-    """Maximum likelihood of zero-mean normal errors of both coordinates, every scene weighted
-    alike (:func:`_scene_weights`), in two steps: the noise part (log fit_scale, radius and
-    axis-ratio exponents, log misfit_px, log floor_px) on the errors of the centres corrected
-    with the true camera and plane normal (``err - ecc``, the rows where that correction
-    exists), then log eccentricity_scale on the raw errors with the noise part fixed; each
-    step minimises ``sum w (2 log sigma + (e_col^2 + e_row^2) / (2 sigma^2))``.  Returns the
-    six parameters."""
+    """Maximum likelihood of zero-mean normal errors along each dot's minor and major axis
+    (independent), every scene weighted alike (:func:`_scene_weights`), in two steps: the
+    noise part (log fit_scale, radius exponent, minor and major axis-ratio exponents, log
+    misfit_px, log floor_px above :data:`MIN_FLOOR_PX`) on the errors of the centres corrected
+    with the true camera and plane normal (``err - ecc`` projected on the axes, the rows where
+    that correction exists), then the two log eccentricity scales on the raw errors with the
+    noise part fixed.  Returns the eight parameters."""
     ok = np.isfinite(t["ecc_col_px"]) & np.isfinite(t["ecc_row_px"])
     tc = {k: v[ok] for k, v in t.items()}
     wc = _scene_weights(tc["scene"])
-    ec2 = (tc["err_col_px"] - tc["ecc_col_px"]) ** 2 + (tc["err_row_px"] - tc["ecc_row_px"]) ** 2
+    ec = axis_errors(tc, corrected=True)
 
     def nll_noise(p):
-        v = _noise_sigma(_model(np.r_[p, 0.0]), tc) ** 2
-        return float(np.sum(wc * (np.log(v) + 0.5 * ec2 / v)))
+        return _nll(wc, ec, _noise_sigma(_model(np.r_[p, 0.0, 0.0]), tc))
 
-    pn = _minimise(nll_noise, np.array([0.3, 0.0, 0.0, np.log(0.02), np.log(0.001)]))
+    pn = _minimise(nll_noise, np.array([0.3, 0.0, 0.0, 0.0, np.log(0.02), np.log(0.001)]))
     w = _scene_weights(t["scene"])
-    e2 = t["err_col_px"] ** 2 + t["err_row_px"] ** 2
+    e = axis_errors(t)
 
     def nll(pk):
-        v = _sigma(_model(np.r_[pn, pk]), t) ** 2
-        return float(np.sum(w * (np.log(v) + 0.5 * e2 / v)))
+        return _nll(w, e, _sigma(_model(np.r_[pn, pk]), t))
 
-    pk = _minimise(nll, np.array([0.0]))
+    pk = _minimise(nll, np.array([0.0, 0.0]))
     return np.r_[pn, pk]
 
 
 def shipped_sigma(t: dict[str, np.ndarray]) -> np.ndarray:
-    """sigma (px) of the fit table's rows under the shipped model (their true focal lengths)."""
+    """(n, 2) sigma (px) along the minor and major axis of the fit table's rows under the
+    shipped model (their true focal lengths)."""
     from facadebench.detect.sigma import load_sigma_model
 
     return _sigma(load_sigma_model(), t)
 
 
 def refit_sigma(t: dict[str, np.ndarray]) -> np.ndarray:
-    """sigma (px) of the fit table's rows under a fresh fit of that table (no file written)."""
+    """(n, 2) sigma (px) along the minor and major axis of the fit table's rows under a fresh
+    fit of that table (no file written)."""
     return _sigma(_model(fit_ml(t)), t)
 
 
+def _rms_sigma(sig: np.ndarray) -> np.ndarray:
+    return np.sqrt(0.5 * np.sum(sig * sig, axis=1))
+
+
+def _spread(t, sig, m) -> list[float]:
+    """[n, RMS of err_col / s, of err_row / s (s the RMS sigma), RMS of the minor-axis error /
+    sigma_minor, of the major-axis error / sigma_major] of the rows ``m``; ``sig`` (n,) an
+    isotropic sigma (used for both axes) or (n, 2) per axis."""
+    sig = np.asarray(sig, float)
+    if sig.ndim == 1:
+        sig = np.stack([sig, sig], axis=1)
+    s_iso = _rms_sigma(sig[m])
+    ea = axis_errors({k: v[m] for k, v in t.items()})
+
+    def rms(z):
+        return float(np.sqrt(np.mean(z**2)))
+
+    return [
+        int(m.sum()),
+        rms(t["err_col_px"][m] / s_iso),
+        rms(t["err_row_px"][m] / s_iso),
+        rms(ea[:, 0] / sig[m, 0]),
+        rms(ea[:, 1] / sig[m, 1]),
+    ]
+
+
 def spread_by_scene(t, sig) -> dict[str, list[float]]:
-    """Per scene: [n, RMS of err_col / sigma, RMS of err_row / sigma]."""
-    out = {}
-    for s in dict.fromkeys(t["scene"]):
-        m = t["scene"] == s
-        zc = t["err_col_px"][m] / sig[m]
-        zr = t["err_row_px"][m] / sig[m]
-        out[str(s)] = [int(m.sum()), float(np.sqrt(np.mean(zc**2))), float(np.sqrt(np.mean(zr**2)))]
-    return out
+    """Per scene: :func:`_spread`."""
+    return {str(s): _spread(t, sig, t["scene"] == s) for s in dict.fromkeys(t["scene"])}
 
 
 def spread_by_spp(t, sig) -> dict[str, list[float]]:
-    """Per preset and spp (``quick_s32``, ...): [n, RMS of err_col / sigma, RMS of err_row / sigma]."""
+    """Per preset and spp (``quick_s32``, ...): :func:`_spread`."""
     out = {}
     base = np.array([str(s).split("_")[0] for s in t["scene"]])
     for b in dict.fromkeys(base):
         for spp in sorted(set(t["spp"][base == b])):
-            m = (base == b) & (t["spp"] == spp)
-            zc, zr = t["err_col_px"][m] / sig[m], t["err_row_px"][m] / sig[m]
-            out[f"{b}_s{int(spp)}"] = [
-                int(m.sum()),
-                float(np.sqrt(np.mean(zc**2))),
-                float(np.sqrt(np.mean(zr**2))),
-            ]
+            out[f"{b}_s{int(spp)}"] = _spread(t, sig, (base == b) & (t["spp"] == spp))
     return out
 
 
@@ -509,7 +558,9 @@ def fit(plot: str | None = None) -> None:
         "data_sha256": hashlib.sha256(CSV_PATH.read_bytes()).hexdigest(),
         "command": COMMAND,
         "n_detections": int(len(sig)),
-        "spread": "per scene: [n, RMS of err_col / sigma, RMS of err_row / sigma]",
+        "spread": "per scene: [n, RMS of err_col / sigma_px, of err_row / sigma_px (sigma_px the RMS "
+        "of the two axes' sigma), of the minor-axis error / sigma_minor, of the major-axis error / "
+        "sigma_major]",
         "spread_conic_fit_sigma": before,
         "spread_model_sigma": after,
         "spread_model_sigma_by_spp": by_spp,
@@ -518,53 +569,52 @@ def fit(plot: str | None = None) -> None:
     MODEL_PATH.write_text(json.dumps(model.to_dict(), indent=1) + "\n")
     print(
         f"fit_scale {model.fit_scale:.4f}, radius_exponent {model.radius_exponent:.4f}, "
-        f"axis_ratio_exponent {model.axis_ratio_exponent:.4f}, misfit_px "
-        f"{model.misfit_px:.5f}, floor_px {model.floor_px:.5f}, "
-        f"eccentricity_scale {model.eccentricity_scale:.4f} ({len(sig)} detections)"
+        f"axis_ratio_exponent minor {model.minor_axis_ratio_exponent:.4f} major "
+        f"{model.major_axis_ratio_exponent:.4f}, misfit_px {model.misfit_px:.5f}, floor_px "
+        f"{model.floor_px:.5f}, eccentricity_scale minor {model.minor_eccentricity_scale:.4f} major "
+        f"{model.major_eccentricity_scale:.4f} ({len(sig)} detections)"
     )
-    print(f"{'scene':20s} {'n':>5s}  conic-fit sigma col/row   model col/row")
+    print(f"{'scene':20s} {'n':>5s}  conic-fit sigma col/row   model col/row/minor/major")
     for s in before:
         b, a = before[s], after[s]
-        print(f"{s:20s} {b[0]:5d}  {b[1]:6.2f} {b[2]:6.2f}             {a[1]:6.2f} {a[2]:6.2f}")
+        print(f"{s:20s} {b[0]:5d}  {b[1]:6.2f} {b[2]:6.2f}      " + " ".join(f"{x:6.2f}" for x in a[1:]))
     for k, v in by_spp.items():
-        print(f"{k:20s} {v[0]:5d}  model col/row {v[1]:6.2f} {v[2]:6.2f}")
+        print(f"{k:20s} {v[0]:5d}  model col/row/minor/major " + " ".join(f"{x:6.2f}" for x in v[1:]))
     print(f"{MODEL_PATH} written")
     if plot:
         _plot(t, sig, plot)
 
 
 def _plot(t, sig, path) -> None:
+    """Left: |error| along each axis against that axis's model sigma; right: the RMS of
+    error / sigma in 12 bins of equal count per axis, and of the conic fit's own sigma."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    err = np.sqrt(0.5 * (t["err_col_px"] ** 2 + t["err_row_px"] ** 2))
+    ea = axis_errors(t)
     fig, ax = plt.subplots(1, 2, figsize=(10, 4.2))
-    for spp in sorted(set(t["spp"])):
-        m = t["spp"] == spp
-        ax[0].loglog(sig[m], err[m], ".", ms=2.5, alpha=0.5, label=f"{int(spp)} spp")
+    for j, (lab, mk) in enumerate((("minor axis", "."), ("major axis", "+"))):
+        ax[0].loglog(sig[:, j], np.abs(ea[:, j]), mk, ms=2.5, alpha=0.4, label=lab)
     lim = [1e-3, 1.0]
     ax[0].plot(lim, lim, "k-", lw=0.8)
-    ax[0].set_xlabel("model sigma (px)")
-    ax[0].set_ylabel("|error| / sqrt 2 (px)")
+    ax[0].set_xlabel("model sigma of the axis (px)")
+    ax[0].set_ylabel("|error along the axis| (px)")
     ax[0].set_xlim(3e-3, 0.2)
     ax[0].set_ylim(5e-4, 0.3)
     ax[0].legend(fontsize=8, markerscale=4)
     # binned: RMS normalised error against predicted sigma (should be 1 everywhere)
-    order = np.argsort(sig)
-    bins = np.array_split(order, 12)
-    for lab, s_used in (("conic-fit sigma", t["sigma_fit_px"]), ("model sigma", sig)):
-        x = [np.median(sig[b]) for b in bins]
-        z = [
-            np.sqrt(0.5 * np.mean((t["err_col_px"][b] ** 2 + t["err_row_px"][b] ** 2) / s_used[b] ** 2))
-            for b in bins
-        ]
-        ax[1].semilogx(x, z, "o-", label=lab)
+    for j, lab in enumerate(("minor axis", "major axis")):
+        for what, s_used in (("conic-fit sigma", t["sigma_fit_px"]), ("model sigma", sig[:, j])):
+            bins = np.array_split(np.argsort(sig[:, j]), 12)
+            x = [np.median(sig[b, j]) for b in bins]
+            z = [np.sqrt(np.mean(ea[b, j] ** 2 / s_used[b] ** 2)) for b in bins]
+            ax[1].semilogx(x, z, "o-" if what == "model sigma" else "x--", label=f"{lab}, {what}")
     ax[1].axhline(1.0, color="k", lw=0.8)
-    ax[1].set_xlabel("model sigma (px), 12 bins of equal count")
-    ax[1].set_ylabel("RMS of error / sigma per coordinate")
-    ax[1].legend()
+    ax[1].set_xlabel("model sigma of the axis (px), 12 bins of equal count")
+    ax[1].set_ylabel("RMS of error / sigma along the axis")
+    ax[1].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     print(f"{path} written")

@@ -24,7 +24,7 @@ from facadebench.formats.observations import COLUMNS, Observation, write_observa
 
 from .aruco import detect_markers, is_marker_family
 from .ring import RingConfig, detect_rings
-from .sigma import calibrated_sigma_px
+from .sigma import calibrated_axis_sigma_px
 
 if TYPE_CHECKING:
     from facadebench.camera import LensModel, Sensor
@@ -194,7 +194,8 @@ def detect_image(
     ``normals`` (target id -> plane normal in the camera frame) with ``K`` or a lens the
     eccentricity bias, ``pencil`` the eccentricity without a pose.  ``refinement``: the
     marker corner refinement.  ``name`` fills the ``image`` column.  A ring target's
-    ``sigma_px`` is :func:`detect.sigma.calibrated_sigma_px` with the focal length (px) from
+    ``sigma_minor_px``, ``sigma_major_px`` are :func:`detect.sigma.calibrated_axis_sigma_px`
+    (``sigma_px`` their RMS, :func:`detect.sigma.calibrated_sigma_px`) with the focal length (px) from
     ``lens`` + ``sensor``, else ``K``, else ``focal_px`` (what :func:`detect_folder` reads from
     an image set's ``camera_nominal.json``), else the model's guess from the image width.
     """
@@ -223,19 +224,22 @@ def detect_image(
         focal_px = lens.focal_px(sensor)
     elif K is not None:
         focal_px = float(np.asarray(K, float)[0, 0])
-    for d, sigma_px in zip(dets, calibrated_sigma_px(dets, image_width_px=grey.shape[1], focal_px=focal_px)):
+    axis_sigma = calibrated_axis_sigma_px(dets, image_width_px=grey.shape[1], focal_px=focal_px)
+    for d, (s_minor, s_major) in zip(dets, axis_sigma):
         rows.append(
             Observation(
                 name,
                 d.target_id,
                 d.col_px,
                 d.row_px,
-                float(sigma_px),
+                float(np.sqrt(0.5 * (s_minor**2 + s_major**2))),
                 d.a_px,
                 d.b_px,
                 d.angle_deg,
                 d.contrast,
                 d.quality,
+                float(s_minor),
+                float(s_major),
             )
         )
     return rows

@@ -10,8 +10,10 @@ image       the image's name: its file name without the extension (an image set'
 target_id   ring family: the code book id (1-based); marker family: the dictionary's id
 col_px      centre, pixel convention of docs/conventions.md (pixel centres at i + 0.5)
 row_px
-sigma_px    a-priori 1-sigma of each coordinate of the centre (px), in [1e-6, 1e6]; ring targets: from
-            the conic fit (:mod:`detect.ring`), markers: empirical per refinement method
+sigma_px    a-priori 1-sigma of each coordinate of the centre (px), in [1e-6, 1e6]; ring targets: the
+            calibrated model (:mod:`detect.sigma`), the RMS ``sqrt((sigma_minor_px^2 +
+            sigma_major_px^2) / 2)`` of the two axes' sigma; markers: empirical per refinement
+            method. Without the two columns below it is the observation's isotropic sigma
 a_px        ring: the dot's fitted semi-major axis; marker: half the mean of the longer pair
             of opposite sides (px)
 b_px        semi-minor axis / half the mean of the shorter pair of sides (px)
@@ -21,10 +23,16 @@ contrast    dot minus gap level (ring) or bright minus dark cells (marker), in t
             units normalised to [0, 1] (8-bit / 255, 16-bit / 65535)
 quality     in [0, 1]: the smallest normalised decision margin of the ring reading (sectors,
             gap and outside dark), or the regularity of the marker's sides
+sigma_minor_px  ring: a-priori 1-sigma of the centre along the dot ellipse's minor axis (px,
+            in [1e-6, 1e6]); with ``sigma_major_px`` and ``angle_deg`` the centre's 2x2
+            covariance ``R diag(sigma_major_px^2, sigma_minor_px^2) R^T``, ``R`` the
+            rotation by ``angle_deg`` (:meth:`ObservationTable.covariance_px2`)
+sigma_major_px  the same along the major axis (the a axis, at ``angle_deg``)
 ==========  ===================================================================================
 
 The first five columns are required, the others optional (NaN when absent or empty); further
-columns are ignored. A target twice in one image is refused. Floats are written with
+columns are ignored. A row without ``sigma_minor_px``, ``sigma_major_px`` and ``angle_deg``
+(an older file, a marker) has the isotropic covariance ``sigma_px^2 I``. A target twice in one image is refused. Floats are written with
 ``repr`` (exact round trip), NaN as ``nan``; the file is replaced atomically.
 """
 
@@ -60,6 +68,8 @@ _SPEC = (
     Column("angle_deg", required=False, empty_nan=True),
     Column("contrast", required=False, empty_nan=True),
     Column("quality", required=False, empty_nan=True),
+    Column("sigma_minor_px", required=False, empty_nan=True),
+    Column("sigma_major_px", required=False, empty_nan=True),
 )
 
 #: Column order of observations.csv (what the writer writes).
@@ -82,14 +92,16 @@ class Observation:
     angle_deg: float
     contrast: float
     quality: float
+    sigma_minor_px: float = math.nan
+    sigma_major_px: float = math.nan
 
 
 @dataclass(frozen=True, eq=False)
 class ObservationTable:
     """The rows of an observations file as arrays, all of length n: ``image`` (tuple of
     names), ``target_id`` (int64), ``col_px``, ``row_px``, ``sigma_px`` and the optional
-    ``a_px``, ``b_px``, ``angle_deg``, ``contrast``, ``quality`` (float64, NaN where not
-    given). ``lines``: the file line of each row (empty for a table not read from a file)."""
+    ``a_px``, ``b_px``, ``angle_deg``, ``contrast``, ``quality``, ``sigma_minor_px``,
+    ``sigma_major_px`` (float64, NaN where not given). ``lines``: the file line of each row (empty for a table not read from a file)."""
 
     image: tuple[str, ...]
     target_id: np.ndarray
@@ -101,10 +113,34 @@ class ObservationTable:
     angle_deg: np.ndarray
     contrast: np.ndarray
     quality: np.ndarray
+    sigma_minor_px: np.ndarray
+    sigma_major_px: np.ndarray
     lines: tuple[int, ...] = ()
 
     def __len__(self) -> int:
         return len(self.image)
+
+    @property
+    def has_axis_sigma(self) -> np.ndarray:
+        """(n,) bool: the row gives ``sigma_minor_px``, ``sigma_major_px`` and ``angle_deg``."""
+        return (
+            np.isfinite(self.sigma_minor_px) & np.isfinite(self.sigma_major_px) & np.isfinite(self.angle_deg)
+        )
+
+    def covariance_px2(self) -> np.ndarray:
+        """(n, 2, 2) each centre's a-priori covariance (px², (col, row)): from the axis sigmas
+        and ``angle_deg`` where :attr:`has_axis_sigma`, NaN elsewhere (isotropic
+        ``sigma_px``)."""
+        cov = np.full((len(self), 2, 2), np.nan)
+        k = np.flatnonzero(self.has_axis_sigma)
+        t = np.radians(self.angle_deg[k])
+        u = np.stack([np.cos(t), np.sin(t)], axis=-1)  # major axis
+        v = np.stack([-np.sin(t), np.cos(t)], axis=-1)
+        smaj2, smin2 = self.sigma_major_px[k] ** 2, self.sigma_minor_px[k] ** 2
+        cov[k, 0, 0] = smaj2 * u[:, 0] ** 2 + smin2 * v[:, 0] ** 2
+        cov[k, 1, 1] = smaj2 * u[:, 1] ** 2 + smin2 * v[:, 1] ** 2
+        cov[k, 0, 1] = cov[k, 1, 0] = smaj2 * u[:, 0] * u[:, 1] + smin2 * v[:, 0] * v[:, 1]
+        return cov
 
     @property
     def pixel_px(self) -> np.ndarray:
@@ -133,12 +169,12 @@ class ObservationTable:
 SIGMA_RANGE_PX = (1e-6, 1e6)
 
 
-def _check_sigma_range(t) -> None:
+def _check_sigma_range(t, column: str = "sigma_px") -> None:
     lo, hi = SIGMA_RANGE_PX
-    for v, n in zip(t.values["sigma_px"], t.lines):
+    for v, n in zip(t.values[column], t.lines):
         if not lo <= v <= hi and not math.isnan(v):
             raise FormatError(
-                f"{t.path}: line {n}: sigma_px: {v!r} px is outside [{lo:g}, {hi:g}] px "
+                f"{t.path}: line {n}: {column}: {v!r} px is outside [{lo:g}, {hi:g}] px "
                 f"({'finer than any detector measures' if v < lo else 'larger than any image'}); "
                 "fix the value"
             )
@@ -165,8 +201,9 @@ def read_observations(
                 f"{t.path}: line {n}: target {tid} in image {im} appears twice (first on line {first[im, tid]})"
             )
         first[im, tid] = n
-    if t.has("sigma_px"):
-        _check_sigma_range(t)
+    for c in ("sigma_px", "sigma_minor_px", "sigma_major_px"):
+        if t.has(c):
+            _check_sigma_range(t, c)
     nan = np.full(len(t), np.nan)
     return ObservationTable(
         image=tuple(t.values["image"]),

@@ -136,8 +136,9 @@ def test_accumulate_whitens_and_sums():
     )
     o = np.arange(n, dtype=np.int64)
     half = n // 2  # two runs, as the solver calls it per camera and run
-    kernels.accumulate(o[:half], r[:half], JX[:half], Jeo[:half], Jp[:half], w, pt, pt_free, gidx, *out)
-    kernels.accumulate(o[half:], r[half:], JX[half:], Jeo[half:], Jp[half:], w, pt, pt_free, gidx, *out)
+    W = w[:, None, None] * np.eye(2)
+    kernels.accumulate(o[:half], r[:half], JX[:half], Jeo[:half], Jp[:half], W, pt, pt_free, gidx, *out)
+    kernels.accumulate(o[half:], r[half:], JX[half:], Jeo[half:], Jp[half:], W, pt, pt_free, gidx, *out)
     r_all, Jc_all, JX_all, Wb, gc, V, gp = out
     rw = r * w[:, None]
     Jc = np.concatenate([Jeo, Jp], axis=2) * w[:, None, None] * (gidx >= 0)[:, None, :]
@@ -155,3 +156,37 @@ def test_accumulate_whitens_and_sums():
     gpref = np.zeros((K, 3))
     np.add.at(gpref, pt, np.einsum("nea,ne->na", JXw, rw))
     np.testing.assert_allclose(gp, gpref, rtol=1e-12, atol=1e-13)
+
+
+def test_accumulate_whitens_with_a_2x2_matrix():
+    # issue 16: an anisotropic observation is whitened by its upper-triangular W (W^T W =
+    # inverse covariance): the kernel's rows are W r, W Jc, W JX (to rounding, 1e-15 relative)
+    rng = np.random.default_rng(11)
+    pt, gidx, nc, _ = _layout(rng)
+    K = int(pt.max()) + 1
+    n, q = gidx.shape
+    r, JX, Jeo, Jp = (rng.normal(size=s) for s in ((n, 2), (n, 2, 3), (n, 2, 6), (n, 2, q - 6)))
+    W = np.zeros((n, 2, 2))
+    W[:, 0, 0], W[:, 1, 1] = rng.uniform(0.5, 2.0, n), rng.uniform(0.5, 2.0, n)
+    W[:, 0, 1] = rng.uniform(-1.0, 1.0, n)
+    pt_free = rng.random((K, 3)) > 0.2
+    out = (
+        np.empty((n, 2)),
+        np.empty((n, 2, q)),
+        np.empty((n, 2, 3)),
+        np.empty((n, q, 3)),
+        np.zeros(nc),
+        np.zeros((K, 3, 3)),
+        np.zeros((K, 3)),
+    )
+    kernels.accumulate(np.arange(n, dtype=np.int64), r, JX, Jeo, Jp, W, pt, pt_free, gidx, *out)
+    r_all, Jc_all, JX_all, Wb, gc, V, gp = out
+    rw = np.einsum("nij,nj->ni", W, r)
+    Jc = np.einsum("nij,njq->niq", W, np.concatenate([Jeo, Jp], axis=2)) * (gidx >= 0)[:, None, :]
+    JXw = np.einsum("nij,nja->nia", W, JX) * pt_free[pt][:, None, :]
+    np.testing.assert_allclose(r_all, rw, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(Jc_all, Jc, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(JX_all, JXw, rtol=1e-14, atol=1e-15)
+    Vref = np.zeros((K, 3, 3))
+    np.add.at(Vref, pt, np.einsum("nea,neb->nab", JXw, JXw))
+    np.testing.assert_allclose(V, Vref, rtol=1e-12, atol=1e-13)

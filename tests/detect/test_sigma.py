@@ -120,12 +120,19 @@ def test_the_model_adds_the_eccentricity_bias_of_big_tilted_dots():
     a, b = 20.0 / np.sqrt(np.cos(np.pi / 4)), 20.0 * np.sqrt(np.cos(np.pi / 4))
     e = eccentricity_scale_px(a_px=[a], b_px=[b], focal_px=1000.0)
     np.testing.assert_allclose(e, [0.2], rtol=1e-12)
-    s = m.sigma_px(sigma_fit_px=[0.001], rms_px=[0.05], a_px=[a], b_px=[b], eccentricity_px=e)
+    kw = dict(sigma_fit_px=[0.001], rms_px=[0.05], a_px=[a], b_px=[b], eccentricity_px=e)
+    s = m.axis_sigma_px(**kw)[0]
     share = np.sqrt(1.0 - (m.misfit_px / 0.05) ** 2)
-    k = m.fit_scale * 20.0**m.radius_exponent * (a / b) ** m.axis_ratio_exponent * share
-    np.testing.assert_allclose(
-        s, np.sqrt((k * 0.001) ** 2 + m.floor_px**2 + (m.eccentricity_scale * 0.2) ** 2)
-    )
+    for j, (qx, kappa) in enumerate(
+        (
+            (m.minor_axis_ratio_exponent, m.minor_eccentricity_scale),
+            (m.major_axis_ratio_exponent, m.major_eccentricity_scale),
+        )
+    ):
+        k = m.fit_scale * 20.0**m.radius_exponent * (a / b) ** qx * share
+        np.testing.assert_allclose(s[j], np.sqrt((k * 0.001) ** 2 + m.floor_px**2 + (kappa * 0.2) ** 2))
+    # the isotropic sigma_px is the RMS of the two axes' sigma
+    np.testing.assert_allclose(m.sigma_px(**kw), [np.sqrt(0.5 * np.sum(s**2))], rtol=1e-12)
 
 
 def test_the_models_noise_part_is_the_share_of_the_residual_above_the_misfit():

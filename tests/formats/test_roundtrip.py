@@ -336,8 +336,8 @@ def test_observations_write_is_atomic_sorted_and_replaces(tmp_path):
     p = tmp_path / "obs.csv"
     p.write_text("old content\n")
     rows = [
-        Observation("b", 2, 1.5, 2.5, 0.01, 5.0, 4.0, 10.0, 0.8, 0.9),
-        Observation("a", 7, 0.1, 0.2, 0.02, 6.0, 3.0, -5.0, 0.7, 1.0),
+        Observation("b", 2, 1.5, 2.5, 0.01, 5.0, 4.0, 10.0, 0.8, 0.9, 0.008, 0.012),
+        Observation("a", 7, 0.1, 0.2, 0.02, 6.0, 3.0, -5.0, 0.7, 1.0, 0.015, 0.024),
     ]
     write_observations(p, rows)
     back = read_observations(p).rows()
