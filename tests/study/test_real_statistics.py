@@ -7,7 +7,7 @@ paper pair and a scene of this project's own design (tests/data/own_scene.toml).
 datum of the same few control points), so ``chi2(3 n_check) / n_check`` is too narrow. The band
 is measured instead on the adjustment itself: the same problem (observations, their σ,
 control, parameter set, initial values) with the observed pixels replaced by the true pixels
-plus N(0, σ_i²) per coordinate and the control coordinates by the truth plus N(0, σ_c²),
+plus N(0, Σ_i) (each observation's 2×2 covariance; σ_i² I where it has none) and the control coordinates by the truth plus N(0, σ_c²),
 adjusted :data:`MC_RUNS` times; the band is the 2.5-97.5 % range of those runs' mean NEES,
 computed exactly as ``facadebench evaluate`` does it (a-posteriori covariances: × σ0²). Where
 the detector's σ and the adjustment's model are right the real run is one more draw of that
@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from facadebench.adjust.io import run_adjustment
-from facadebench.adjust.problem import Observations, Points
+from facadebench.adjust.problem import Observations, Points, unwhiten
 from facadebench.adjust.solver import SolverOptions, adjust
 from facadebench.detect.observations import detect_folder
 from facadebench.render.imageset import render_image_set
@@ -65,11 +65,12 @@ def monte_carlo_nees(
     sig_c = np.where(has, pr.points.sigma, 0.0)
     rng = np.random.default_rng(seed)
     out = []
+    W = obs.whitening  # W^T W = the inverse covariance: W^-1 z has each observation's covariance
     for _ in range(runs):
-        px = true_px + obs.sigma_px[:, None] * rng.standard_normal(true_px.shape)
+        px = true_px + unwhiten(W, rng.standard_normal(true_px.shape))
         observed = np.where(has, xyz + sig_c * rng.standard_normal(xyz.shape), np.nan)
         p = pr.replace(
-            observations=Observations(obs.image, obs.point, px, obs.sigma_px),
+            observations=Observations(obs.image, obs.point, px, obs.sigma_px, obs.covariance_px2),
             points=Points(pr.points.ids, pr.points.xyz, observed, pr.points.sigma),
         )
         r = adjust(p, options or SolverOptions())
@@ -150,9 +151,10 @@ def _draws(scene, base: Path, *, n: int, spp: int, scale: float = 1.0, stations=
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 16 open: sigma0 1.13 on the own scene; its bias-corrected centre errors are 1.33 x "
-    "the model's one sigma in col, 1.03 x in row: the noise is 30-50 % larger along the dots' minor axis "
-    "(col here), which one sigma per observation cannot carry (docs/conventions.md, Limits)",
+    reason="issue 16 open: sigma0 1.15 on the own scene with the per-axis (2x2) covariance (1.13 with one "
+    "sigma); its bias-corrected centre errors are 1.04 x the model's sigma along the dots' minor axis and "
+    "1.14 x along the major axis (6 draws, 672 detections): noise the fit's features do not predict "
+    "(docs/conventions.md, Limits); without the eccentricity pass sigma0 is 1.03, the bias absorbed",
 )
 def test_own_scene_metashape_self_calibration(tmp_path):
     # the scene of this project's design (another slope, camera, lens model, family and layout
