@@ -31,7 +31,8 @@ MIN_DETECTIONS = 400
 
 
 def _normalised_errors(folders) -> np.ndarray:
-    """(n, 2) (error_col / sigma_px, error_row / sigma_px) of every matched detection of the
+    """(n, 4) (error_col / sigma_px, error_row / sigma_px, error along the dot's minor axis /
+    sigma_minor_px, along its major axis / sigma_major_px) of every matched detection of the
     image sets ``folders`` (default detection options, as ``facadebench detect``)."""
     z = []
     for d in folders:
@@ -40,9 +41,16 @@ def _normalised_errors(folders) -> np.ndarray:
         obs = read_observations(out)
         tp = read_image_points(d / "truth" / "image_points.csv")
         truth = {(i, int(t)): (c, r) for i, t, c, r in zip(tp.image, tp.target_id, tp.col_px, tp.row_px)}
-        for im, tid, c, r, s in zip(obs.image, obs.target_id, obs.col_px, obs.row_px, obs.sigma_px):
+        t = np.radians(obs.angle_deg)
+        for k, (im, tid) in enumerate(zip(obs.image, obs.target_id)):
             tc, tr = truth[(im, int(tid))]
-            z.append(((c - tc) / s, (r - tr) / s))
+            e = np.array([obs.col_px[k] - tc, obs.row_px[k] - tr])
+            s = obs.sigma_px[k]
+            major = np.array([np.cos(t[k]), np.sin(t[k])])
+            minor = np.array([-major[1], major[0]])
+            z.append(
+                (e[0] / s, e[1] / s, e @ minor / obs.sigma_minor_px[k], e @ major / obs.sigma_major_px[k])
+            )
     return np.array(z)
 
 
@@ -57,9 +65,13 @@ def _render(scene, base: Path, *, replicates: int, spp: int, scale: float) -> li
 
 def _check_unit_spread(z: np.ndarray, label: str) -> None:
     assert len(z) >= MIN_DETECTIONS, (label, len(z))
-    # spread: the RMS about zero (a bias counts, as it does in the adjustment's residuals)
+    # spread: the RMS about zero (a bias counts, as it does in the adjustment's residuals); per
+    # coordinate with the isotropic sigma_px, and per axis of the dot's ellipse with its own
     spread = np.sqrt(np.mean(z**2, axis=0))
-    print(f"{label}: n = {len(z)}, spread of error / sigma: col {spread[0]:.3f}, row {spread[1]:.3f}")
+    print(
+        f"{label}: n = {len(z)}, spread of error / sigma: col {spread[0]:.3f}, row {spread[1]:.3f}; "
+        f"minor axis {spread[2]:.3f}, major axis {spread[3]:.3f}"
+    )
     assert np.all((spread >= 0.9) & (spread <= 1.1)), (label, spread)
 
 
