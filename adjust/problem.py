@@ -4,7 +4,8 @@ A :class:`Problem` holds
 
 * :class:`Observations` — image measurements: image index, point index, pixel ``(col, row)``
   (docs/conventions.md: origin at the top-left corner of the top-left pixel) and the a-priori
-  standard deviation ``sigma_px`` of each coordinate;
+  standard deviation ``sigma_px`` of each coordinate, or an optional 2×2 covariance per
+  observation (``covariance_px2``; the adjustment whitens by its root, :attr:`Observations.whitening`);
 * :class:`Images` — per image: its camera, the initial exterior orientation
   ``X0 (m), omega, phi, kappa (rad)`` (``x_cam = R_wcᵀ (X − X0)``, ``R_wc = R_x(ω) R_y(φ) R_z(κ)``)
   and optional weighted observations of the exterior orientation (the paper's eq. 2.4);

@@ -1,7 +1,8 @@
 """Levenberg–Marquardt / Gauss–Newton bundle adjustment with the Schur complement over points.
 
 Model (docs/conventions.md, the paper's section 2): every image observation gives two
-equations, weighted by ``1 / sigma_px``.  By default (``residual="reprojection"``) they are the
+equations, whitened by the observation's ``W`` (``Wᵀ W = Σ⁻¹`` of its 2×2 covariance, upper
+triangular; ``I / sigma_px`` without one, :attr:`Observations.whitening`).  By default (``residual="reprojection"``) they are the
 reprojection error, projection through the full lens model minus measurement in px along
 (col, row), with the Jacobians of the lens's ``reprojection_jacobians``: for a correction model
 (``reprojection_is_iterative``, e.g. ``brown``) the projection is the lens's Newton inverse and
