@@ -265,9 +265,10 @@ class Prediction:
 FIT_SPP_RANGE = (4, 16)
 
 
-@lru_cache(maxsize=1)
-def _fit_sigma_vs_radius() -> tuple[float, float, float]:
-    """``log σ_fit = a + b log r + c log spp`` (least squares) over the detector's fit data
+@lru_cache(maxsize=2)
+def _fit_sigma_vs_radius(column: str = "sigma_fit_px") -> tuple[float, float, float]:
+    """``log σ_fit = a + b log r + c log spp`` (least squares; ``column``: ``sigma_fit_px`` or the
+    edge residual ``rms_px`` the same way) over the detector's fit data
     (detect/data/sigma_fit.csv.gz, its scenes' sample counts from benchmarks' FIT_SCENES
     names: ``_s4`` 4, ``_s16``/full-scale ``big``, ``defocus``, ``lowlight``, ``steep14`` 16,
     else 8)."""
@@ -278,7 +279,7 @@ def _fit_sigma_vs_radius() -> tuple[float, float, float]:
         [4.0 if x["scene"] == "quick_s4_r1" else 16.0 if x["scene"] in spp16 else 8.0 for x in rows]
     )
     r = np.sqrt([float(x["a_px"]) * float(x["b_px"]) for x in rows])
-    s = np.array([float(x["sigma_fit_px"]) for x in rows])
+    s = np.array([float(x[column]) for x in rows])
     keep = (r > 0) & (s > 0)
     A = np.stack([np.ones(keep.sum()), np.log(r[keep]), np.log(spp[keep])], axis=1)
     coef = np.linalg.lstsq(A, np.log(s[keep]), rcond=None)[0]
@@ -299,8 +300,12 @@ def detector_sigma_px(*, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, sp
     r = np.sqrt(np.maximum(a * b, 1e-6))
     n = float(np.clip(spp, *FIT_SPP_RANGE))
     sigma_fit = np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n))
+    q0, q_r, q_spp = _fit_sigma_vs_radius("rms_px")  # the model's misfit share needs the residual
+    rms = np.exp(q0 + q_r * np.log(r) + q_spp * math.log(n))
     ecc = eccentricity_scale_px(a_px=a, b_px=b, focal_px=focal_px)
-    return load_sigma_model().sigma_px(sigma_fit_px=sigma_fit, a_px=a, b_px=b, eccentricity_px=ecc)
+    return load_sigma_model().sigma_px(
+        sigma_fit_px=sigma_fit, rms_px=rms, a_px=a, b_px=b, eccentricity_px=ecc
+    )
 
 
 # ------------------------------------------------------------------------ the model

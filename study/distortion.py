@@ -493,7 +493,13 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy (not
     # × σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)
-    rsig = np.asarray(obs.sigma_px[idx], float)[:, None] * np.sqrt(np.clip(res.redundancy, 1e-12, None))
+    # (with a 2x2 covariance the redundancy is of the whitened pair W v: back through W^-1)
+    W = obs.whitening[idx]
+    rr = np.clip(res.redundancy, 1e-12, None)
+    w01 = W[:, 0, 1] / (W[:, 0, 0] * W[:, 1, 1])
+    rsig = np.sqrt(
+        np.stack([rr[:, 0] / W[:, 0, 0] ** 2 + rr[:, 1] * w01**2, rr[:, 1] / W[:, 1, 1] ** 2], axis=1)
+    )
     pattern = ds.pattern_p(pix, res.reprojection_px, rsig, sensor=sensor)
 
     ev = evaluate_points(read_points_csv(out / "adjustment" / "points.csv"), read_truth_targets(imageset))
