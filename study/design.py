@@ -305,7 +305,9 @@ def detector_sigma_px(*, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, sp
     r = np.sqrt(np.maximum(a * b, 1e-6))
     n = float(np.clip(spp, *FIT_SPP_RANGE))
     noise = np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n))
-    ecc = load_sigma_model().eccentricity_scale * eccentricity_scale_px(a_px=a, b_px=b, focal_px=focal_px)
+    ecc = load_sigma_model().isotropic_eccentricity_scale * eccentricity_scale_px(
+        a_px=a, b_px=b, focal_px=focal_px
+    )
     return np.sqrt(noise * noise + ecc * ecc)
 
 
