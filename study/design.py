@@ -45,6 +45,7 @@ __all__ = [
     "NETWORK_COLUMNS",
     "parse_region",
     "default_region",
+    "detector_axis_sigma_px",
     "detector_sigma_px",
     "FIT_SPP_RANGE",
     "control_layouts",
@@ -267,11 +268,12 @@ FIT_SPP_RANGE = (4, 64)
 
 
 @lru_cache(maxsize=1)
-def _fit_sigma_vs_radius() -> tuple[float, float, float]:
-    """``log σ_noise = a + b log r + c log spp`` (least squares) over the detector's fit data
-    (detect/data/sigma_fit.csv.gz): ``σ_noise`` the shipped model's noise part
-    (:meth:`~facadebench.detect.sigma.SigmaModel.noise_sigma_px`) of each detection, ``r`` its
-    imaged radius, ``spp`` its render's sample count."""
+def _fit_sigma_vs_radius() -> tuple[tuple[float, float, float], ...]:
+    """Per ellipse axis (minor, major), ``log σ_noise = a + b log r + c log spp`` (least squares)
+    over the detector's fit data (detect/data/sigma_fit.csv.gz): ``σ_noise`` the shipped
+    model's noise part along that axis
+    (:meth:`~facadebench.detect.sigma.SigmaModel.axis_noise_sigma_px`) of each detection, ``r``
+    its imaged radius, ``spp`` its render's sample count."""
     from facadebench.detect.sigma import load_sigma_model
 
     raw = resources.files("facadebench.detect").joinpath("data/sigma_fit.csv.gz").read_bytes()
@@ -281,34 +283,50 @@ def _fit_sigma_vs_radius() -> tuple[float, float, float]:
         return np.array([float(x[name]) for x in rows])
 
     a, b = col("a_px"), col("b_px")
-    noise = load_sigma_model().noise_sigma_px(
+    noise = load_sigma_model().axis_noise_sigma_px(
         sigma_fit_px=col("sigma_fit_px"), rms_px=col("rms_px"), a_px=a, b_px=b
     )
     r, spp = np.sqrt(a * b), col("spp")
-    keep = (r > 0) & (noise > 0) & (spp > 0)
-    A = np.stack([np.ones(keep.sum()), np.log(r[keep]), np.log(spp[keep])], axis=1)
-    coef = np.linalg.lstsq(A, np.log(noise[keep]), rcond=None)[0]
-    return float(coef[0]), float(coef[1]), float(coef[2])
+    out = []
+    for j in range(2):
+        keep = (r > 0) & (noise[:, j] > 0) & (spp > 0)
+        A = np.stack([np.ones(keep.sum()), np.log(r[keep]), np.log(spp[keep])], axis=1)
+        coef = np.linalg.lstsq(A, np.log(noise[keep, j]), rcond=None)[0]
+        out.append((float(coef[0]), float(coef[1]), float(coef[2])))
+    return tuple(out)
 
 
-def detector_sigma_px(*, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, spp: int = 16) -> np.ndarray:
-    """(N,) expected centre σ (px, per coordinate) of dots imaged with semi-axes ``a_px >=
-    b_px`` (px) in a render of ``spp`` samples per pixel: the detector's calibrated model
-    (:mod:`facadebench.detect.sigma`, raw centres, eccentricity term included), its noise part
-    as its fit data show it at that imaged radius and sample count (a power law in r and spp
-    fitted to ``detect/data/sigma_fit.csv.gz``; spp clipped to :data:`FIT_SPP_RANGE`)."""
+def detector_axis_sigma_px(
+    *, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, spp: int = 16
+) -> np.ndarray:
+    """(N, 2) expected centre σ (px) along the minor (column 0) and the major axis (column 1) of
+    dots imaged with semi-axes ``a_px >= b_px`` (px) in a render of ``spp`` samples per pixel:
+    the detector's calibrated model (:mod:`facadebench.detect.sigma`, raw centres, each axis's
+    eccentricity term included), its noise part along each axis as its fit data show it at
+    that imaged radius and sample count (a power law in r and spp per axis fitted to
+    ``detect/data/sigma_fit.csv.gz``; spp clipped to :data:`FIT_SPP_RANGE`)."""
     from facadebench.detect.sigma import eccentricity_scale_px, load_sigma_model
 
-    c0, c_r, c_spp = _fit_sigma_vs_radius()
     a = np.asarray(a_px, float)
     b = np.asarray(b_px, float)
     r = np.sqrt(np.maximum(a * b, 1e-6))
     n = float(np.clip(spp, *FIT_SPP_RANGE))
-    noise = np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n))
-    ecc = load_sigma_model().isotropic_eccentricity_scale * eccentricity_scale_px(
-        a_px=a, b_px=b, focal_px=focal_px
+    noise = np.stack(
+        [np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n)) for c0, c_r, c_spp in _fit_sigma_vs_radius()],
+        axis=1,
+    )
+    ecc = (
+        eccentricity_scale_px(a_px=a, b_px=b, focal_px=focal_px)[:, None]
+        * (load_sigma_model().eccentricity_scales[None, :])
     )
     return np.sqrt(noise * noise + ecc * ecc)
+
+
+def detector_sigma_px(*, a_px: np.ndarray, b_px: np.ndarray, focal_px: float, spp: int = 16) -> np.ndarray:
+    """(N,) the isotropic σ (px, per coordinate: the RMS of the two axes') of
+    :func:`detector_axis_sigma_px`."""
+    s = detector_axis_sigma_px(a_px=a_px, b_px=b_px, focal_px=focal_px, spp=spp)
+    return np.sqrt(0.5 * np.sum(s * s, axis=1))
 
 
 # ------------------------------------------------------------------------ the model
@@ -341,7 +359,7 @@ class _Blocks:
     J_X: np.ndarray  # (S, K, 2, 3) px / m
     J_eo: np.ndarray  # (S, K, 2, 6)
     J_c: np.ndarray  # (S, K, 2, P)
-    sigma_px: np.ndarray  # (S, K)
+    sigma_px: np.ndarray  # (S, K): 1, the rows above are whitened (WᵀW = Σ⁻¹)
 
 
 class DesignModel:
@@ -422,30 +440,38 @@ class DesignModel:
             # the imaged dot: the projection's Jacobian on the slope's plane times the dot
             # radius; its singular values are the ellipse's semi-axes (px), to first order
             E = np.stack([np.array([1.0, 0.0, 0.0]), self.scene.slope.up_slope], axis=1)  # (3, 2)
-            ax = np.linalg.svd(np.nan_to_num(J_X) @ E, compute_uv=False) * self.scene.targets.dot_radius_m
+            U, ax, _ = np.linalg.svd(np.nan_to_num(J_X) @ E)  # U's columns: major, minor directions
+            ax = ax * self.scene.targets.dot_radius_m
         major, minor = ax[:, 0], ax[:, 1]
         edge = self.target_half_side * major  # the whole target (its black square) in the image
         with np.errstate(invalid="ignore"):
             inside = (q[:, 0] - edge > 0) & (q[:, 0] + edge < w) & (q[:, 1] - edge > 0) & (q[:, 1] + edge < h)
         in_image = ok_q & (cos_inc > 0) & inside
         vis = in_image & (minor >= self.min_minor_px) & (major <= self.max_major_px)
+        # each observation's whitening W (2 x 2, WᵀW = Σ⁻¹): the detector's σ along the imaged
+        # ellipse's minor and major axes, or an isotropic σ (given, or an observation's own)
         if self.sigma_px is None:
-            sig = detector_sigma_px(
+            s_ax = detector_axis_sigma_px(
                 a_px=np.maximum(major, 1e-3),
                 b_px=np.maximum(minor, 1e-3),
                 focal_px=self.focal_px,
                 spp=self.spp,
-            )
+            )  # (K, 2): minor, major
+            Wt = np.swapaxes(U, 1, 2) / np.stack([s_ax[:, 1], s_ax[:, 0]], axis=1)[:, :, None]
         else:
-            sig = np.full(K, float(self.sigma_px))
+            Wt = np.broadcast_to(np.eye(2) / float(self.sigma_px), (K, 2, 2)).copy()
         if st.name and self.observed_sigma_px:
-            seen = [self.observed_sigma_px.get((st.name, int(t))) for t in self.ids]
-            sig = np.array([s if o is None else float(o) for s, o in zip(sig, seen)])
+            for k, t in enumerate(self.ids):
+                o = self.observed_sigma_px.get((st.name, int(t)))
+                if o is not None:
+                    Wt[k] = np.eye(2) / float(o)
         J_c = J_c[..., self.free]
         good = vis & np.isfinite(J_X).all(axis=(1, 2)) & np.isfinite(J_eo).all(axis=(1, 2))
-        good &= np.isfinite(J_c).all(axis=(1, 2))
-        wgt = np.where(good, 1.0 / sig**2, 0.0)[:, None, None]
-        J_X, J_eo, J_c = (np.where(good[:, None, None], J, 0.0) for J in (J_X, J_eo, J_c))
+        good &= np.isfinite(J_c).all(axis=(1, 2)) & np.isfinite(Wt).all(axis=(1, 2))
+        # whitened rows: the normal equations and the reliability take unit weights
+        J_X, J_eo, J_c = (np.where(good[:, None, None], np.nan_to_num(Wt) @ J, 0.0) for J in (J_X, J_eo, J_c))
+        sig = np.ones(K)
+        wgt = good.astype(float)[:, None, None]
         JXt = np.swapaxes(J_X, 1, 2)
         out = {
             "Npp": JXt @ (wgt * J_X),
