@@ -43,6 +43,7 @@ Mitsuba 3's textures do not filter by footprint, and the path integrator only sc
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,15 @@ from facadebench.scenes import frames
 
 from . import variant as _variant  # noqa: F401  (configures libLLVM before drjit is imported)
 
-__all__ = ["PLUGIN", "film_and_sampler", "lens_focal_mm", "mitsuba_to_world", "register", "sensor_dict"]
+__all__ = [
+    "PLUGIN",
+    "film_and_sampler",
+    "lens_focal_mm",
+    "mitsuba_to_world",
+    "register",
+    "register_sensor_plugin",
+    "sensor_dict",
+]
 
 PLUGIN = "facadebench_lens"
 
@@ -282,15 +291,21 @@ def _define_class():
     return LensSensor
 
 
-def register() -> type:
-    """Register ``facadebench_lens`` for the current variant (idempotent); returns the class."""
+def register_sensor_plugin(plugin: str, define: Callable[[], type], classes: dict[str, type]) -> type:
+    """Register the Python sensor class ``define()`` as Mitsuba plugin ``plugin`` for the current
+    variant, once per variant (``classes``: the caller's cache by variant); returns the class."""
     import mitsuba as mi
 
     v = mi.variant()
     if v is None or v.startswith("scalar_"):
-        raise RuntimeError(f"{PLUGIN}: set a JIT variant first (render.variant.set_variant)")
-    if v not in _classes:
-        cls = _define_class()
-        mi.register_sensor(PLUGIN, lambda props: cls(props))
-        _classes[v] = cls
-    return _classes[v]
+        raise RuntimeError(f"{plugin}: set a JIT variant first (render.variant.set_variant)")
+    if v not in classes:
+        cls = define()
+        mi.register_sensor(plugin, lambda props: cls(props))
+        classes[v] = cls
+    return classes[v]
+
+
+def register() -> type:
+    """Register ``facadebench_lens`` for the current variant (idempotent); returns the class."""
+    return register_sensor_plugin(PLUGIN, _define_class, _classes)

@@ -399,13 +399,6 @@ def _define_class():
 
 def register() -> type:
     """Register ``facadebench_traced`` for the current variant (idempotent); returns the class."""
-    import mitsuba as mi
+    from .sensor import register_sensor_plugin
 
-    v = mi.variant()
-    if v is None or v.startswith("scalar_"):
-        raise RuntimeError(f"{PLUGIN}: set a JIT variant first (render.variant.set_variant)")
-    if v not in _classes:
-        cls = _define_class()
-        mi.register_sensor(PLUGIN, lambda props: cls(props))
-        _classes[v] = cls
-    return _classes[v]
+    return register_sensor_plugin(PLUGIN, _define_class, _classes)

@@ -247,16 +247,18 @@ def test_a_scene_with_a_traced_lens_renders_with_the_traced_sensor():
 
 
 def test_a_new_station_reuses_the_compiled_kernel(mi):
-    """The pose is ``dr.opaque`` and the bounds a device array: three stations of the same lens
-    launch cached kernels.  (Consecutive ``mi.render`` calls alternate between two variants of
-    the kernel, whatever the sensor: the lens sensor does the same; so the third station, a
-    new pose, must launch a kernel already seen, from the cache.)"""
+    """The pose is ``dr.opaque`` and the bounds a device array: five stations of the same lens
+    launch cached kernels.  (Consecutive ``mi.render`` calls alternate between variants of the
+    kernel, whatever the sensor: the lens sensor does the same, and which variant comes first
+    depends on what the process rendered before; so the last stations, new poses, must launch
+    kernels already seen, from the cache.  With the pose a literal every station is a new
+    kernel.)"""
     import drjit as dr
 
     lens = TracedLens.from_settings(read_design("telephoto-250mm"))
     fmt = _format(lens, diag_over_circle=0.9)
     kernels = []
-    for a in (0.0, 0.3, -0.5):
+    for a in (0.0, 0.3, -0.5, 0.2, -0.1):
         c, s = math.cos(a), math.sin(a)
         R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
         cam = traced_sensor.sensor_dict(lens, fmt, X0=np.array([a, 2 * a, -a]), R_wc=R, spp=4, seed=1)
@@ -270,4 +272,5 @@ def test_a_new_station_reuses_the_compiled_kernel(mi):
         big = [h for h in history if h.get("type") == dr.KernelType.JIT and h["size"] == W * H * 4]
         assert len(big) == 1
         kernels.append(big[0])
-    assert kernels[2]["hash"] in {k["hash"] for k in kernels[:2]} and kernels[2]["cache_hit"]
+    for k in (3, 4):
+        assert kernels[k]["hash"] in {h["hash"] for h in kernels[:k]} and kernels[k]["cache_hit"]
