@@ -151,6 +151,7 @@ def _draws(scene, base: Path, *, n: int, spp: int, scale: float = 1.0, stations=
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,  # only the asserted figures; a crash is not this expected failure
     reason="issue 16 open: sigma0 1.15 on the own scene with the per-axis (2x2) covariance (1.13 with one "
     "sigma); its bias-corrected centre errors are 1.04 x the model's sigma along the dots' minor axis and "
     "1.14 x along the major axis (6 draws, 672 detections): noise the fit's features do not predict "
