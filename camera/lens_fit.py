@@ -329,8 +329,9 @@ def fit_continued(
     started from the previous fit, then ``groups`` itself: what ``facadebench lens`` fits
     (:func:`lens_report`), so a preset's result is that preset's lens_fit.csv row.  (A direct
     fit of rational or fisheye terms from the prior can stall in a local minimum.)
-    ``rotation``: the camera frame may rotate as well (:func:`fit_rotation`, alternated with
-    the lens fit: the implied-rotation freedom of the study's projection difference).  Returns
+    ``rotation``: the camera frame may rotate as well (fitted jointly with the lens's free
+    parameters, :func:`_fit_with_rotation`: the implied-rotation freedom of the study's
+    projection difference).  Returns
     the lens and its reprojection errors (n, 2) px (of the rotated rays with ``rotation``)."""
     cls = LENS_MODELS[model]
     d = np.asarray(rays, float)

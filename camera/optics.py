@@ -601,16 +601,6 @@ class Design:
         ideal = self.efl_mm * np.tan(theta)
         return (ray.height_mm - ideal) / ideal
 
-    def coverage_mm(self, *, film_z_mm: float | None = None, samples: int = 400) -> float:
-        """The radius (mm) of the image circle: the largest film height a chief ray of an object
-        at infinity reaches, over ``samples`` field angles out to :meth:`max_field_deg` (film at
-        ``film_z_mm``, default the paraxial focus)."""
-        film = self.length_mm + self.bfd_mm if film_z_mm is None else film_z_mm
-        theta = np.radians(np.linspace(0.0, self.max_field_deg(resolution_deg=0.05), samples))
-        ray = self.chief_ray_film_height(np.sin(theta), np.cos(theta), film_z_mm=film)
-        h = np.where(ray.alive, ray.height_mm, np.nan)
-        return float(np.nanmax(h))
-
     def max_field_deg(self, *, resolution_deg: float = 0.01) -> float:
         """The largest field angle (deg) whose chief ray passes every clear aperture (a scan
         at ``resolution_deg``, object at infinity)."""

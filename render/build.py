@@ -79,9 +79,6 @@ SENSOR_DICTS = {lens_sensor.PLUGIN: lens_sensor.sensor_dict, traced_sensor.PLUGI
 _texture_classes: dict[str, type] = {}
 
 
-# ------------------------------------------------------------------------------ camera
-
-
 # ------------------------------------------------------------------------------ concrete
 
 

@@ -268,7 +268,7 @@ FIT_SPP_RANGE = (4, 64)
 
 
 @lru_cache(maxsize=1)
-def _fit_sigma_vs_radius() -> tuple[tuple[float, float, float], ...]:
+def _axis_noise_power_laws() -> tuple[tuple[float, float, float], ...]:
     """Per ellipse axis (minor, major), ``log σ_noise = a + b log r + c log spp`` (least squares)
     over the detector's fit data (detect/data/sigma_fit.csv.gz): ``σ_noise`` the shipped
     model's noise part along that axis
@@ -312,7 +312,7 @@ def detector_axis_sigma_px(
     r = np.sqrt(np.maximum(a * b, 1e-6))
     n = float(np.clip(spp, *FIT_SPP_RANGE))
     noise = np.stack(
-        [np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n)) for c0, c_r, c_spp in _fit_sigma_vs_radius()],
+        [np.exp(c0 + c_r * np.log(r) + c_spp * math.log(n)) for c0, c_r, c_spp in _axis_noise_power_laws()],
         axis=1,
     )
     ecc = (

@@ -145,14 +145,11 @@ def test_scene_design_path_relative_to_the_scene_and_malformed_rows(tmp_path):
 
 @pytest.mark.parametrize("name", ["wide-22mm", "dgauss-50mm", "telephoto-250mm", "fisheye-10mm"])
 def test_the_image_circle_bounds_the_sensors_a_design_covers(name):
-    """``Design.coverage_mm`` (= ``TracedLens.coverage_mm`` focused at infinity) is the radius
-    of the image circle: a 3:2 sensor whose corners lie 1 % inside it is covered, one whose
-    corners lie 1 % outside is refused (the 400-angle scan resolves the circle far better
-    than 1 %: its steps are 1/400 of the field)."""
-    d = read_design(name)
-    lens = TracedLens.from_settings(d)
-    r = d.coverage_mm()
-    assert r == pytest.approx(lens.coverage_mm, rel=1e-12)
+    """``TracedLens.coverage_mm`` is the radius of the image circle: a 3:2 sensor whose corners
+    lie 1 % inside it is covered, one whose corners lie 1 % outside is refused (the 400-angle
+    scan resolves the circle far better than 1 %: its steps are 1/400 of the field)."""
+    lens = TracedLens.from_settings(read_design(name))
+    r = lens.coverage_mm
     pitch = 0.004
     for factor, covered in ((0.99, True), (1.01, False)):
         half_diag_px = factor * r / pitch

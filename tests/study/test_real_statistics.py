@@ -149,6 +149,10 @@ def _draws(scene, base: Path, *, n: int, spp: int, scale: float = 1.0, stations=
 
 
 @pytest.mark.slow
+# An honest expected failure: issue 16's "Done when" names this scene and it does not meet
+# σ0 <= 1.1 yet (measured 1.15).  strict=True makes the test fail the day it passes (remove
+# the mark then); raises=AssertionError keeps any other error (a crash, a changed API) a
+# failure.  The assertions themselves are the issue's, unloosened.
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,  # only the asserted figures; a crash is not this expected failure
