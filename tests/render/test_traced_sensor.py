@@ -247,30 +247,24 @@ def test_a_scene_with_a_traced_lens_renders_with_the_traced_sensor():
 
 
 def test_a_new_station_reuses_the_compiled_kernel(mi):
-    """The pose is ``dr.opaque`` and the bounds a device array: five stations of the same lens
-    launch cached kernels.  (Consecutive ``mi.render`` calls alternate between variants of the
-    kernel, whatever the sensor: the lens sensor does the same, and which variant comes first
-    depends on what the process rendered before; so the last stations, new poses, must launch
-    kernels already seen, from the cache.  With the pose a literal every station is a new
-    kernel.)"""
+    """The pose enters the kernel as ``dr.opaque`` values (evaluated variables of width 1), not
+    as literals: a new station changes the values the compiled kernel reads, not its code.
+    (Checked on the variables, the cause: cache hits between consecutive ``mi.render`` calls
+    are no deterministic observable, since Dr.Jit alternates between variants of the kernel
+    whose choice depends on what the process rendered before; three hashes were seen over
+    five renders.  A literal pose makes every entry below ``Literal`` and fails.)"""
     import drjit as dr
 
     lens = TracedLens.from_settings(read_design("telephoto-250mm"))
     fmt = _format(lens, diag_over_circle=0.9)
-    kernels = []
-    for a in (0.0, 0.3, -0.5, 0.2, -0.1):
+    for a in (0.0, 0.3, -0.5):
         c, s = math.cos(a), math.sin(a)
         R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
         cam = traced_sensor.sensor_dict(lens, fmt, X0=np.array([a, 2 * a, -a]), R_wc=R, spp=4, seed=1)
-        scene = mi.load_dict({"type": "scene", "integrator": {"type": "path"}, "camera": cam, **SKY})
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        try:
-            np.array(mi.render(scene, spp=4))
-        finally:
-            history = dr.kernel_history()
-            dr.set_flag(dr.JitFlag.KernelHistory, False)
-        big = [h for h in history if h.get("type") == dr.KernelType.JIT and h["size"] == W * H * 4]
-        assert len(big) == 1
-        kernels.append(big[0])
-    for k in (3, 4):
-        assert kernels[k]["hash"] in {h["hash"] for h in kernels[:k]} and kernels[k]["cache_hit"]
+        sensor = mi.load_dict(
+            {"type": "scene", "integrator": {"type": "path"}, "camera": cam, **SKY}
+        ).sensors()[0]
+        pose = [*sensor.X0, *(v for row in sensor.R for v in row)]
+        assert all(isinstance(v, mi.Float) and dr.width(v) == 1 for v in pose)
+        assert all(v.state == dr.VarState.Evaluated for v in pose)
+        np.testing.assert_allclose([v[0] for v in sensor.X0], [a, 2 * a, -a], atol=1e-6)
