@@ -9,8 +9,10 @@ from the projection centre, m). One row per target in front of the camera whose 
 inside the image. Optional, together (an image set of a traced lens writes them):
 ``chief_col_px,chief_row_px``, where the target centre's chief ray (through the stop centre)
 meets the film; ``col_px,row_px`` are then the energy centroid of the centre's image.  A
-parametric lens has no separate chief ray: its files leave the two columns out.  Floats are
-written with ``repr``; no other columns are allowed.
+parametric lens has no separate chief ray: its files leave the two columns out.  Optional
+(image sets write it): ``blur_radius_px``, the radius of the target centre's defocus blur disc
+(circle of confusion, px; 0 for a pinhole camera), after the others.  Floats are written with
+``repr``; no other columns are allowed.
 """
 
 from __future__ import annotations
@@ -23,7 +25,14 @@ import numpy as np
 
 from .table import Column, FormatError, format_repr, header_names, read_table, write_table
 
-__all__ = ["COLUMNS", "CHIEF_COLUMNS", "ImagePoints", "read_image_points", "write_image_points"]
+__all__ = [
+    "COLUMNS",
+    "CHIEF_COLUMNS",
+    "BLUR_COLUMNS",
+    "ImagePoints",
+    "read_image_points",
+    "write_image_points",
+]
 
 _SPEC = (
     Column("image", "str"),
@@ -37,11 +46,14 @@ _SPEC = (
     Column("range_m"),
     Column("chief_col_px", required=False),
     Column("chief_row_px", required=False),
+    Column("blur_radius_px", required=False),
 )
 #: Columns of image_points.csv, in order (a traced lens's file adds :data:`CHIEF_COLUMNS`).
-COLUMNS = header_names(_SPEC[:-2])
+COLUMNS = header_names(_SPEC[:-3])
 #: The optional chief-ray columns, after :data:`COLUMNS`.
-CHIEF_COLUMNS = header_names(_SPEC[-2:])
+CHIEF_COLUMNS = header_names(_SPEC[-3:-1])
+#: The optional defocus column, last.
+BLUR_COLUMNS = header_names(_SPEC[-1:])
 _FLOATS = ("col_px", "row_px", "incidence_deg", "dot_radius_px", "dot_minor_px", "range_m")
 
 
@@ -50,7 +62,8 @@ class ImagePoints:
     """n rows: ``image`` (names), ``target_id`` (int64), ``col_px``, ``row_px``,
     ``incidence_deg``, ``dot_radius_px``, ``dot_minor_px``, ``range_m`` (float64) and
     ``visible`` (bool); units as in the module docstring; ``chief_col_px``, ``chief_row_px``
-    (float64, both or neither: None for a parametric lens)."""
+    (float64, both or neither: None for a parametric lens); ``blur_radius_px`` (float64, px) or
+    None where the file has no such column."""
 
     image: tuple[str, ...]
     target_id: np.ndarray
@@ -63,6 +76,7 @@ class ImagePoints:
     range_m: np.ndarray
     chief_col_px: np.ndarray | None = None
     chief_row_px: np.ndarray | None = None
+    blur_radius_px: np.ndarray | None = None
 
     def __post_init__(self):
         if (self.chief_col_px is None) != (self.chief_row_px is None):
@@ -93,6 +107,7 @@ def read_image_points(path: str | os.PathLike) -> ImagePoints:
         visible=np.array(v["visible"], bool),
         **{c: np.array(v[c], float) for c in _FLOATS},
         **{c: np.array(v[c], float) for c in chief},
+        **({"blur_radius_px": np.array(v["blur_radius_px"], float)} if "blur_radius_px" in v else {}),
     )
 
 
@@ -100,6 +115,7 @@ def write_image_points(path: str | os.PathLike, points: ImagePoints) -> Path:
     """Write ``points`` to ``path`` atomically, in the given row order."""
     p = points
     chief = p.chief_col_px is not None
+    blur = p.blur_radius_px is not None
     rows = (
         [
             p.image[i],
@@ -113,7 +129,9 @@ def write_image_points(path: str | os.PathLike, points: ImagePoints) -> Path:
                 if chief
                 else ()
             ),
+            *((format_repr(float(p.blur_radius_px[i])),) if blur else ()),
         ]
         for i in range(len(p))
     )
-    return write_table(path, COLUMNS + CHIEF_COLUMNS if chief else COLUMNS, rows)
+    header = COLUMNS + (CHIEF_COLUMNS if chief else ()) + (BLUR_COLUMNS if blur else ())
+    return write_table(path, header, rows)

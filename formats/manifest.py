@@ -183,8 +183,10 @@ class Manifest:
     format: str = IMAGE_SET_FORMAT
 
     def image_file(self, station: str) -> str:
-        """The relative path of a station's image."""
-        return f"images/{station}.png"
+        """The relative path of a station's image (``images/<station>.png``, or ``.jpg`` where
+        the image set's output is JPEG)."""
+        jpg = f"images/{station}.jpg"
+        return jpg if jpg in self.files else f"images/{station}.png"
 
     def to_dict(self) -> dict[str, Any]:
         return {

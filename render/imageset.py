@@ -1,6 +1,7 @@
 """Render a scene into an image set folder (docs/formats.md, "Image sets").
 
-The folder holds ``images/<station>.png`` (16-bit grey), the resolved ``scene.toml``, the
+The folder holds ``images/<station>.png`` (16-bit grey by default; ``.jpg`` for JPEG output,
+``[camera.imaging]``), an 8-bit preview ``previews/<station>.jpg`` of each, the resolved ``scene.toml``, the
 exact truth (``truth/``), the surveyor's control coordinates (``survey/``), the nominal camera
 (``camera_nominal.json``), the truth as a COLMAP text model (``colmap/``) and
 ``manifest.json`` (versions, variant, seeds, settings, a hash of every file).
@@ -52,7 +53,7 @@ from facadebench.formats.manifest import (
     write_render_log,
     write_settings,
 )
-from facadebench.scenes.io import atomic_write_text, sha256_file
+from facadebench.scenes.io import atomic_write_bytes, atomic_write_text, sha256_file
 from facadebench.scenes.scene import Scene, scene_to_dict, scene_to_toml
 from facadebench.scenes.truth import image_points
 
@@ -213,7 +214,7 @@ def _old_settings(out: Path) -> Settings | None:
 
 
 def _has_images(out: Path) -> bool:
-    return (out / "images").is_dir() and any((out / "images").glob("*.png"))
+    return (out / "images").is_dir() and any(p.suffix in (".png", ".jpg") for p in (out / "images").iterdir())
 
 
 def _recorded_images(out: Path) -> dict[str, str]:
@@ -224,7 +225,7 @@ def _recorded_images(out: Path) -> dict[str, str]:
         try:
             m = read_manifest(out / "manifest.json")
             known = {
-                rel[len("images/") : -len(".png")]: h
+                os.path.splitext(rel[len("images/") :])[0]: h
                 for rel, h in m.files.items()
                 if rel.startswith("images/")
             }
@@ -234,11 +235,12 @@ def _recorded_images(out: Path) -> dict[str, str]:
     return known
 
 
-def _render_files(out: Path, stations: Sequence[str]) -> list[str]:
+def _render_files(out: Path, stations: Sequence[str], ext: str = ".png") -> list[str]:
     """The files render wrote, relative to ``out`` (what the manifest hashes): not what a
-    later stage put into the folder (observations, adjustments)."""
+    later stage put into the folder (observations, adjustments). ``ext``: the images'."""
     rels = ["settings.json", "scene.toml", "camera_nominal.json"]
-    rels += [f"images/{s}.png" for s in stations]
+    rels += [f"images/{s}{ext}" for s in stations]
+    rels += [f"previews/{s}.jpg" for s in stations]
     for sub in ("truth", "survey", "colmap"):
         rels += [
             p.relative_to(out).as_posix()
@@ -331,13 +333,14 @@ def render_image_set(
     truth_facts = _guard_disk(write_truth, resolved, resolved.station_names, out, what=str(out / "truth"))
 
     recorded = _recorded_images(out)
-    present = [s for s in resolved.station_names if (out / "images" / f"{s}.png").is_file()]
+    ext = imaging.image_extension(resolved.camera.imaging)
+    present = [s for s in resolved.station_names if (out / "images" / f"{s}{ext}").is_file()]
     # an image is kept only when it is the one written (edited or truncated: rendered again)
-    replaced = tuple(s for s in present if sha256_file(out / "images" / f"{s}.png") != recorded.get(s))
+    replaced = tuple(s for s in present if sha256_file(out / "images" / f"{s}{ext}") != recorded.get(s))
     for st in replaced:
         if say is not None:
             say(
-                f"{out / 'images' / (st + '.png')}: differs from the image rendered (SHA-256); "
+                f"{out / 'images' / (st + ext)}: differs from the image rendered (SHA-256); "
                 "rendering it again"
             )
     todo = [s for s in resolved.station_names if s not in present or s in replaced]
@@ -370,11 +373,19 @@ def render_image_set(
             r = render_station(resolved, st, variant=var)
             t0 = time.perf_counter()
             nseed = noise_seed(resolved, st)
-            dn = imaging.form_image(
-                r.image, imaging=resolved.camera.imaging, lighting=resolved.lighting, seed=nseed
+            im = resolved.camera.imaging
+            dev = imaging.develop(
+                r.image if r.rgb is None or not (im.colour or any(im.chromatic_aberration)) else r.rgb,
+                imaging=im,
+                lighting=resolved.lighting,
+                lens=r.lens,
+                sensor=r.sensor,
+                seed=nseed,
             )
-            png = out / "images" / f"{st}.png"
-            _guard_disk(imaging.write_png, png, dn, what=str(png))
+            png = out / "images" / f"{st}{ext}"
+            _guard_disk(imaging.write_image, png, dev, imaging=im, what=str(png))
+            preview = out / "previews" / f"{st}.jpg"
+            _guard_disk(atomic_write_bytes, preview, imaging.preview_jpeg(dev), what=str(preview))
             seconds[st] = {"render_s": r.render_s, "load_s": r.load_s, "write_s": time.perf_counter() - t0}
             manifest_images[st] = ImageRecord(noise_seed=nseed, sampler_seed=r.seed, spp=r.spp)
             log[st] = {**manifest_images[st].to_dict(), "sha256": sha256_file(png)}
@@ -420,12 +431,14 @@ def render_image_set(
             "resolution_scale": float(resolution_scale),
             "rfilter": "box",
             "sampler": build.DEFAULT_SAMPLER,
+            "imaging": dataclasses.asdict(resolved.camera.imaging),
+            "imaging_effects": list(resolved.camera.imaging.effects),
         },
         visible_targets=visible,
         images={s: manifest_images[s] for s in resolved.station_names},
         timings_s=seconds,
         truth=truth_facts,
-        files=hash_files(out, _render_files(out, resolved.station_names)),
+        files=hash_files(out, _render_files(out, resolved.station_names, ext)),
     )
     _guard_disk(write_manifest, out / "manifest.json", manifest, what=str(out / "manifest.json"))
     return ImageSetResult(

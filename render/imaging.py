@@ -25,12 +25,24 @@ quantised one (exposure, clipping and quantisation only).
 
 For tests the linear float32 radiance can be kept next to it as ``.npy``
 (:func:`save_linear` / :func:`load_linear`).
+
+**The photograph** (:func:`develop`, :func:`encode`, :func:`preview_jpeg`; docs/imaging.md):
+the settings of ``[camera.imaging]`` beyond the above, all off by default (then
+:func:`develop` is :func:`form_image`, bit for bit): lateral chromatic aberration (the R and B
+channels resampled with the lens's distortion scaled per channel), vignetting (cos^4 of the
+field angle times a polynomial in the radius), exposure (fixed or auto to a target mean, plus
+stops), colour (RGB DN; else grey), a Bayer mosaic (noise per photosite, demosaiced with
+``cv2.cvtColor``), and the output: ``png16`` (linear DN, as above; RGB as a 16-bit colour PNG),
+``png8`` or ``jpeg`` (the tone curve of the signal in [0, 1], 8 bits). Every image also gets an
+8-bit sRGB JPEG preview (:func:`preview_jpeg`).
 """
 
 from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -38,8 +50,24 @@ from numpy.typing import ArrayLike
 from facadebench.scenes.io import atomic_write_bytes
 from facadebench.scenes.scene import Imaging, Lighting
 
+if TYPE_CHECKING:
+    from facadebench.camera import LensModel, Sensor
+
 __all__ = [
     "LUMA_WEIGHTS",
+    "PREVIEW_JPEG_QUALITY",
+    "Developed",
+    "apply_chromatic_aberration",
+    "chromatic_aberration_maps",
+    "demosaic",
+    "develop",
+    "encode",
+    "image_extension",
+    "mosaic",
+    "preview_jpeg",
+    "tone_curve",
+    "vignetting_factor",
+    "write_image",
     "dn_to_unit",
     "electrons",
     "electrons_per_radiance",
@@ -89,15 +117,18 @@ def electrons(
     lighting: Lighting,
     rng: np.random.Generator | None = None,
     noise: bool | None = None,
+    e_per_radiance: float | None = None,
 ) -> np.ndarray:
     """Electrons (H, W) float64 before clipping: exposure, then shot and read noise if enabled.
 
-    ``noise`` overrides ``imaging.noise``; with noise a ``rng`` is required.
+    ``noise`` overrides ``imaging.noise``; with noise a ``rng`` is required. ``e_per_radiance``:
+    the exposure k (default :func:`electrons_per_radiance`, the fixed exposure).
     """
     L = grey(radiance).astype(np.float64)
     if not np.all(np.isfinite(L)):
         raise ValueError("radiance has NaN or infinite values")
-    e = np.maximum(L, 0.0) * electrons_per_radiance(imaging, lighting)
+    k = electrons_per_radiance(imaging, lighting) if e_per_radiance is None else float(e_per_radiance)
+    e = np.maximum(L, 0.0) * k
     if imaging.noise if noise is None else noise:
         if rng is None:
             raise ValueError("noise needs a seeded np.random.Generator (rng=...)")
@@ -188,3 +219,254 @@ def save_linear(path: str | os.PathLike, radiance: ArrayLike) -> str:
 def load_linear(path: str | os.PathLike) -> np.ndarray:
     """Load an array saved by :func:`save_linear` (float32)."""
     return np.load(os.fspath(path), allow_pickle=False)
+
+
+# ------------------------------------------------------------------------- the photograph
+
+#: JPEG quality of the previews (``previews/NAME.jpg``).
+PREVIEW_JPEG_QUALITY = 90
+
+
+def _pixel_centres(sensor: Sensor) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) column and row of every pixel centre (``j + 0.5``, ``i + 0.5``), float64."""
+    col = np.arange(sensor.width_px, dtype=np.float64) + 0.5
+    row = np.arange(sensor.height_px, dtype=np.float64) + 0.5
+    return np.meshgrid(col, row)
+
+
+def vignetting_factor(lens: LensModel, sensor: Sensor, *, poly: tuple[float, float, float]) -> np.ndarray:
+    """Relative illumination (H, W) float64 of the ``cos4`` model (docs/imaging.md):
+    ``cos^4(theta) (1 + v1 r^2 + v2 r^4 + v3 r^6)``, theta the angle between a pixel centre's
+    ray (the lens model's exact ``unproject``) and the optical axis, r the pixel centre's
+    distance from the image centre over the half diagonal (1 in the corners); clipped at 0."""
+    col, row = _pixel_centres(sensor)
+    d = lens.unproject(np.stack([col, row], axis=-1), sensor=sensor)  # (H, W, 3), z = -1
+    cos2 = 1.0 / np.einsum("...i,...i->...", d, d)  # cos^2 = z^2 / |d|^2 with z = -1
+    half_diag = 0.5 * math.hypot(sensor.width_px, sensor.height_px)
+    r2 = ((col - 0.5 * sensor.width_px) ** 2 + (row - 0.5 * sensor.height_px) ** 2) / half_diag**2
+    v1, v2, v3 = (float(v) for v in poly)
+    return np.maximum(cos2 * cos2 * (1.0 + r2 * (v1 + r2 * (v2 + r2 * v3))), 0.0)
+
+
+def chromatic_aberration_maps(
+    lens: LensModel, sensor: Sensor, *, fraction: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where a channel whose distortion is ``(1 + fraction)`` times the lens's samples the
+    rendered image: ``(map_col, map_row)`` (H, W) float64 in pixel coordinates (centres at
+    ``i + 0.5``), for every output pixel centre p.
+
+    The lens model maps a pixel p to its ideal (pinhole: same principal distance and point, no
+    distortion) pixel ``u(p) = pinhole(unproject(p))``; the channel's lens maps p to
+    ``u_c(p) = p + (1 + fraction) (u(p) - p)`` (its distortion field scaled; for a Brown lens
+    exactly every distortion coefficient times ``1 + fraction``), so it sees at p what the
+    rendered (green) image shows at ``q = project(pinhole^-1(u_c(p)))``.
+    """
+    col, row = _pixel_centres(sensor)
+    p = np.stack([col, row], axis=-1)
+    d = lens.unproject(p, sensor=sensor)
+    u = lens.project_pinhole(d, sensor=sensor)
+    uc = p + (1.0 + float(fraction)) * (u - p)
+    # the pinhole is affine in (dx, dy) at z = -1: invert it from three points
+    e = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, -1.0], [0.0, 1.0, -1.0]])
+    q0, qx, qy = lens.project_pinhole(e, sensor=sensor)
+    A = np.stack([qx - q0, qy - q0], axis=-1)  # (2, 2): d(col, row) / d(dx, dy)
+    dxy = np.linalg.solve(A, (uc - q0).reshape(-1, 2).T).T.reshape(uc.shape)
+    ray = np.concatenate([dxy, -np.ones(dxy.shape[:-1] + (1,))], axis=-1)
+    q = lens.project(ray, sensor=sensor, on_failure="nan")
+    return q[..., 0], q[..., 1]
+
+
+def apply_chromatic_aberration(
+    rgb: ArrayLike, lens: LensModel, sensor: Sensor, *, fractions: tuple[float, float]
+) -> np.ndarray:
+    """Lateral chromatic aberration: linear RGB (H, W, 3) -> (H, W, 3) float32, the R and B
+    channels resampled (bicubic, ``cv2.remap``; edges replicated) at
+    :func:`chromatic_aberration_maps` of ``fractions = (k_R, k_B)``; G (the truth's channel)
+    as rendered."""
+    import cv2
+
+    a = np.asarray(rgb, dtype=np.float32)
+    if a.ndim != 3 or a.shape[2] < 3 or a.shape[:2] != (sensor.height_px, sensor.width_px):
+        raise ValueError(
+            f"chromatic aberration: expected a ({sensor.height_px}, {sensor.width_px}, 3) RGB image, got {a.shape}"
+        )
+    out = np.array(a[..., :3], dtype=np.float32, copy=True)
+    for ch, k in zip((0, 2), fractions):
+        if k == 0.0:
+            continue
+        mc, mr = chromatic_aberration_maps(lens, sensor, fraction=k)
+        # cv2.remap: integer coordinates are pixel centres (ours are at i + 0.5)
+        mx = np.nan_to_num(mc - 0.5, nan=-1.0).astype(np.float32)
+        my = np.nan_to_num(mr - 0.5, nan=-1.0).astype(np.float32)
+        out[..., ch] = cv2.remap(
+            np.ascontiguousarray(a[..., ch]), mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE
+        )
+    return out
+
+
+#: Row/column offsets of R, G, G, B... in a 2 x 2 Bayer cell: pattern letter k sits at
+#: ``(k // 2, k % 2)``.
+_CHANNEL = {"R": 0, "G": 1, "B": 2}
+
+
+def mosaic(rgb: ArrayLike, *, pattern: str) -> np.ndarray:
+    """A Bayer mosaic (H, W) of RGB (H, W, 3): each photosite keeps its filter's channel;
+    ``pattern`` (``"RGGB"``, ...) names the 2 x 2 cell row by row from the top-left pixel."""
+    a = np.asarray(rgb)
+    out = np.empty(a.shape[:2], dtype=a.dtype)
+    for k, letter in enumerate(pattern):
+        i, j = divmod(k, 2)
+        out[i::2, j::2] = a[i::2, j::2, _CHANNEL[letter]]
+    return out
+
+
+def demosaic(raw: ArrayLike, *, pattern: str) -> np.ndarray:
+    """Bayer mosaic (H, W) uint8 or uint16 -> RGB (H, W, 3) of the same type
+    (``cv2.cvtColor`` with ``COLOR_Bayer<pattern>2RGB``, bilinear)."""
+    import cv2
+
+    return cv2.cvtColor(np.ascontiguousarray(raw), getattr(cv2, f"COLOR_Bayer{pattern}2RGB"))
+
+
+@dataclass(frozen=True, eq=False)
+class Developed:
+    """An image as the camera stores it before encoding: ``dn`` (H, W) grey or (H, W, 3) RGB
+    uint16 DN in ``[0, 2^bit_depth - 1]``; ``e_per_radiance`` the exposure k used (electrons
+    per unit radiance)."""
+
+    dn: np.ndarray
+    bit_depth: int
+    e_per_radiance: float
+
+
+def develop(
+    radiance: ArrayLike,
+    *,
+    imaging: Imaging,
+    lighting: Lighting,
+    lens: LensModel | None = None,
+    sensor: Sensor | None = None,
+    seed: int | None = None,
+    rng: np.random.Generator | None = None,
+) -> Developed:
+    """Linear radiance (H, W[, 3]) -> :class:`Developed`, every step of docs/imaging.md:
+    chromatic aberration, vignetting (both need ``lens`` and ``sensor``, the image's full film),
+    exposure, Bayer mosaic, noise, quantisation, demosaicing. With the paper's settings
+    (``imaging.effects`` empty) the DN are :func:`form_image`'s, bit for bit."""
+    im = imaging
+    if im.noise and rng is None:
+        if seed is None:
+            raise ValueError("develop with noise needs a seed (or rng)")
+        rng = np.random.default_rng(seed)
+    a = np.asarray(radiance, dtype=np.float32)
+    if a.ndim == 3 and a.shape[2] == 4:
+        a = a[..., :3]
+    optical = any(im.chromatic_aberration) or im.vignetting != "none"
+    if optical and (lens is None or sensor is None):
+        raise ValueError("develop: chromatic aberration and vignetting need the lens and the sensor")
+    if any(im.chromatic_aberration):
+        rgb = a if a.ndim == 3 else np.repeat(a[..., None], 3, axis=2)
+        a = apply_chromatic_aberration(rgb, lens, sensor, fractions=tuple(im.chromatic_aberration))
+    if im.colour:
+        lin = a.astype(np.float64) if a.ndim == 3 else np.repeat(a[..., None], 3, axis=2).astype(np.float64)
+    else:
+        lin = grey(a).astype(np.float64)
+    if not np.all(np.isfinite(lin)):
+        raise ValueError("radiance has NaN or infinite values")
+    if im.vignetting == "cos4":
+        v = vignetting_factor(lens, sensor, poly=tuple(im.vignetting_poly))
+        lin = lin * (v[..., None] if lin.ndim == 3 else v)
+    lin = np.maximum(lin, 0.0)
+    if im.exposure == "auto":
+        mean = float(np.mean(lin @ LUMA_WEIGHTS if lin.ndim == 3 else lin))
+        if not mean > 0:
+            raise ValueError("auto exposure: the image is black (mean radiance 0)")
+        k = float(im.exposure_target) * float(im.full_well_e) / mean
+    else:
+        k = electrons_per_radiance(im, lighting)
+    if im.exposure_ev != 0.0:
+        k = k * 2.0 ** float(im.exposure_ev)
+    if im.bayer != "none":
+        lin = mosaic(lin, pattern=im.bayer)
+    if lin.ndim == 2:
+        dn = quantise(electrons(lin, imaging=im, lighting=lighting, rng=rng, e_per_radiance=k), imaging=im)
+    else:
+        dn = np.stack(
+            [
+                quantise(
+                    electrons(lin[..., c], imaging=im, lighting=lighting, rng=rng, e_per_radiance=k),
+                    imaging=im,
+                )
+                for c in range(3)
+            ],
+            axis=-1,
+        )
+    if im.bayer != "none":
+        dn = demosaic(dn, pattern=im.bayer)
+    return Developed(dn=dn, bit_depth=int(im.bit_depth), e_per_radiance=k)
+
+
+def tone_curve(signal: ArrayLike, *, curve: str) -> np.ndarray:
+    """Signal in [0, 1] (linear) -> display value in [0, 1] float64: ``"srgb"`` the sRGB
+    transfer function (IEC 61966-2-1: ``12.92 v`` below 0.0031308, else ``1.055 v^(1/2.4) -
+    0.055``), ``"linear"`` the identity."""
+    v = np.clip(np.asarray(signal, dtype=np.float64), 0.0, 1.0)
+    if curve == "linear":
+        return v
+    if curve == "srgb":
+        return np.where(v <= 0.0031308, 12.92 * v, 1.055 * np.power(v, 1.0 / 2.4) - 0.055)
+    raise ValueError(f"unknown tone curve {curve!r}; choose srgb or linear")
+
+
+def _eight_bit(dev: Developed, curve: str) -> np.ndarray:
+    """DN -> 8-bit display values: ``round(255 tone(DN / (2^bits - 1)))``."""
+    return np.rint(255.0 * tone_curve(dn_to_unit(dev.dn, bit_depth=dev.bit_depth), curve=curve)).astype(
+        np.uint8
+    )
+
+
+def _encode_array(a: np.ndarray, ext: str, params: list[int]) -> bytes:
+    import cv2
+
+    if a.ndim == 3:
+        a = np.ascontiguousarray(a[..., ::-1])  # RGB -> OpenCV's BGR
+    ok, buf = cv2.imencode(ext, a, params)
+    if not ok:  # pragma: no cover - cv2 failure
+        raise OSError(f"could not encode {ext} image")
+    return buf.tobytes()
+
+
+def image_extension(imaging: Imaging) -> str:
+    """File name extension of the images of ``imaging.output``: ``.png`` or ``.jpg``."""
+    return ".jpg" if imaging.output == "jpeg" else ".png"
+
+
+def encode(dev: Developed, *, imaging: Imaging) -> bytes:
+    """The image file's bytes for ``imaging.output``: ``png16`` the DN as they are (16-bit grey
+    or RGB PNG), ``png8`` the 8-bit tone-curved values as PNG, ``jpeg`` the same as JPEG of
+    ``jpeg_quality`` (4:2:0 chroma for colour, OpenCV's default)."""
+    import cv2
+
+    if imaging.output == "png16":
+        return _encode_array(dev.dn, ".png", [])
+    v = _eight_bit(dev, imaging.tone_curve)
+    if imaging.output == "png8":
+        return _encode_array(v, ".png", [])
+    if imaging.output == "jpeg":
+        return _encode_array(v, ".jpg", [cv2.IMWRITE_JPEG_QUALITY, int(imaging.jpeg_quality)])
+    raise ValueError(f"unknown output {imaging.output!r}; choose png16, png8 or jpeg")
+
+
+def preview_jpeg(dev: Developed) -> bytes:
+    """An 8-bit sRGB JPEG (quality :data:`PREVIEW_JPEG_QUALITY`) of the image for viewing:
+    the sRGB tone curve of DN / (2^bits - 1), whatever the output (not for measuring)."""
+    import cv2
+
+    return _encode_array(_eight_bit(dev, "srgb"), ".jpg", [cv2.IMWRITE_JPEG_QUALITY, PREVIEW_JPEG_QUALITY])
+
+
+def write_image(path: str | os.PathLike, dev: Developed, *, imaging: Imaging) -> str:
+    """Write :func:`encode` of ``dev`` to ``path`` atomically. Returns path."""
+    path = os.fspath(path)
+    atomic_write_bytes(path, encode(dev, imaging=imaging))
+    return path

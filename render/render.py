@@ -58,6 +58,7 @@ class StationRender:
     sensor: object  # its facadebench.camera.Sensor (the image format)
     resolution_scale: float = 1.0
     crop: tuple[int, int, int, int] | None = None
+    rgb: np.ndarray | None = None  # (H, W, C) float32: the film as rendered (C = 3 RGB, 1 in a mono variant)
 
 
 def station_seed(seed: int, station: Station | str) -> int:
@@ -151,4 +152,5 @@ def render_station(
         sensor=cam.sensor,
         resolution_scale=float(resolution_scale),
         crop=None if crop is None else tuple(int(c) for c in crop),
+        rgb=rgb,
     )

@@ -56,6 +56,7 @@ from . import variant as _variant  # noqa: F401  (configures libLLVM before drji
 
 __all__ = [
     "PLUGIN",
+    "defocus_radius_px",
     "film_and_sampler",
     "lens_focal_mm",
     "mitsuba_to_world",
@@ -73,6 +74,54 @@ def lens_focal_mm(lens: LensModel, sensor: Sensor) -> float:
     """Focal length of a lens in mm (the model's ``focal_mm``: brown c; opencv the mean of fx,
     fy times the pitch)."""
     return lens.focal_mm(sensor)
+
+
+def defocus_radius_px(
+    lens: LensModel,
+    sensor: Sensor,
+    p_cam: ArrayLike,
+    *,
+    f_number: float,
+    focus_distance_m: float,
+    focal_mm: float | None = None,
+) -> np.ndarray:
+    """Radius (px) of the defocus blur disc (circle of confusion) of camera-frame points
+    ``p_cam`` (..., 3) m (photogrammetric frame, z back) for the thin lens of this sensor:
+    aperture radius ``A = focal_mm / (2 N)`` (default the lens's focal length), focus at depth
+    ``F = focus_distance_m`` along the axis (0: infinity), a point at depth ``z = -z_cam``:
+
+        r = A |1/F - 1/z| * s,
+
+    the thin-lens formula (``r = (D/2) v |1/F - 1/z|`` with the image distance v) with the
+    disc's radius in normalised image coordinates ``A |1/F - 1/z|`` taken to pixels by the
+    lens model's local scale s at the point (the square root of the Jacobian determinant of
+    pixel over normalised coordinates: ``c / pitch`` on the axis, the distortion's stretch off
+    it). A ray of the sensor through aperture point a (the sampler's disc) and the chief ray's
+    point at depth F meets the plane at depth z at normalised offset ``a (1/F - 1/z)`` from
+    the chief ray: the blur disc is exactly this one, centred on the pinhole image (principal
+    point offset included). 0 for ``f_number == 0`` (pinhole); NaN behind the camera.
+    """
+    p = np.asarray(p_cam, dtype=float)
+    if f_number < 0:
+        raise ValueError("f_number must be >= 0")
+    out_shape = p.shape[:-1]
+    if f_number == 0:
+        return np.zeros(out_shape)
+    f_mm = lens_focal_mm(lens, sensor) if focal_mm is None else float(focal_mm)
+    A_m = f_mm / (2.0 * float(f_number)) * 1e-3
+    z = -p[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_F = 0.0 if focus_distance_m <= 0 else 1.0 / float(focus_distance_m)
+        r_norm = A_m * np.abs(inv_F - 1.0 / z)
+        xn, yn = p[..., 0] / z, p[..., 1] / z  # normalised coordinates (direction (xn, yn, -1))
+    h = 1e-6
+    base = np.stack([xn, yn, -np.ones_like(xn)], axis=-1)
+    q0 = lens.project(base, sensor=sensor, on_failure="nan")
+    qx = lens.project(base + [h, 0.0, 0.0], sensor=sensor, on_failure="nan")
+    qy = lens.project(base + [0.0, h, 0.0], sensor=sensor, on_failure="nan")
+    jx, jy = (qx - q0) / h, (qy - q0) / h
+    scale = np.sqrt(np.abs(jx[..., 0] * jy[..., 1] - jx[..., 1] * jy[..., 0]))
+    return np.where(z > 0, r_norm * scale, np.nan)
 
 
 def mitsuba_to_world(X0: ArrayLike, R_wc: ArrayLike) -> np.ndarray:

@@ -36,11 +36,14 @@ from facadebench.scenes.scene import Camera, Scene
 from facadebench.scenes.truth import ImagePoints as StationPoints
 from facadebench.scenes.truth import image_points
 
+from .imaging import image_extension
+
 __all__ = [
     "CAMERA_ID",
     "write_truth",
     "truth_targets",
     "truth_image_points",
+    "blur_radius_px",
     "cameras_document",
     "truth_colmap_model",
     "survey_control_points",
@@ -86,7 +89,7 @@ def cameras_document(scene: Scene, stations: Sequence[str]) -> dict[str, Any]:
         o, p, k = eo.angles_deg
         doc["images"][st] = {
             "camera": CAMERA_ID,
-            "file": f"images/{st}.png",
+            "file": f"images/{st}{image_extension(scene.camera.imaging)}",
             "X0_m": [float(v) for v in eo.X0],
             "omega_deg": o,
             "phi_deg": p,
@@ -141,22 +144,56 @@ def station_points(
     return out
 
 
+def blur_radius_px(scene: Scene, station: str, *, fit: NominalFit | None = None) -> np.ndarray:
+    """Defocus blur radius (px) of every target centre seen from ``station`` (n,), the thin-lens
+    circle of confusion (:func:`render.sensor.defocus_radius_px`): of the camera's ``f_number``
+    and ``focus_distance_m`` for a parametric lens (exactly the render's thin lens); for a traced
+    lens an approximation, the thin lens of the design's f-number and focus distance scaled by
+    its fitted nominal camera (``fit``; the traced pupil's own blur is not a disc). NaN behind
+    the camera."""
+    from .sensor import defocus_radius_px
+
+    cam = scene.camera
+    eo = scene.orientation(station)
+    p = frames.camera_from_world(scene.target_points(), X0=eo.X0, R_wc=eo.R_wc)
+    if type(cam.lens).adjustable:
+        return defocus_radius_px(
+            cam.lens, cam.sensor, p, f_number=cam.f_number, focus_distance_m=cam.focus_distance_m
+        )
+    lens = cam.lens
+    fit = fit or nominal_fit(cam)
+    return defocus_radius_px(
+        fit.lens,
+        cam.sensor,
+        p,
+        f_number=float(lens.design.f_number()),
+        focus_distance_m=float(lens.focus_distance_m),
+        focal_mm=float(lens.focal_mm(cam.sensor)),
+    )
+
+
 def truth_image_points(
     scene: Scene,
     stations: Sequence[str],
     *,
     points: dict[str, tuple[StationPoints, np.ndarray | None]] | None = None,
+    fit: NominalFit | None = None,
 ) -> ImagePoints:
     """``truth/image_points.csv``: per station, every target in front of the camera whose
     centre is inside the image (and, for a traced lens, within its coverage; with the chief
-    ray columns; ``points``: :func:`station_points`, computed when None)."""
+    ray columns; ``points``: :func:`station_points`, computed when None), with its defocus
+    blur radius (:func:`blur_radius_px`; ``fit``: a traced lens's nominal fit)."""
     if points is None:
         points = station_points(scene, stations)
+    if fit is None and _truth_only(scene):
+        fit = nominal_fit(scene.camera)
     W, H = scene.camera.width_px, scene.camera.height_px
     cols: dict[str, list] = {k: [] for k in ImagePoints.__dataclass_fields__}
     traced = _truth_only(scene)
+    cols["blur_radius_px"] = []
     for st in stations:
         ip, chief = points[st]
+        blur = blur_radius_px(scene, st, fit=fit)
         for i in range(len(ip.target_id)):
             c, r = ip.col_px[i], ip.row_px[i]
             if not (np.isfinite(c) and 0 <= c <= W and 0 <= r <= H):
@@ -170,6 +207,7 @@ def truth_image_points(
             cols["dot_radius_px"].append(float(ip.dot_radius_px[i]))
             cols["dot_minor_px"].append(float(ip.dot_minor_px[i]))
             cols["range_m"].append(float(ip.range_m[i]))
+            cols["blur_radius_px"].append(float(blur[i]))
             if traced:
                 cols["chief_col_px"].append(float(chief[i, 0]))
                 cols["chief_row_px"].append(float(chief[i, 1]))
@@ -337,7 +375,7 @@ def truth_colmap_model(
                 qvec=np.asarray(q, float),
                 tvec=np.asarray(t, float),
                 camera_id=1,
-                name=f"{st}.png",
+                name=f"{st}{image_extension(scene.camera.imaging)}",
                 xy_px=np.array(xy, float).reshape(-1, 2),
                 point3d_id=np.array(pid, np.int64),
             )
@@ -367,7 +405,7 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     targets = truth_targets(scene)
     cameras = cameras_document(scene, stations)
     per_station = station_points(scene, stations)
-    points = truth_image_points(scene, stations, points=per_station)
+    points = truth_image_points(scene, stations, points=per_station, fit=fit)
     control = survey_control_points(scene)
     nominal = nominal_camera(scene, fit=fit)
     model, cc = truth_colmap_model(scene, stations, fit=fit, points=per_station)

@@ -37,6 +37,11 @@ __all__ = [
     "Target",
     "Targets",
     "Imaging",
+    "IMAGING_OUTPUTS",
+    "EXPOSURE_MODES",
+    "TONE_CURVES",
+    "BAYER_PATTERNS",
+    "VIGNETTING_MODELS",
     "PriorCalibration",
     "PRIOR_KINDS",
     "Camera",
@@ -137,15 +142,56 @@ class Targets:
         raise KeyError(target_id)
 
 
+#: ``[camera.imaging]`` choices (docs/formats.md; the models in docs/imaging.md).
+IMAGING_OUTPUTS = ("png16", "png8", "jpeg")
+EXPOSURE_MODES = ("fixed", "auto")
+TONE_CURVES = ("srgb", "linear")
+BAYER_PATTERNS = ("none", "RGGB", "BGGR", "GRBG", "GBRG")
+VIGNETTING_MODELS = ("none", "cos4")
+
+
 @dataclass(frozen=True)
 class Imaging:
-    """Image formation from linear radiance (render stage)."""
+    """Image formation from linear radiance (render stage; docs/imaging.md).
+
+    The defaults are the camera of the paper: grey, 16-bit linear PNG, no vignetting, no
+    chromatic aberration, fixed exposure (``white_fraction``).
+    """
 
     noise: bool = True
     full_well_e: float = 20000.0
     read_noise_e: float = 3.0
     bit_depth: int = 14
     white_fraction: float = 0.8  # share of full well for a white surface facing the sun
+    exposure: str = "fixed"  # "fixed" (white_fraction) | "auto" (image mean = exposure_target)
+    exposure_target: float = 0.18  # auto: mean signal as a fraction of the full well
+    exposure_ev: float = 0.0  # stops added to either exposure (factor 2**ev)
+    output: str = "png16"  # "png16" (linear DN) | "png8" | "jpeg" (8-bit, tone curve)
+    jpeg_quality: int = 95  # 1..100 (OpenCV's IMWRITE_JPEG_QUALITY)
+    tone_curve: str = "srgb"  # 8-bit outputs: "srgb" | "linear"
+    colour: bool = False  # RGB images (else grey: Rec. 709 luminance)
+    bayer: str = "none"  # colour only: mosaic pattern, demosaiced with OpenCV
+    vignetting: str = "none"  # "none" | "cos4" (cos^4 of the field angle times the polynomial)
+    vignetting_poly: tuple[float, float, float] = (0.0, 0.0, 0.0)  # v1, v2, v3 of 1 + v1 r^2 + ...
+    chromatic_aberration: tuple[float, float] = (0.0, 0.0)  # R, B: fraction of the distortion added
+
+    @property
+    def effects(self) -> tuple[str, ...]:
+        """The photographic effects switched on (empty for the paper's camera)."""
+        out = []
+        if self.exposure != "fixed" or self.exposure_ev != 0.0:
+            out.append("exposure")
+        if self.output != "png16":
+            out.append(self.output)
+        if self.colour:
+            out.append("colour")
+        if self.bayer != "none":
+            out.append("bayer")
+        if self.vignetting != "none":
+            out.append("vignetting")
+        if any(self.chromatic_aberration):
+            out.append("chromatic_aberration")
+        return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -407,7 +453,9 @@ def scene_to_dict(scene: Scene) -> dict:
         "f_number": cam.f_number,
         "focus_distance_m": cam.focus_distance_m,
         **cam.lens.scene_entries(),
-        "imaging": dataclasses.asdict(cam.imaging),
+        "imaging": {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cam.imaging).items()
+        },
         "prior": {
             "kind": cam.prior.kind,
             "c_error_mm": cam.prior.c_error_mm,
@@ -672,15 +720,7 @@ def _parse_camera(t: Table) -> Camera:
         problem = lens.fold_over(sensor=Sensor(width_px=width, height_px=height, pixel_pitch_mm=pitch))
         if problem:  # a design that cannot cover the sensor
             raise t.error(own_table, problem)
-    im_t = t.table("imaging", {})
-    imaging = Imaging(
-        noise=im_t.boolean("noise", True),
-        full_well_e=im_t.number("full_well_e", 20000.0, min=1),
-        read_noise_e=im_t.number("read_noise_e", 3.0, min=0),
-        bit_depth=im_t.integer("bit_depth", 14, min=8, max=16),
-        white_fraction=im_t.number("white_fraction", 0.8, min=0.01, max=1),
-    )
-    im_t.done()
+    imaging = _parse_imaging(t.table("imaging", {}), traced=own_table is not None)
     pr_t = t.table("prior", {})
     kind = pr_t.string("kind", "printed", choices=PRIOR_KINDS)
     c_err = pr_t.number("c_error_mm", 0.0)
@@ -712,6 +752,54 @@ def _parse_camera(t: Table) -> Camera:
             kind=kind, c_error_mm=c_err, principal_point_error_mm=tuple(pp_err), distortion_error=d_err
         ),
     )
+
+
+def _parse_imaging(im_t: Table, *, traced: bool) -> Imaging:
+    """``[camera.imaging]`` (docs/formats.md); ``traced``: the lens is a traced design (it
+    vignettes by its own rays and has no parametric distortion to scale per channel)."""
+    d = Imaging()
+    colour = im_t.boolean("colour", d.colour)
+    bayer = im_t.string("bayer", d.bayer, choices=BAYER_PATTERNS)
+    if bayer != "none" and not colour:
+        raise im_t.error("bayer", 'a Bayer mosaic needs colour = true; set colour = true or bayer = "none"')
+    vignetting = im_t.string("vignetting", d.vignetting, choices=VIGNETTING_MODELS)
+    if vignetting != "none" and traced:
+        raise im_t.error(
+            "vignetting", 'a traced lens vignettes by its own rays (natural); set vignetting = "none"'
+        )
+    poly = im_t.numbers("vignetting_poly", list(d.vignetting_poly), length=3)
+    if any(poly) and vignetting == "none":
+        raise im_t.error("vignetting_poly", 'applies to vignetting = "cos4"; set vignetting = "cos4"')
+    ca = im_t.numbers("chromatic_aberration", list(d.chromatic_aberration), length=2)
+    if any(abs(k) > 1 for k in ca):
+        raise im_t.error(
+            "chromatic_aberration", f"fractions of the distortion must lie in [-1, 1], got {list(ca)}"
+        )
+    if any(ca) and traced:
+        raise im_t.error(
+            "chromatic_aberration",
+            "a traced lens's design is traced at one wavelength; set chromatic_aberration = [0.0, 0.0]",
+        )
+    imaging = Imaging(
+        noise=im_t.boolean("noise", d.noise),
+        full_well_e=im_t.number("full_well_e", d.full_well_e, min=1),
+        read_noise_e=im_t.number("read_noise_e", d.read_noise_e, min=0),
+        bit_depth=im_t.integer("bit_depth", d.bit_depth, min=8, max=16),
+        white_fraction=im_t.number("white_fraction", d.white_fraction, min=0.01, max=1),
+        exposure=im_t.string("exposure", d.exposure, choices=EXPOSURE_MODES),
+        exposure_target=im_t.number("exposure_target", d.exposure_target, min=0, min_open=True, max=1),
+        exposure_ev=im_t.number("exposure_ev", d.exposure_ev, min=-10, max=10),
+        output=im_t.string("output", d.output, choices=IMAGING_OUTPUTS),
+        jpeg_quality=im_t.integer("jpeg_quality", d.jpeg_quality, min=1, max=100),
+        tone_curve=im_t.string("tone_curve", d.tone_curve, choices=TONE_CURVES),
+        colour=colour,
+        bayer=bayer,
+        vignetting=vignetting,
+        vignetting_poly=tuple(poly),
+        chromatic_aberration=tuple(ca),
+    )
+    im_t.done()
+    return imaging
 
 
 def _parse_stations(top: Table, slope: Slope) -> tuple[Station, ...]:

@@ -17,7 +17,7 @@ from facadebench.camera import TracedLens
 from facadebench.camera.lens_fit import lens_report
 from facadebench.camera.optics import DESIGN_NAMES
 from facadebench.formats.cameras import read_camera_file
-from facadebench.formats.image_points import CHIEF_COLUMNS, COLUMNS, read_image_points
+from facadebench.formats.image_points import BLUR_COLUMNS, CHIEF_COLUMNS, COLUMNS, read_image_points
 from facadebench.formats.prescription import read_design
 from facadebench.render.truth_files import nominal_camera, nominal_fit, write_truth
 from facadebench.scenes import frames
@@ -59,7 +59,7 @@ def test_image_points_are_energy_centroids_with_the_chief_ray_beside_them(wide_s
     sc, out, _ = wide_set
     ip = read_image_points(out / "truth" / "image_points.csv")
     header = (out / "truth" / "image_points.csv").read_text().splitlines()[0].split(",")
-    assert tuple(header) == COLUMNS + CHIEF_COLUMNS
+    assert tuple(header) == COLUMNS + CHIEF_COLUMNS + BLUR_COLUMNS
     lens, sensor = sc.camera.lens, sc.camera.sensor
     for st in sc.station_names:
         rows = [i for i, im in enumerate(ip.image) if im == st]
