@@ -29,7 +29,7 @@ For tests the linear float32 radiance can be kept next to it as ``.npy``
 **The photograph** (:func:`develop`, :func:`encode`, :func:`preview_jpeg`; docs/imaging.md):
 the settings of ``[camera.imaging]`` beyond the above, all off by default (then
 :func:`develop` is :func:`form_image`, bit for bit): lateral chromatic aberration (the R and B
-channels resampled with the lens's distortion scaled per channel), vignetting (cos^4 of the
+channels resampled with the lens's distortion scaled per channel, cubic B-spline), vignetting (cos^4 of the
 field angle times a polynomial in the radius), exposure (fixed or auto to a target mean, plus
 stops), colour (RGB DN; else grey), a Bayer mosaic (noise per photosite, demosaiced with
 ``cv2.cvtColor``), and the output: ``png16`` (linear DN, as above; RGB as a 16-bit colour PNG),
@@ -280,10 +280,12 @@ def apply_chromatic_aberration(
     rgb: ArrayLike, lens: LensModel, sensor: Sensor, *, fractions: tuple[float, float]
 ) -> np.ndarray:
     """Lateral chromatic aberration: linear RGB (H, W, 3) -> (H, W, 3) float32, the R and B
-    channels resampled (bicubic, ``cv2.remap``; edges replicated) at
-    :func:`chromatic_aberration_maps` of ``fractions = (k_R, k_B)``; G (the truth's channel)
-    as rendered."""
-    import cv2
+    channels resampled at :func:`chromatic_aberration_maps` of ``fractions = (k_R, k_B)`` by
+    cubic B-spline interpolation (``scipy.ndimage.map_coordinates``, order 3, edges
+    replicated: it reproduces cubic polynomials, so a spot's centroid moves exactly with the
+    map; OpenCV's bicubic remap, a Keys kernel of a = -0.75, shifts it by up to 0.05 px); G (the
+    truth's channel) as rendered."""
+    from scipy import ndimage
 
     a = np.asarray(rgb, dtype=np.float32)
     if a.ndim != 3 or a.shape[2] < 3 or a.shape[:2] != (sensor.height_px, sensor.width_px):
@@ -295,12 +297,9 @@ def apply_chromatic_aberration(
         if k == 0.0:
             continue
         mc, mr = chromatic_aberration_maps(lens, sensor, fraction=k)
-        # cv2.remap: integer coordinates are pixel centres (ours are at i + 0.5)
-        mx = np.nan_to_num(mc - 0.5, nan=-1.0).astype(np.float32)
-        my = np.nan_to_num(mr - 0.5, nan=-1.0).astype(np.float32)
-        out[..., ch] = cv2.remap(
-            np.ascontiguousarray(a[..., ch]), mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE
-        )
+        # array index = pixel coordinate - 0.5 (pixel centres at i + 0.5); outside the lens's field: the edge
+        coords = np.stack([np.nan_to_num(mr, nan=0.5) - 0.5, np.nan_to_num(mc, nan=0.5) - 0.5])
+        out[..., ch] = ndimage.map_coordinates(a[..., ch], coords, order=3, mode="nearest")
     return out
 
 

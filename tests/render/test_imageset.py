@@ -169,7 +169,7 @@ def test_full_disk_is_a_clear_error(quick, tmp_path, monkeypatch):
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(imaging, "write_png", full)
+    monkeypatch.setattr(imaging, "write_image", full)  # the image writer of every output
     with pytest.raises(RenderError, match="the disk is full") as e:
         render_image_set(
             quick, tmp_path / "set", stations=["ST1"], spp=4, resolution_scale=0.25, progress=False
