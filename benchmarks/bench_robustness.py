@@ -1,7 +1,7 @@
 """Detector robustness against the camera's photograph (issue 14): each effect alone and all together.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_robustness.py [--scene quick] [--spp 32]
-        [--scale 1.0] [--csv PATH] [--plot PATH]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_robustness.py [--scene quick] [--spp 64]
+        [--scale 1.0] [--csv PATH] [--plot PATH] [--timing]
 
 The scene (default the ``quick`` preset: 20 ring12 targets, three stations, 1200 x 800 px) is
 rendered once per optical setting (the paper's pinhole; the thin lens at each f-number; each
@@ -16,7 +16,11 @@ corrections: what remains is the effect's own error).  Against ``truth/image_poi
 * ``found``: detections of a visible target's id within 3 px of its truth, over the visible ones;
 * ``wrong``: detections of an id the image does not show, or more than 3 px from its truth;
 * ``rms_px``, ``bias_col_px``, ``bias_row_px``, ``max_px``: the found centres minus the truth;
-* ``blur_px``: the truth's mean defocus blur radius (``blur_radius_px``).
+* ``blur_px``: the truth's mean defocus blur radius (``blur_radius_px``);
+* ``develop_s``: seconds per image of develop + encode (after the render).
+
+``--timing``: the image formation's cost on the paper preset at half resolution (1500 x 1000
+px), the paper camera against every effect on, on a synthetic radiance (no render).
 
 Prints a Markdown table (docs/benchmarks.md), writes it as CSV (``--csv``) and a two-panel
 plot (``--plot``: centre RMS and bias per case).  The cases are in :data:`CASES`; the rows of
@@ -104,8 +108,9 @@ def evaluate_case(scene: Scene, radiance: dict[str, np.ndarray], workdir: Path) 
     im = scene.camera.imaging
     lens, sensor = scene.camera.lens, scene.camera.sensor
     truth = truth_image_points(scene, scene.station_names)
-    err, wrong, n_vis, blur = [], 0, 0, []
+    err, wrong, n_vis, blur, dt = [], 0, 0, [], 0.0
     for st in scene.station_names:
+        t0 = time.perf_counter()
         dev = imaging.develop(
             radiance[st],
             imaging=im,
@@ -116,6 +121,7 @@ def evaluate_case(scene: Scene, radiance: dict[str, np.ndarray], workdir: Path) 
         )
         path = workdir / f"{st}{imaging.image_extension(im)}"
         imaging.write_image(path, dev, imaging=im)
+        dt += time.perf_counter() - t0
         img = read_image(path)
         R = scene.orientation(st).R_wc
         normals = {int(t): bias.normal_in_camera(scene.slope.normal, R) for t in scene.targets.ids}
@@ -144,6 +150,7 @@ def evaluate_case(scene: Scene, radiance: dict[str, np.ndarray], workdir: Path) 
         "bias_row_px": float(e[:, 1].mean()) if len(e) else float("nan"),
         "max_px": float(dist.max()) if len(e) else float("nan"),
         "blur_px": float(np.mean(blur)) if blur else 0.0,
+        "develop_s": dt / max(1, len(scene.station_names)),
     }
 
 
@@ -172,14 +179,15 @@ def table(rows: list[dict]) -> str:
     """The Markdown table of docs/benchmarks.md."""
     base = rows[0]["rms_px"]
     lines = [
-        "| effect | case | found | wrong | centre RMS (px) | vs paper camera | bias col, row (px) | max (px) | blur r (px) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| effect | case | found | wrong | centre RMS (px) | vs paper camera | bias col, row (px) | max (px) "
+        "| blur r (px) | develop (s / image) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['effect']} | {r['case']} | {r['found']}/{r['visible']} | {r['wrong']} | {r['rms_px']:.4f} | "
             f"{r['rms_px'] / base:.2f}× | {r['bias_col_px']:+.4f}, {r['bias_row_px']:+.4f} | {r['max_px']:.3f} | "
-            f"{r['blur_px']:.2f} |"
+            f"{r['blur_px']:.2f} | {r['develop_s']:.2f} |"
         )
     return "\n".join(lines)
 
@@ -208,14 +216,45 @@ def plot(rows: list[dict], path: str) -> None:
     atomic_write_bytes(path, png_bytes(fig))
 
 
+def timing(repeat: int = 3) -> str:
+    """Seconds per image of develop + encode on the paper preset at half resolution: the paper
+    camera against every effect on (best of ``repeat``; a smooth synthetic RGB radiance)."""
+    sc = resolve_scene(load_scene("paper"), resolution_scale=0.5)
+    cam = sc.camera
+    h, w = cam.height_px, cam.width_px
+    y, x = np.mgrid[0:h, 0:w] / max(h, w)
+    rgb = (0.2 + 0.1 * np.sin(20 * x) * np.cos(15 * y))[..., None].repeat(3, axis=2).astype(np.float32)
+    out = []
+    for name, changes in (("paper camera", {}), ("every effect", CASES[-1][3])):
+        im = dataclasses.replace(cam.imaging, **changes)
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            dev = imaging.develop(
+                rgb, imaging=im, lighting=sc.lighting, lens=cam.lens, sensor=cam.sensor, seed=1
+            )
+            imaging.encode(dev, imaging=im)
+            best = min(best, time.perf_counter() - t0)
+        out.append(f"| {name} | {w} × {h} | {best:.2f} |")
+    return "\n".join(["| image formation | image | develop + encode (s) |", "|---|---|---|", *out]) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scene", default="quick", help="preset name or scene TOML (default quick)")
-    p.add_argument("--spp", type=int, default=32, help="samples per pixel (default 32)")
+    p.add_argument(
+        "--spp",
+        type=int,
+        default=64,
+        help="samples per pixel (default 64: a power of two renders on every thread)",
+    )
     p.add_argument("--scale", type=float, default=1.0, help="resolution scale (default 1)")
     p.add_argument("--csv", help="write the rows as CSV")
     p.add_argument("--plot", help="write the two-panel plot (PNG)")
+    p.add_argument("--timing", action="store_true", help="also time the image formation on the paper preset")
     a = p.parse_args(argv)
+    if a.timing:
+        print(timing())
     scene = resolve_scene(load_scene(a.scene), resolution_scale=a.scale)
     t0 = time.perf_counter()
     rows = run(scene, spp=a.spp, say=lambda s: print(s, file=sys.stderr, flush=True))

@@ -57,6 +57,7 @@ __all__ = [
     "LUMA_WEIGHTS",
     "PREVIEW_JPEG_QUALITY",
     "Developed",
+    "CA_MAP_STEP_PX",
     "apply_chromatic_aberration",
     "chromatic_aberration_maps",
     "demosaic",
@@ -249,7 +250,7 @@ def vignetting_factor(lens: LensModel, sensor: Sensor, *, poly: tuple[float, flo
 
 
 def chromatic_aberration_maps(
-    lens: LensModel, sensor: Sensor, *, fraction: float
+    lens: LensModel, sensor: Sensor, *, fraction: float, step_px: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where a channel whose distortion is ``(1 + fraction)`` times the lens's samples the
     rendered image: ``(map_col, map_row)`` (H, W) float64 in pixel coordinates (centres at
@@ -260,9 +261,37 @@ def chromatic_aberration_maps(
     ``u_c(p) = p + (1 + fraction) (u(p) - p)`` (its distortion field scaled; for a Brown lens
     exactly every distortion coefficient times ``1 + fraction``), so it sees at p what the
     rendered (green) image shows at ``q = project(pinhole^-1(u_c(p)))``.
+
+    ``step_px``: None computes q at every pixel (exact); n computes it on a grid of every n-th
+    pixel centre (the first and last included) and interpolates the displacement ``q - p``
+    with bicubic splines (``scipy.interpolate.RectBivariateSpline``): the distortion is smooth,
+    so at n = 16 the maps differ from the exact ones by under 1e-4 px over the image (tested)
+    at a fraction of the cost (the lens's iterative ``project`` at every pixel takes seconds
+    per megapixel).
     """
+    if step_px is not None:
+        from scipy.interpolate import RectBivariateSpline
+
+        W, H = sensor.width_px, sensor.height_px
+        nc, nr = (max(4, math.ceil((n - 1) / int(step_px)) + 1) for n in (W, H))
+        cols, rows = np.linspace(0.5, W - 0.5, nc), np.linspace(0.5, H - 0.5, nr)
+        pc, pr = np.meshgrid(cols, rows)
+        qc, qr = _ca_map_at(lens, sensor, np.stack([pc, pr], axis=-1), fraction)
+        allc, allr = np.arange(W) + 0.5, np.arange(H) + 0.5
+        out = []
+        for q, base in ((qc, pc), (qr, pr)):
+            spline = RectBivariateSpline(rows, cols, q - base, kx=3, ky=3, s=0)
+            out.append(spline(allr, allc))
+        col, row = _pixel_centres(sensor)
+        return col + out[0], row + out[1]
     col, row = _pixel_centres(sensor)
-    p = np.stack([col, row], axis=-1)
+    return _ca_map_at(lens, sensor, np.stack([col, row], axis=-1), fraction)
+
+
+def _ca_map_at(
+    lens: LensModel, sensor: Sensor, p: np.ndarray, fraction: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`chromatic_aberration_maps` at the pixels ``p`` (..., 2), exactly."""
     d = lens.unproject(p, sensor=sensor)
     u = lens.project_pinhole(d, sensor=sensor)
     uc = p + (1.0 + float(fraction)) * (u - p)
@@ -276,11 +305,16 @@ def chromatic_aberration_maps(
     return q[..., 0], q[..., 1]
 
 
+#: Grid step (px) of the chromatic aberration maps :func:`apply_chromatic_aberration` uses.
+CA_MAP_STEP_PX = 16
+
+
 def apply_chromatic_aberration(
     rgb: ArrayLike, lens: LensModel, sensor: Sensor, *, fractions: tuple[float, float]
 ) -> np.ndarray:
     """Lateral chromatic aberration: linear RGB (H, W, 3) -> (H, W, 3) float32, the R and B
-    channels resampled at :func:`chromatic_aberration_maps` of ``fractions = (k_R, k_B)`` by
+    channels resampled at :func:`chromatic_aberration_maps` of ``fractions = (k_R, k_B)``
+    (interpolated from every :data:`CA_MAP_STEP_PX`-th pixel) by
     cubic B-spline interpolation (``scipy.ndimage.map_coordinates``, order 3, edges
     replicated: it reproduces cubic polynomials, so a spot's centroid moves exactly with the
     map; OpenCV's bicubic remap, a Keys kernel of a = -0.75, shifts it by up to 0.05 px); G (the
@@ -296,7 +330,7 @@ def apply_chromatic_aberration(
     for ch, k in zip((0, 2), fractions):
         if k == 0.0:
             continue
-        mc, mr = chromatic_aberration_maps(lens, sensor, fraction=k)
+        mc, mr = chromatic_aberration_maps(lens, sensor, fraction=k, step_px=CA_MAP_STEP_PX)
         # array index = pixel coordinate - 0.5 (pixel centres at i + 0.5); outside the lens's field: the edge
         coords = np.stack([np.nan_to_num(mr, nan=0.5) - 0.5, np.nan_to_num(mc, nan=0.5) - 0.5])
         out[..., ch] = ndimage.map_coordinates(a[..., ch], coords, order=3, mode="nearest")

@@ -194,6 +194,21 @@ def test_chromatic_aberration_displaces_red_and_blue_by_the_scaled_distortion_at
         assert np.linalg.norm(got - want) < 2e-3, (ch, got, want, g)
 
 
+@pytest.mark.parametrize("preset_lens", [False, True])
+def test_interpolated_aberration_maps_match_the_exact_ones(preset_lens):
+    """The maps the resampling uses (every 16th pixel, bicubic splines) against the lens at
+    every pixel: under 1e-4 px (the Brown test lens: 30 px of distortion at 480 x 360 px)."""
+    if preset_lens:
+        cam = load_scene("quick").camera
+        lens, sensor = cam.lens, cam.sensor
+    else:
+        lens, sensor = BROWN, SENSOR
+    exact = imaging.chromatic_aberration_maps(lens, sensor, fraction=0.05)
+    fast = imaging.chromatic_aberration_maps(lens, sensor, fraction=0.05, step_px=imaging.CA_MAP_STEP_PX)
+    for e, f in zip(exact, fast):
+        assert np.abs(e - f).max() < 1e-4
+
+
 # ------------------------------------------------------------------ colour, Bayer, exposure
 
 
@@ -360,3 +375,50 @@ def test_rendered_defocus_blur_is_a_disc_of_the_truth_radius(renders, rig):
     assert best == pytest.approx(truth, rel=0.03), (best, truth)
     assert misfit(best) < 0.2 * misfit(0.6 * truth)
     assert math.isfinite(best)
+
+
+@pytest.mark.slow  # one station of the quick set at half resolution, 16 spp (~10 s)
+def test_image_set_of_a_photograph_records_its_settings_and_detects(tmp_path):
+    """An image set with every effect on: a JPEG image and a preview per station, the settings
+    in scene.toml and the manifest, the truth's blur radii, and the detector reads the JPEG
+    (every visible target found whose dot is at least 3 px, no wrong identity)."""
+    import json
+
+    from facadebench.detect.observations import detect_folder
+    from facadebench.formats.image_points import read_image_points
+    from facadebench.render.imageset import render_image_set
+    from facadebench.study.evaluate import evaluate_observations
+
+    sc = load_scene("quick")
+    im = dataclasses.replace(
+        sc.camera.imaging,
+        output="jpeg",
+        jpeg_quality=90,
+        colour=True,
+        bayer="RGGB",
+        vignetting="cos4",
+        vignetting_poly=(-0.2, 0.0, 0.0),
+        chromatic_aberration=(0.01, -0.01),
+        exposure="auto",
+    )
+    sc = sc.replace(camera=dataclasses.replace(sc.camera, f_number=4.0, focus_distance_m=3.0, imaging=im))
+    d = tmp_path / "set"
+    render_image_set(sc, d, stations=["ST3"], spp=16, resolution_scale=0.5, progress=False)
+    assert (d / "images" / "ST3.jpg").is_file() and not (d / "images" / "ST3.png").exists()
+    prev = cv2.imread(str(d / "previews" / "ST3.jpg"))
+    assert prev.shape == (400, 600, 3) and 40 < np.median(prev) < 220  # not black
+    back = parse_scene(tomllib.loads((d / "scene.toml").read_text()))
+    assert back.camera.imaging == im
+    m = json.loads((d / "manifest.json").read_text())
+    assert m["settings"]["imaging"]["output"] == "jpeg" and "previews/ST3.jpg" in m["files"]
+    assert "images/ST3.jpg" in m["files"]
+    cams = json.loads((d / "truth" / "cameras.json").read_text())
+    assert cams["images"]["ST3"]["file"] == "images/ST3.jpg"
+    ip = read_image_points(d / "truth" / "image_points.csv")
+    assert np.all(ip.blur_radius_px > 0.1)
+    detect_folder(d, progress=False)
+    ev = evaluate_observations(d / "observations.csv", d)
+    assert ev.n_wrong_id == 0
+    found = {int(r.split(",")[1]) for r in (d / "observations.csv").read_text().splitlines()[1:]}
+    must = {int(t) for t, v, r in zip(ip.target_id, ip.visible, ip.dot_radius_px) if v and r >= 3.0}
+    assert must and must <= found
