@@ -57,7 +57,7 @@ __all__ = [
     "LUMA_WEIGHTS",
     "PREVIEW_JPEG_QUALITY",
     "Developed",
-    "CA_MAP_STEP_PX",
+    "FIELD_STEP_PX",
     "apply_chromatic_aberration",
     "chromatic_aberration_maps",
     "demosaic",
@@ -235,18 +235,50 @@ def _pixel_centres(sensor: Sensor) -> tuple[np.ndarray, np.ndarray]:
     return np.meshgrid(col, row)
 
 
-def vignetting_factor(lens: LensModel, sensor: Sensor, *, poly: tuple[float, float, float]) -> np.ndarray:
+def _on_grid(fn, sensor: Sensor, step_px: int | None) -> np.ndarray:
+    """``fn(p)`` ((..., 2) pixel coordinates -> (...) values) at every pixel centre, (H, W):
+    exactly (``step_px`` None) or on every ``step_px``-th pixel centre (first and last
+    included) and interpolated by bicubic splines (``scipy.interpolate.RectBivariateSpline``)."""
+    W, H = sensor.width_px, sensor.height_px
+    allc, allr = np.arange(W) + 0.5, np.arange(H) + 0.5
+    if step_px is None:
+        col, row = np.meshgrid(allc, allr)
+        return fn(np.stack([col, row], axis=-1))
+    from scipy.interpolate import RectBivariateSpline
+
+    nc, nr = (max(4, math.ceil((n - 1) / int(step_px)) + 1) for n in (W, H))
+    cols, rows = np.linspace(0.5, W - 0.5, nc), np.linspace(0.5, H - 0.5, nr)
+    pc, pr = np.meshgrid(cols, rows)
+    values = fn(np.stack([pc, pr], axis=-1))
+    return RectBivariateSpline(rows, cols, values, kx=3, ky=3, s=0)(allr, allc)
+
+
+#: Grid step (px) of the smooth per-pixel fields (the vignetting's cos^4, the chromatic
+#: aberration's maps) that :func:`develop` interpolates rather than computes at every pixel.
+FIELD_STEP_PX = 16
+
+
+def vignetting_factor(
+    lens: LensModel, sensor: Sensor, *, poly: tuple[float, float, float], step_px: int | None = None
+) -> np.ndarray:
     """Relative illumination (H, W) float64 of the ``cos4`` model (docs/imaging.md):
     ``cos^4(theta) (1 + v1 r^2 + v2 r^4 + v3 r^6)``, theta the angle between a pixel centre's
     ray (the lens model's exact ``unproject``) and the optical axis, r the pixel centre's
-    distance from the image centre over the half diagonal (1 in the corners); clipped at 0."""
+    distance from the image centre over the half diagonal (1 in the corners); clipped at 0.
+    ``step_px``: cos^4 computed on a grid of every n-th pixel and interpolated (bicubic
+    splines; within 1e-6 of the exact value, tested), None: at every pixel."""
+
+    def cos4(p):
+        d = lens.unproject(p, sensor=sensor)  # (..., 3), z = -1
+        cos2 = 1.0 / np.einsum("...i,...i->...", d, d)  # cos^2 = z^2 / |d|^2 with z = -1
+        return cos2 * cos2
+
+    c4 = _on_grid(cos4, sensor, step_px)
     col, row = _pixel_centres(sensor)
-    d = lens.unproject(np.stack([col, row], axis=-1), sensor=sensor)  # (H, W, 3), z = -1
-    cos2 = 1.0 / np.einsum("...i,...i->...", d, d)  # cos^2 = z^2 / |d|^2 with z = -1
     half_diag = 0.5 * math.hypot(sensor.width_px, sensor.height_px)
     r2 = ((col - 0.5 * sensor.width_px) ** 2 + (row - 0.5 * sensor.height_px) ** 2) / half_diag**2
     v1, v2, v3 = (float(v) for v in poly)
-    return np.maximum(cos2 * cos2 * (1.0 + r2 * (v1 + r2 * (v2 + r2 * v3))), 0.0)
+    return np.maximum(c4 * (1.0 + r2 * (v1 + r2 * (v2 + r2 * v3))), 0.0)
 
 
 def chromatic_aberration_maps(
@@ -269,23 +301,17 @@ def chromatic_aberration_maps(
     at a fraction of the cost (the lens's iterative ``project`` at every pixel takes seconds
     per megapixel).
     """
-    if step_px is not None:
-        from scipy.interpolate import RectBivariateSpline
-
-        W, H = sensor.width_px, sensor.height_px
-        nc, nr = (max(4, math.ceil((n - 1) / int(step_px)) + 1) for n in (W, H))
-        cols, rows = np.linspace(0.5, W - 0.5, nc), np.linspace(0.5, H - 0.5, nr)
-        pc, pr = np.meshgrid(cols, rows)
-        qc, qr = _ca_map_at(lens, sensor, np.stack([pc, pr], axis=-1), fraction)
-        allc, allr = np.arange(W) + 0.5, np.arange(H) + 0.5
-        out = []
-        for q, base in ((qc, pc), (qr, pr)):
-            spline = RectBivariateSpline(rows, cols, q - base, kx=3, ky=3, s=0)
-            out.append(spline(allr, allc))
-        col, row = _pixel_centres(sensor)
-        return col + out[0], row + out[1]
     col, row = _pixel_centres(sensor)
-    return _ca_map_at(lens, sensor, np.stack([col, row], axis=-1), fraction)
+    if step_px is None:
+        return _ca_map_at(lens, sensor, np.stack([col, row], axis=-1), fraction)
+
+    def shift(axis):
+        def fn(p):
+            return _ca_map_at(lens, sensor, p, fraction)[axis] - p[..., axis]
+
+        return fn
+
+    return col + _on_grid(shift(0), sensor, step_px), row + _on_grid(shift(1), sensor, step_px)
 
 
 def _ca_map_at(
@@ -305,16 +331,12 @@ def _ca_map_at(
     return q[..., 0], q[..., 1]
 
 
-#: Grid step (px) of the chromatic aberration maps :func:`apply_chromatic_aberration` uses.
-CA_MAP_STEP_PX = 16
-
-
 def apply_chromatic_aberration(
     rgb: ArrayLike, lens: LensModel, sensor: Sensor, *, fractions: tuple[float, float]
 ) -> np.ndarray:
     """Lateral chromatic aberration: linear RGB (H, W, 3) -> (H, W, 3) float32, the R and B
     channels resampled at :func:`chromatic_aberration_maps` of ``fractions = (k_R, k_B)``
-    (interpolated from every :data:`CA_MAP_STEP_PX`-th pixel) by
+    (interpolated from every :data:`FIELD_STEP_PX`-th pixel) by
     cubic B-spline interpolation (``scipy.ndimage.map_coordinates``, order 3, edges
     replicated: it reproduces cubic polynomials, so a spot's centroid moves exactly with the
     map; OpenCV's bicubic remap, a Keys kernel of a = -0.75, shifts it by up to 0.05 px); G (the
@@ -330,7 +352,7 @@ def apply_chromatic_aberration(
     for ch, k in zip((0, 2), fractions):
         if k == 0.0:
             continue
-        mc, mr = chromatic_aberration_maps(lens, sensor, fraction=k, step_px=CA_MAP_STEP_PX)
+        mc, mr = chromatic_aberration_maps(lens, sensor, fraction=k, step_px=FIELD_STEP_PX)
         # array index = pixel coordinate - 0.5 (pixel centres at i + 0.5); outside the lens's field: the edge
         coords = np.stack([np.nan_to_num(mr, nan=0.5) - 0.5, np.nan_to_num(mc, nan=0.5) - 0.5])
         out[..., ch] = ndimage.map_coordinates(a[..., ch], coords, order=3, mode="nearest")
@@ -407,7 +429,7 @@ def develop(
     if not np.all(np.isfinite(lin)):
         raise ValueError("radiance has NaN or infinite values")
     if im.vignetting == "cos4":
-        v = vignetting_factor(lens, sensor, poly=tuple(im.vignetting_poly))
+        v = vignetting_factor(lens, sensor, poly=tuple(im.vignetting_poly), step_px=FIELD_STEP_PX)
         lin = lin * (v[..., None] if lin.ndim == 3 else v)
     lin = np.maximum(lin, 0.0)
     if im.exposure == "auto":
@@ -452,10 +474,14 @@ def tone_curve(signal: ArrayLike, *, curve: str) -> np.ndarray:
 
 
 def _eight_bit(dev: Developed, curve: str) -> np.ndarray:
-    """DN -> 8-bit display values: ``round(255 tone(DN / (2^bits - 1)))``."""
-    return np.rint(255.0 * tone_curve(dn_to_unit(dev.dn, bit_depth=dev.bit_depth), curve=curve)).astype(
+    """DN -> 8-bit display values ``round(255 tone(DN / (2^bits - 1)))``, by a lookup table of
+    every DN (the same numbers, computed once per code instead of once per pixel)."""
+    top = (1 << int(dev.bit_depth)) - 1
+    codes = np.arange(top + 1, dtype=np.float64)
+    lut = np.rint(255.0 * tone_curve(dn_to_unit(codes, bit_depth=dev.bit_depth), curve=curve)).astype(
         np.uint8
     )
+    return lut[np.minimum(dev.dn, top)]
 
 
 def _encode_array(a: np.ndarray, ext: str, params: list[int]) -> bytes:

@@ -197,16 +197,20 @@ def test_chromatic_aberration_displaces_red_and_blue_by_the_scaled_distortion_at
 @pytest.mark.parametrize("preset_lens", [False, True])
 def test_interpolated_aberration_maps_match_the_exact_ones(preset_lens):
     """The maps the resampling uses (every 16th pixel, bicubic splines) against the lens at
-    every pixel: under 1e-4 px (the Brown test lens: 30 px of distortion at 480 x 360 px)."""
+    every pixel: under 1e-4 px (the Brown test lens: 30 px of distortion at 480 x 360 px); the
+    vignetting's cos^4 likewise within 1e-6 (0.02 DN at 14 bits)."""
     if preset_lens:
         cam = load_scene("quick").camera
         lens, sensor = cam.lens, cam.sensor
     else:
         lens, sensor = BROWN, SENSOR
     exact = imaging.chromatic_aberration_maps(lens, sensor, fraction=0.05)
-    fast = imaging.chromatic_aberration_maps(lens, sensor, fraction=0.05, step_px=imaging.CA_MAP_STEP_PX)
+    fast = imaging.chromatic_aberration_maps(lens, sensor, fraction=0.05, step_px=imaging.FIELD_STEP_PX)
     for e, f in zip(exact, fast):
         assert np.abs(e - f).max() < 1e-4
+    v_exact = imaging.vignetting_factor(lens, sensor, poly=(0.1, 0.0, 0.0))
+    v_fast = imaging.vignetting_factor(lens, sensor, poly=(0.1, 0.0, 0.0), step_px=imaging.FIELD_STEP_PX)
+    assert np.abs(v_exact - v_fast).max() < 1e-6
 
 
 # ------------------------------------------------------------------ colour, Bayer, exposure
