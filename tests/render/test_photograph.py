@@ -18,7 +18,7 @@ from facadebench.render.sensor import defocus_radius_px
 from facadebench.scenes.loader import SceneError
 from facadebench.scenes.scene import Imaging, Lighting, load_scene, parse_scene, scene_to_dict, scene_to_toml
 
-from .conftest import BROWN
+from .conftest import BROWN, make_scene
 
 LT = Lighting(sun_azimuth_deg=90.0, sun_elevation_deg=30.0, sun_irradiance=3.0, sky_radiance=0.3)
 SENSOR = Sensor(width_px=480, height_px=360, pixel_pitch_mm=0.01)
@@ -345,14 +345,15 @@ def _disc_kernel(radius_px, half):
     return k / k.sum()
 
 
-@pytest.mark.slow  # two 64 x 64 px crops at 256 spp (~10 s with kernel compilation)
+@pytest.mark.slow  # three 64 x 64 px crops at 256 spp (~4 s with kernel compilation)
 def test_rendered_defocus_blur_is_a_disc_of_the_truth_radius(renders, rig):
     """f/1.0 focused at 1.2 m, the target at about 5 m: the blurred crop is the sharp crop
-    convolved with a disc; the radius that fits best is the truth's ``defocus_radius_px``."""
+    convolved with a disc; the radius that fits best is the truth's ``defocus_radius_px`` (less
+    the fit's own pixel box, below)."""
     from facadebench.scenes import frames
 
     opts = {"lens_name": "brown", "spp": 256}
-    scene, _ = renders(**opts)
+    scene = make_scene(BROWN, spp=256)
     lens, sensor = scene.camera.lens, scene.camera.sensor
     st = scene.stations[0]
     q = rig.truth(scene, st, lens, sensor)
@@ -372,11 +373,15 @@ def test_rendered_defocus_blur_is_a_disc_of_the_truth_radius(renders, rig):
         model = cv2.filter2D(sharp.image.astype(np.float64), -1, _disc_kernel(radius, half))
         return float(((model - blurred.image)[inner] ** 2).sum())
 
-    radii = np.arange(0.6, 1.4001, 0.01) * truth
+    radii = np.arange(0.6, 1.4001, 0.005) * truth
     best = radii[int(np.argmin([misfit(r) for r in radii]))]
-    # 3 %: the kernel is pixel-averaged (one extra box, 1/12 px^2 per axis: +1 % at 3.5 px),
-    # the slope's depth varies over the target, render noise at 256 spp
-    assert best == pytest.approx(truth, rel=0.03), (best, truth)
+    # the model convolves the pixelated sharp crop (f * box) with the pixel-averaged disc
+    # (disc * box): one box more than the render (f * disc * box), whose per-axis variance
+    # 1/12 px^2 the fit takes from the disc's r^2 / 4: the best fit is sqrt(r^2 - 1/3)
+    expect = math.sqrt(truth**2 - 1.0 / 3.0)
+    print(f"defocus: fitted disc radius {best:.3f} px, truth {truth:.3f} px, expected fit {expect:.3f} px")
+    # 1.5 %: render noise at 256 spp and the slope's depth over the target (a few mm of 5 m)
+    assert best == pytest.approx(expect, rel=0.015), (best, expect, truth)
     assert misfit(best) < 0.2 * misfit(0.6 * truth)
     assert math.isfinite(best)
 
