@@ -416,6 +416,8 @@ def develop(
     a = np.asarray(radiance, dtype=np.float32)
     if a.ndim == 3 and a.shape[2] == 4:
         a = a[..., :3]
+    elif a.ndim == 3 and a.shape[2] == 1:  # a mono variant's film: grey (R = G = B)
+        a = a[..., 0]
     optical = any(im.chromatic_aberration) or im.vignetting != "none"
     if optical and (lens is None or sensor is None):
         raise ValueError("develop: chromatic aberration and vignetting need the lens and the sensor")

@@ -57,6 +57,15 @@ def test_default_development_is_the_old_image_bit_for_bit():
     assert imaging.encode(dev, imaging=im) == buf.tobytes()
 
 
+def test_a_mono_film_develops_as_grey_in_every_mode():
+    """A mono variant's film (H, W, 1) is grey: colour repeats it into R = G = B."""
+    g = _smooth_rgb()[..., :1]
+    im = dataclasses.replace(QUIET, colour=True, chromatic_aberration=(0.01, -0.01))
+    dev = imaging.develop(g, imaging=im, lighting=LT, lens=BROWN, sensor=SENSOR)
+    grey = imaging.develop(g[..., 0], imaging=QUIET, lighting=LT)
+    assert dev.dn.shape == (360, 480, 3) and np.array_equal(dev.dn[..., 1], grey.dn)
+
+
 # ------------------------------------------------------------------------------ settings
 
 
