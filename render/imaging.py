@@ -253,6 +253,22 @@ def _on_grid(fn, sensor: Sensor, step_px: int | None) -> np.ndarray:
     return RectBivariateSpline(rows, cols, values, kx=3, ky=3, s=0)(allr, allc)
 
 
+#: The smooth fields of the last few lenses (key: lens model, parameters, sensor, setting):
+#: the stations of an image set share their camera, so each field is computed once per set.
+_FIELDS: dict[tuple, np.ndarray] = {}
+_FIELDS_KEPT = 4
+
+
+def _cached_field(kind: str, lens: LensModel, sensor: Sensor, setting, compute) -> np.ndarray:
+    """``compute()`` (an (H, W) or (2, H, W) array), remembered for the same lens and sensor."""
+    key = (kind, lens.name, tuple(lens.to_dict().items()), sensor, setting)
+    if key not in _FIELDS:
+        while len(_FIELDS) >= _FIELDS_KEPT:
+            _FIELDS.pop(next(iter(_FIELDS)))
+        _FIELDS[key] = compute()
+    return _FIELDS[key]
+
+
 #: Grid step (px) of the smooth per-pixel fields (the vignetting's cos^4, the chromatic
 #: aberration's maps) that :func:`develop` interpolates rather than computes at every pixel.
 FIELD_STEP_PX = 16
@@ -352,9 +368,13 @@ def apply_chromatic_aberration(
     for ch, k in zip((0, 2), fractions):
         if k == 0.0:
             continue
-        mc, mr = chromatic_aberration_maps(lens, sensor, fraction=k, step_px=FIELD_STEP_PX)
-        # array index = pixel coordinate - 0.5 (pixel centres at i + 0.5); outside the lens's field: the edge
-        coords = np.stack([np.nan_to_num(mr, nan=0.5) - 0.5, np.nan_to_num(mc, nan=0.5) - 0.5])
+
+        def coordinates(k=k):
+            mc, mr = chromatic_aberration_maps(lens, sensor, fraction=k, step_px=FIELD_STEP_PX)
+            # array index = pixel coordinate - 0.5 (pixel centres at i + 0.5); outside the lens's field: the edge
+            return np.stack([np.nan_to_num(mr, nan=0.5) - 0.5, np.nan_to_num(mc, nan=0.5) - 0.5])
+
+        coords = _cached_field("chromatic_aberration", lens, sensor, float(k), coordinates)
         out[..., ch] = ndimage.map_coordinates(a[..., ch], coords, order=3, mode="nearest")
     return out
 
@@ -431,7 +451,14 @@ def develop(
     if not np.all(np.isfinite(lin)):
         raise ValueError("radiance has NaN or infinite values")
     if im.vignetting == "cos4":
-        v = vignetting_factor(lens, sensor, poly=tuple(im.vignetting_poly), step_px=FIELD_STEP_PX)
+        poly = tuple(im.vignetting_poly)
+        v = _cached_field(
+            "vignetting",
+            lens,
+            sensor,
+            poly,
+            lambda: vignetting_factor(lens, sensor, poly=poly, step_px=FIELD_STEP_PX),
+        )
         lin = lin * (v[..., None] if lin.ndim == 3 else v)
     lin = np.maximum(lin, 0.0)
     if im.exposure == "auto":
