@@ -38,6 +38,7 @@ from .opencv_fisheye import OpenCVFisheyeLens
 from .registry import (
     AP_PRESETS,
     LENS_MODELS,
+    lens_from_colmap_camera,
     lens_from_dict,
     lens_model,
     register_lens_model,
@@ -67,6 +68,7 @@ __all__ = [
     "registered_lens_model",
     "lens_model",
     "lens_from_dict",
+    "lens_from_colmap_camera",
     "fit_full_opencv",
     "observation_jacobians",
     "observation_jacobians_from_rotation",

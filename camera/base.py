@@ -727,6 +727,14 @@ class LensModel:
         r[bad] = np.nan
         return r, -np.matmul(Binv, J_p), -np.matmul(Binv, J_params)
 
+    @classmethod
+    def from_colmap_camera(cls, model: str, params: Sequence[float]) -> LensModel | None:
+        """The lens of this model that a COLMAP camera ``model`` (COLMAP's name, e.g.
+        ``SIMPLE_RADIAL``) with ``params`` (COLMAP's order and pixel convention) is exactly, or
+        None when this model cannot hold it (default: none).  ``lens_from_colmap_camera`` asks
+        every registered model."""
+        return None
+
     def colmap_camera(self, sensor: Sensor) -> ColmapCamera:
         """This lens as a COLMAP FULL_OPENCV camera: by default a least-squares fit
         (:func:`facadebench.camera.opencv.fit_full_opencv`) started at the pinhole's focal

@@ -8,7 +8,7 @@ here: :func:`fit_full_opencv`, the least-squares COLMAP FULL_OPENCV export of an
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import ClassVar
@@ -375,6 +375,25 @@ class OpenCVLens(LensModel):
         focal_mm)`` (an adjustment frees its groups, or reads a camera file of this model)."""
         return BrownLens.printed_prior(focal_mm, sensor)
 
+    @classmethod
+    def from_colmap_camera(cls, model: str, params: Sequence[float]) -> OpenCVLens | None:
+        """COLMAP's perspective models, exactly: SIMPLE_PINHOLE (f, cx, cy), PINHOLE (fx, fy,
+        cx, cy), SIMPLE_RADIAL (f, cx, cy, k), RADIAL (f, cx, cy, k1, k2), OPENCV (fx, fy, cx,
+        cy, k1, k2, p1, p2), FULL_OPENCV (the first 12 of :attr:`param_names`); COLMAP's
+        principal point is ours: OpenCV's = COLMAP's − 0.5.  None for another model; a wrong
+        number of parameters raises ValueError."""
+        layout = _COLMAP_LAYOUTS.get(model)
+        if layout is None:
+            return None
+        if len(params) != len(layout):
+            raise ValueError(f"COLMAP {model} camera: expected {len(layout)} parameters {layout}, got {len(params)}")
+        v = dict(zip(layout, map(float, params)))
+        if "f" in v:
+            v["fx_px"] = v["fy_px"] = v.pop("f")
+        v["cx_px"] -= 0.5
+        v["cy_px"] -= 0.5
+        return cls(**v)
+
     def colmap_camera(self, sensor: Sensor) -> ColmapCamera:
         """Exact when s1-s4 are 0: COLMAP FULL_OPENCV has the other parameters in this order,
         its principal point is ours (OpenCV's + 0.5).  With a thin prism COLMAP has no
@@ -384,6 +403,17 @@ class OpenCVLens(LensModel):
             v[2:4] += 0.5
             return ColmapCamera(params=tuple(map(float, v)), max_error_px=0.0, exact=True)
         return fit_full_opencv(self, sensor, x0=v)
+
+
+#: COLMAP's perspective camera models: their parameters, as :class:`OpenCVLens` names them
+_COLMAP_LAYOUTS = {
+    "SIMPLE_PINHOLE": ("f", "cx_px", "cy_px"),
+    "PINHOLE": ("fx_px", "fy_px", "cx_px", "cy_px"),
+    "SIMPLE_RADIAL": ("f", "cx_px", "cy_px", "k1"),
+    "RADIAL": ("f", "cx_px", "cy_px", "k1", "k2"),
+    "OPENCV": ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2"),
+    "FULL_OPENCV": tuple(FULL_OPENCV_PARAMS),
+}
 
 
 def fit_full_opencv(lens: LensModel, sensor: Sensor, *, x0: ArrayLike) -> ColmapCamera:

@@ -9,7 +9,7 @@ where θ_d(θ) stops rising); pixel -> ray is a one-dimensional Newton iteration
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import ClassVar
@@ -348,6 +348,28 @@ class OpenCVFisheyeLens(LensModel):
         """The equidistant fisheye (k1-k4 = 0) of the printed focal length, centred."""
         f = focal_mm / sensor.pixel_pitch_mm
         return cls(fx_px=f, fy_px=f, cx_px=0.5 * sensor.width_px - 0.5, cy_px=0.5 * sensor.height_px - 0.5)
+
+    @classmethod
+    def from_colmap_camera(cls, model: str, params: Sequence[float]) -> OpenCVFisheyeLens | None:
+        """COLMAP's fisheye models, exactly: OPENCV_FISHEYE (fx, fy, cx, cy, k1-k4),
+        SIMPLE_RADIAL_FISHEYE (f, cx, cy, k: θ_d = θ (1 + k θ²)), RADIAL_FISHEYE (f, cx, cy,
+        k1, k2); OpenCV's principal point = COLMAP's − 0.5.  None for another model; a wrong
+        number of parameters raises ValueError."""
+        layout = {
+            "OPENCV_FISHEYE": cls.param_names,
+            "SIMPLE_RADIAL_FISHEYE": ("f", "cx_px", "cy_px", "k1"),
+            "RADIAL_FISHEYE": ("f", "cx_px", "cy_px", "k1", "k2"),
+        }.get(model)
+        if layout is None:
+            return None
+        if len(params) != len(layout):
+            raise ValueError(f"COLMAP {model} camera: expected {len(layout)} parameters {layout}, got {len(params)}")
+        v = dict(zip(layout, map(float, params)))
+        if "f" in v:
+            v["fx_px"] = v["fy_px"] = v.pop("f")
+        v["cx_px"] -= 0.5
+        v["cy_px"] -= 0.5
+        return cls(**v)
 
     def colmap_camera(self, sensor: Sensor) -> ColmapCamera:
         """Exact: COLMAP OPENCV_FISHEYE has these parameters in this order; its principal point

@@ -14,7 +14,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import numbers
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from types import MappingProxyType
 
 from .base import LensModel, check_fields
@@ -27,6 +27,7 @@ __all__ = [
     "registered_lens_model",
     "lens_model",
     "lens_from_dict",
+    "lens_from_colmap_camera",
 ]
 
 _MODELS: dict[str, type[LensModel]] = {}
@@ -103,6 +104,22 @@ def lens_model(name: str) -> type[LensModel]:
         return _MODELS[name]
     except (KeyError, TypeError):
         raise ValueError(f"unknown lens model {name!r}; known models: {sorted(_MODELS)}") from None
+
+
+def lens_from_colmap_camera(model: str, params: Sequence[float]) -> LensModel:
+    """The registered lens model that holds a COLMAP camera ``model`` (e.g. ``SIMPLE_RADIAL``,
+    ``FULL_OPENCV``, ``OPENCV_FISHEYE``) with ``params`` (COLMAP's order and pixel convention)
+    exactly: the first registered model whose ``from_colmap_camera`` takes it.  ValueError
+    (one line) when none does or the parameters are wrong."""
+    for cls in _MODELS.values():
+        lens = cls.from_colmap_camera(model, tuple(float(v) for v in params))
+        if lens is not None:
+            return lens
+    raise ValueError(
+        f"COLMAP camera model {model!r}: no registered lens model holds it; use one of COLMAP's "
+        "SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, FULL_OPENCV, OPENCV_FISHEYE, "
+        "SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE"
+    )
 
 
 def lens_from_dict(name: str, params: Mapping[str, float]) -> LensModel:

@@ -37,10 +37,19 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+import numpy as np
+
 from facadebench.camera import LENS_MODELS, LensModel, Sensor, lens_from_dict
 from facadebench.scenes.io import atomic_write_json
 
-__all__ = ["CameraFile", "read_camera_file", "parse_camera", "camera_entry", "write_camera_file"]
+__all__ = [
+    "CameraFile",
+    "read_camera_file",
+    "read_camera_poses",
+    "parse_camera",
+    "camera_entry",
+    "write_camera_file",
+]
 
 _KEYS = (
     "name",
@@ -91,6 +100,36 @@ def read_camera_file(path: str | os.PathLike) -> CameraFile:
         ((name, cam),) = cams.items()
         return parse_camera(cam, where=f"{p}: cameras.{name}", default_name=name)
     return parse_camera(doc, where=str(p))
+
+
+def read_camera_poses(path: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The exterior orientations of ``truth/cameras.json`` (its ``images``): image name (the
+    station) -> ``(X0_m (3,), R_wc (3, 3))``, the projection centre in metres and the
+    world-from-camera rotation of the photogrammetric camera frame (docs/conventions.md).
+    ``ValueError`` (one line naming the file and the field)."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{p}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{p}: not valid JSON: {e}") from None
+    images = doc.get("images") if isinstance(doc, dict) else None
+    if not isinstance(images, dict):
+        raise ValueError(f"{p}: images: missing; give the truth/cameras.json of an image set")
+    out = {}
+    for name, im in images.items():
+        try:
+            X0 = np.array(im["X0_m"], float).reshape(3)
+            R = np.array(im["R_world_from_camera"], float).reshape(3, 3)
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(
+                f"{p}: images.{name}: needs X0_m (3 numbers) and R_world_from_camera (3 x 3)"
+            ) from None
+        if not (np.all(np.isfinite(X0)) and np.all(np.isfinite(R))):
+            raise ValueError(f"{p}: images.{name}: X0_m and R_world_from_camera must be finite")
+        out[str(name)] = (X0, R)
+    return out
 
 
 def parse_camera(doc: object, *, where: str, default_name: str = "camera") -> CameraFile:

@@ -1,21 +1,26 @@
-"""COLMAP text models: ``cameras.txt``, ``images.txt``, ``points3D.txt`` (written by ``render``
-as the truth of an image set, read by ``evaluate`` for another tool's reconstruction).
+"""COLMAP models, text and binary, through pycolmap (``pycolmap.Reconstruction``): written by
+``render`` as the truth of an image set, read by ``evaluate`` for another tool's reconstruction.
 
 COLMAP's own conventions hold: poses world-to-camera (``QW QX QY QZ TX TY TZ``), pixel
-coordinates with the centre of the top-left pixel at (0.5, 0.5), one ``#`` comment per
-header line. :func:`read_colmap_points` needs only ``points3D.txt`` and takes POINT3D_ID as
-the target id. Floats are written with ``repr``; every file is replaced atomically.
+coordinates with the centre of the top-left pixel at (0.5, 0.5).  :func:`write_colmap_model`
+writes ``cameras``, ``images``, ``points3D`` (and pycolmap's ``rigs``, ``frames``: one trivial
+rig and frame per image) as ``.txt`` or ``.bin``; a :attr:`ColmapModel.comment` goes into
+``cameras.txt``'s header (pycolmap writes none of its own) and ``README.txt``.
+:func:`read_colmap_model` reads a folder of either kind (binary where both are there, as
+COLMAP does); :func:`read_colmap_points` takes POINT3D_ID as the id.  Every file is replaced
+atomically; a bad file raises :class:`FormatError` (one line naming it).
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from facadebench.scenes.io import atomic_write_text
+from facadebench.scenes.io import atomic_write_bytes, atomic_write_text
 
 from .points import PointSet
 from .table import FormatError
@@ -24,15 +29,23 @@ __all__ = [
     "ColmapModelCamera",
     "ColmapModelImage",
     "ColmapModel",
+    "COLMAP_FILES",
+    "COMMENT_PREFIX",
     "write_colmap_model",
     "read_colmap_model",
     "read_colmap_points",
+    "colmap_model_folder",
 ]
+
+#: the three files of a model (each ``.txt`` or ``.bin``)
+COLMAP_FILES = ("cameras", "images", "points3D")
+#: a comment must start with this (``cameras.txt``'s header line is ``# <comment>``)
+COMMENT_PREFIX = "facadebench"
 
 
 @dataclass(frozen=True)
 class ColmapModelCamera:
-    """One line of cameras.txt: ``model`` (e.g. ``FULL_OPENCV``), sensor size (px) and the
+    """One camera: ``model`` (COLMAP's name, e.g. ``FULL_OPENCV``), sensor size (px) and the
     model's ``params`` (COLMAP's order and pixel convention)."""
 
     camera_id: int
@@ -44,9 +57,9 @@ class ColmapModelCamera:
 
 @dataclass(frozen=True, eq=False)
 class ColmapModelImage:
-    """Two lines of images.txt: the world-to-camera pose ``qvec`` (4,) (w, x, y, z) and
-    ``tvec`` (3,) m, the camera, the image file ``name``, and its 2-D points ``xy_px`` (n, 2)
-    with the 3-D point each observes ``point3d_id`` (n,) (-1: none)."""
+    """One image: the world-to-camera pose ``qvec`` (4,) (w, x, y, z) and ``tvec`` (3,) m
+    (OpenCV camera frame), the camera, the image file ``name``, and its 2-D points ``xy_px``
+    (n, 2) with the 3-D point each observes ``point3d_id`` (n,) (-1: none)."""
 
     image_id: int
     qvec: np.ndarray
@@ -59,9 +72,10 @@ class ColmapModelImage:
 
 @dataclass(frozen=True, eq=False)
 class ColmapModel:
-    """A text model: its cameras and images, the 3-D points ``point_id`` (P,), ``xyz_m``
-    (P, 3), ``rgb`` (P, 3) 0–255, ``error_px`` (P,) and ``tracks`` (P tuples of (image_id,
-    point2d_index) pairs); ``comment``: an extra header line of cameras.txt (without ``#``)."""
+    """A model: its cameras and images (only those with a pose), the 3-D points ``point_id``
+    (P,), ``xyz_m`` (P, 3), ``rgb`` (P, 3) 0–255, ``error_px`` (P,) and ``tracks`` (P tuples of
+    (image_id, point2d_index) pairs); ``comment``: one line (without ``#``) that the text
+    export states in ``cameras.txt``'s header and ``README.txt`` (e.g. the camera's fit error)."""
 
     cameras: tuple[ColmapModelCamera, ...]
     images: tuple[ColmapModelImage, ...]
@@ -73,171 +87,182 @@ class ColmapModel:
     comment: str = ""
 
 
-def _num(v) -> str:
-    v = float(v)
-    return str(int(v)) if v.is_integer() and abs(v) < 1e15 else repr(v)
+def _reconstruction(model: ColmapModel):
+    import pycolmap
 
-
-def write_colmap_model(folder: str | os.PathLike, model: ColmapModel) -> list[Path]:
-    """Write ``cameras.txt``, ``images.txt``, ``points3D.txt`` of ``model`` into ``folder``
-    (each atomically); returns their paths."""
-    folder = Path(folder)
-    cam_lines = [
-        "# Camera list with one line of data per camera:",
-        "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
-    ]
-    if model.comment:
-        cam_lines.append(f"# {model.comment}")
+    rec = pycolmap.Reconstruction()
     for c in model.cameras:
-        cam_lines.append(
-            f"{c.camera_id} {c.model} {c.width_px} {c.height_px} {' '.join(repr(float(p)) for p in c.params)}"
+        rec.add_camera_with_trivial_rig(
+            pycolmap.Camera(
+                camera_id=int(c.camera_id),
+                model=c.model,
+                width=int(c.width_px),
+                height=int(c.height_px),
+                params=[float(v) for v in c.params],
+            )
         )
-    lines = [
-        "# Image list with two lines of data per image:",
-        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
-    ]
     for im in model.images:
-        pose = " ".join(repr(float(v)) for v in (*im.qvec, *im.tvec))
-        lines.append(f"{im.image_id} {pose} {im.camera_id} {im.name}")
-        lines.append(
-            " ".join(f"{float(x)!r} {float(y)!r} {int(p)}" for (x, y), p in zip(im.xy_px, im.point3d_id))
+        pts = pycolmap.Point2DList(
+            [
+                pycolmap.Point2D(np.asarray(xy, float), int(pid) if pid >= 0 else pycolmap.INVALID_POINT3D_ID)
+                for xy, pid in zip(im.xy_px, im.point3d_id)
+            ]
         )
-    plines = [
-        "# 3D point list with one line of data per point:",
-        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
-    ]
+        image = pycolmap.Image(name=im.name, points2D=pts, camera_id=int(im.camera_id), image_id=int(im.image_id))
+        w, x, y, z = (float(v) for v in im.qvec)
+        pose = pycolmap.Rigid3d(pycolmap.Rotation3d([x, y, z, w]), np.asarray(im.tvec, float))
+        rec.add_image_with_trivial_frame(image, pose)
     for k, pid in enumerate(model.point_id):
-        x = model.xyz_m[k]
-        rgb = " ".join(str(int(c)) for c in model.rgb[k])
-        tr = " ".join(f"{a} {b}" for a, b in model.tracks[k])
-        plines.append(
-            f"{int(pid)} {float(x[0])!r} {float(x[1])!r} {float(x[2])!r} {rgb} {_num(model.error_px[k])} {tr}".rstrip()
+        track = pycolmap.Track([pycolmap.TrackElement(int(a), int(b)) for a, b in model.tracks[k]])
+        p = pycolmap.Point3D(
+            xyz=np.asarray(model.xyz_m[k], float),
+            color=np.asarray(model.rgb[k], np.uint8),
+            error=float(model.error_px[k]),
+            track=track,
         )
+        rec.add_point3D_with_id(int(pid), p)
+    return rec
+
+
+def write_colmap_model(folder: str | os.PathLike, model: ColmapModel, *, binary: bool = False) -> list[Path]:
+    """Write ``model`` into ``folder`` through pycolmap: ``cameras``, ``images``, ``points3D``,
+    ``rigs``, ``frames`` as ``.txt`` (``binary``: ``.bin``), each file replaced atomically;
+    with a :attr:`ColmapModel.comment` (starting with ``facadebench``) the text export's
+    ``cameras.txt`` carries it as a header line ``# <comment>`` and ``README.txt`` states it
+    (beside either kind).  Returns the paths written."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rec = _reconstruction(model)
     out = []
-    for name, text in (("cameras.txt", cam_lines), ("images.txt", lines), ("points3D.txt", plines)):
-        out.append(atomic_write_text(folder / name, "\n".join(text) + "\n"))
+    with tempfile.TemporaryDirectory(prefix=".colmap.", dir=folder) as tmp:
+        (rec.write_binary if binary else rec.write_text)(tmp)
+        for f in sorted(Path(tmp).iterdir()):
+            data = f.read_bytes()
+            if f.name == "cameras.txt" and model.comment:
+                lines = data.decode("utf-8").splitlines(keepends=True)
+                n = next((i for i, ln in enumerate(lines) if not ln.startswith("#")), len(lines))
+                lines.insert(n, f"# {model.comment}\n")
+                data = "".join(lines).encode("utf-8")
+            out.append(atomic_write_bytes(folder / f.name, data))
+    if model.comment:
+        out.append(atomic_write_text(folder / "README.txt", _readme(model.comment, binary=binary)))
     return out
 
 
-def _data_lines(path: Path, *, comments: bool = False) -> list[tuple[int, str]]:
+def _readme(comment: str, *, binary: bool) -> str:
+    kind = "binary (.bin)" if binary else "text (.txt)"
+    return (
+        f"COLMAP model, {kind}, written by facadebench through pycolmap.\n"
+        "Poses world-to-camera (OpenCV camera frame), pixel centre of the top-left pixel at (0.5, 0.5), metres.\n"
+        f"{comment}\n"
+    )
+
+
+def colmap_model_folder(path: str | os.PathLike) -> Path | None:
+    """The model folder ``path`` names (the folder, or one of its ``cameras``/``images``/
+    ``points3D`` ``.txt``/``.bin`` files), or None when it holds no complete COLMAP model."""
+    p = Path(path)
+    if p.is_file() and p.stem in COLMAP_FILES and p.suffix in (".txt", ".bin"):
+        p = p.parent
+    if not p.is_dir():
+        return None
+    for ext in (".bin", ".txt"):
+        if all((p / f"{n}{ext}").is_file() for n in COLMAP_FILES):
+            return p
+    return None
+
+
+def _read(folder: Path):
+    import pycolmap
+
+    where = colmap_model_folder(folder)
+    if where is None:
+        raise FormatError(
+            f"{folder}: no COLMAP model (cameras, images, points3D as .txt or .bin); give the model's folder"
+        )
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FormatError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise FormatError(f"{path}: is a folder, not a file") from None
-    except UnicodeDecodeError:
-        raise FormatError(f"{path}: not a UTF-8 text file") from None
-    return [(i, ln) for i, ln in enumerate(text.splitlines(), start=1) if comments or not ln.startswith("#")]
+        return where, pycolmap.Reconstruction(str(where))
+    except Exception as e:  # pycolmap raises its own error types with a multi-line message
+        first = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+        raise FormatError(f"{where}: not a readable COLMAP model: {first}") from None
 
 
-def _float(path, line, col, text) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise FormatError(f"{path}: line {line}: {col}: not a number: {text!r}") from None
-    if not np.isfinite(v):
-        raise FormatError(f"{path}: line {line}: {col}: must be finite, got {text!r}")
-    return v
+def _comment(folder: Path) -> str:
+    """The comment of ``cameras.txt``'s header, else of ``README.txt`` (a binary model's)."""
+    p = folder / "cameras.txt"
+    if p.is_file():
+        for line in p.read_text(encoding="utf-8", errors="replace").splitlines():
+            if not line.startswith("#"):
+                break
+            if line[1:].strip().startswith(COMMENT_PREFIX):
+                return line[1:].strip()
+    p = folder / "README.txt"
+    if p.is_file():
+        for line in p.read_text(encoding="utf-8", errors="replace").splitlines():
+            if line.startswith(COMMENT_PREFIX):
+                return line.strip()
+    return ""
 
 
-def _int(path, line, col, text) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise FormatError(f"{path}: line {line}: {col}: not an integer: {text!r}") from None
-
-
-def _points3d(path: Path):
-    ids, xyz, rgb, err, tracks = [], [], [], [], []
-    for i, line in _data_lines(path):
-        if not line.strip():
-            continue
-        parts = line.split()
-        if len(parts) < 8 or (len(parts) - 8) % 2:
-            raise FormatError(
-                f"{path}: line {i}: expected POINT3D_ID X Y Z R G B ERROR and (IMAGE_ID, POINT2D_IDX) pairs"
-            )
-        ids.append(_int(path, i, "POINT3D_ID", parts[0]))
-        xyz.append([_float(path, i, c, v) for c, v in zip("XYZ", parts[1:4])])
-        rgb.append([_int(path, i, c, v) for c, v in zip("RGB", parts[4:7])])
-        err.append(_float(path, i, "ERROR", parts[7]))
-        t = [_int(path, i, "TRACK", v) for v in parts[8:]]
-        tracks.append(tuple(zip(t[0::2], t[1::2])))
-    if len(set(ids)) != len(ids):
-        raise FormatError(f"{path}: POINT3D_ID: a point appears twice")
-    return ids, xyz, rgb, err, tracks
-
-
-def read_colmap_points(path: str | os.PathLike) -> PointSet:
-    """The 3-D points of a text model (``points3D.txt`` or its folder) as a :class:`PointSet`
-    (POINT3D_ID as the target id, no σ); :class:`FormatError` (one line)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "points3D.txt"
-    ids, xyz, *_ = _points3d(path)
-    return PointSet(ids=np.array(ids, np.int64), xyz_m=np.array(xyz, float).reshape(-1, 3), source=str(path))
+def _cam_from_world(image):
+    pose = image.cam_from_world
+    return pose() if callable(pose) else pose
 
 
 def read_colmap_model(folder: str | os.PathLike) -> ColmapModel:
-    """Read the three files of a text model in ``folder``; :class:`FormatError` (one line)."""
-    folder = Path(folder)
-    cams = []
-    p = folder / "cameras.txt"
-    comment = ""
-    for i, line in _data_lines(p, comments=True):
-        if line.startswith("#"):
-            if i == 3:
-                comment = line[1:].strip()
-            continue
-        parts = line.split()
-        if not parts:
-            continue
-        if len(parts) < 4:
-            raise FormatError(f"{p}: line {i}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]")
-        cams.append(
-            ColmapModelCamera(
-                camera_id=_int(p, i, "CAMERA_ID", parts[0]),
-                model=parts[1],
-                width_px=_int(p, i, "WIDTH", parts[2]),
-                height_px=_int(p, i, "HEIGHT", parts[3]),
-                params=tuple(_float(p, i, "PARAMS", v) for v in parts[4:]),
-            )
+    """Read a model (text or binary; ``folder`` or one of its files) through pycolmap; the
+    images without a pose are left out.  :class:`FormatError` (one line)."""
+    where, rec = _read(Path(folder))
+    cams = tuple(
+        ColmapModelCamera(
+            camera_id=int(cid),
+            model=c.model.name,
+            width_px=int(c.width),
+            height_px=int(c.height),
+            params=tuple(float(v) for v in c.params),
         )
-    p = folder / "images.txt"
-    data = _data_lines(p)
-    if len(data) % 2:
-        data.append((data[-1][0] + 1, ""))  # a last image without points: its empty line trimmed
+        for cid, c in sorted(rec.cameras.items())
+    )
     images = []
-    for (i, head), (j, pts) in zip(data[0::2], data[1::2]):
-        parts = head.split()
-        if len(parts) != 10:
-            raise FormatError(f"{p}: line {i}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME")
-        v = pts.split()
-        if len(v) % 3:
-            raise FormatError(f"{p}: line {j}: expected POINTS2D[] as (X, Y, POINT3D_ID) triples")
+    for iid, im in sorted(rec.images.items()):
+        if not im.has_pose:
+            continue
+        pose = _cam_from_world(im)
+        x, y, z, w = (float(v) for v in pose.rotation.quat)
+        pts = im.points2D
         images.append(
             ColmapModelImage(
-                image_id=_int(p, i, "IMAGE_ID", parts[0]),
-                qvec=np.array([_float(p, i, c, x) for c, x in zip(("QW", "QX", "QY", "QZ"), parts[1:5])]),
-                tvec=np.array([_float(p, i, c, x) for c, x in zip(("TX", "TY", "TZ"), parts[5:8])]),
-                camera_id=_int(p, i, "CAMERA_ID", parts[8]),
-                name=parts[9],
-                xy_px=np.array([_float(p, j, "POINTS2D", x) for k, x in enumerate(v) if k % 3 != 2]).reshape(
-                    -1, 2
+                image_id=int(iid),
+                qvec=np.array([w, x, y, z]),
+                tvec=np.asarray(pose.translation, float).copy(),
+                camera_id=int(im.camera_id),
+                name=im.name,
+                xy_px=np.array([p.xy for p in pts], float).reshape(-1, 2),
+                point3d_id=np.array(
+                    [int(p.point3D_id) if p.has_point3D() else -1 for p in pts], np.int64
                 ),
-                point3d_id=np.array([_int(p, j, "POINT3D_ID", x) for x in v[2::3]], np.int64),
             )
         )
-    ids, xyz, rgb, err, tracks = _points3d(folder / "points3D.txt")
+    items = sorted(rec.points3D.items())
     return ColmapModel(
-        cameras=tuple(cams),
+        cameras=cams,
         images=tuple(images),
-        point_id=np.array(ids, np.int64),
-        xyz_m=np.array(xyz, float).reshape(-1, 3),
-        rgb=np.array(rgb, np.int64).reshape(-1, 3),
-        error_px=np.array(err, float),
-        tracks=tuple(tracks),
-        comment=comment,
+        point_id=np.array([int(i) for i, _ in items], np.int64),
+        xyz_m=np.array([p.xyz for _, p in items], float).reshape(-1, 3),
+        rgb=np.array([p.color for _, p in items], np.int64).reshape(-1, 3),
+        error_px=np.array([p.error for _, p in items], float),
+        tracks=tuple(tuple((int(e.image_id), int(e.point2D_idx)) for e in p.track.elements) for _, p in items),
+        comment=_comment(where),
+    )
+
+
+def read_colmap_points(path: str | os.PathLike) -> PointSet:
+    """The 3-D points of a model (text or binary: its folder or one of its files) as a
+    :class:`PointSet` (POINT3D_ID as the id, no σ); :class:`FormatError` (one line)."""
+    where, rec = _read(Path(path))
+    items = sorted(rec.points3D.items())
+    return PointSet(
+        ids=np.array([int(i) for i, _ in items], np.int64),
+        xyz_m=np.array([p.xyz for _, p in items], float).reshape(-1, 3),
+        source=str(where),
     )

@@ -3,7 +3,7 @@
 Everything here is computed from the scene alone (no rendering): the targets, the cameras
 with their interior and exterior orientation, the exact image points, the surveyor's control
 coordinates (truth plus seeded survey noise), the nominal camera a user knows before
-calibration, and the truth as a COLMAP text model. Each file is written by its module of
+calibration, and the truth as a COLMAP model (text in ``colmap/``, binary in ``colmap/bin/``). Each file is written by its module of
 :mod:`facadebench.formats` (docs/formats.md names the columns).
 
 A truth-only lens (``traced``, a real lens design; docs/lenses.md) images each target centre
@@ -377,7 +377,9 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     write_control_points(out / "survey" / "control_points.csv", control)
     write_camera_file(out / "camera_nominal.json", nominal)
     write_colmap_model(out / "colmap", model)
+    write_colmap_model(out / "colmap" / "bin", model, binary=True)
     facts = {
+        "colmap_comment": model.comment,
         "colmap_camera_exact": cc.exact,
         "colmap_camera_max_error_px": cc.max_error_px,
         "survey_seed": scene.render.survey_seed,

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
+from facadebench.camera import LensModel, Sensor
 from facadebench.formats import colmap as colmap_format
 from facadebench.formats.cameras import read_camera_file
 from facadebench.formats.image_points import read_image_points
@@ -36,6 +37,7 @@ from facadebench.formats.observations import read_observations
 from facadebench.formats.points import PointSet, read_points
 from facadebench.formats.table import FormatError
 from facadebench.formats.targets import read_targets
+from facadebench.scenes.scene import Scene
 
 __all__ = [
     "EvaluateError",
@@ -55,6 +57,27 @@ __all__ = [
     "image_set_of",
     "CameraComparison",
     "evaluate_camera",
+    "MISMATCH_FRACTION",
+    "SURFACE_HISTOGRAM_MM",
+    "SURFACE_WITHIN_MM",
+    "Similarity",
+    "PoseScore",
+    "IntrinsicsScore",
+    "SurfaceScore",
+    "LoadedResult",
+    "Evaluation",
+    "read_truth_camera",
+    "read_truth_poses",
+    "read_truth_scene",
+    "evaluate_poses",
+    "evaluate_intrinsics",
+    "evaluate_surface",
+    "ids_are_targets",
+    "check_target_ids",
+    "load_result",
+    "evaluate_result",
+    "evaluation_folder",
+    "write_evaluation",
 ]
 
 
@@ -429,3 +452,672 @@ def evaluate_camera(
             }
         )
     return CameraComparison(model=est["model"], rows=tuple(rows), max_abs_z=max(zs) if zs else float("nan"))
+
+
+# ------------------------------------------------------------------------- any tool's result
+#
+# evaluate_result: poses, intrinsics and points of any result (an adjustment, a COLMAP model
+# text or binary, a points CSV) against the truth of an image set, as one Evaluation.
+
+#: A result whose ids are all target ids is refused as mismatched when the median 3-D error
+#: after a similarity fitted on its points exceeds this fraction of the target field's RMS
+#: extent: a reconstruction good enough to score errs far less (1 % of a 10 m field is 10 cm),
+#: a permutation of the ids errs by the order of the field itself.
+MISMATCH_FRACTION = 0.02
+#: the edges (mm) of the surface-distance histogram's bins (signed), beyond them the tails
+SURFACE_HISTOGRAM_MM = tuple(float(v) for v in np.linspace(-5.0, 5.0, 41))
+#: points within this unsigned distance of the surface count as on it (mm)
+SURFACE_WITHIN_MM = 1.0
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """``X_truth ≈ scale · R · X_result + t`` (object frame, metres); ``how``: ``similarity_on_
+    centres``, ``similarity_on_points`` or ``none`` (the identity)."""
+
+    scale: float
+    R: np.ndarray  # (3, 3)
+    t_m: np.ndarray  # (3,)
+    how: str = "none"
+
+    @classmethod
+    def identity(cls) -> Similarity:
+        return cls(1.0, np.eye(3), np.zeros(3), "none")
+
+    def points(self, xyz_m: np.ndarray) -> np.ndarray:
+        """``xyz_m`` (n, 3) in the result's datum -> the truth's."""
+        return (self.scale * (self.R @ np.asarray(xyz_m, float).reshape(-1, 3).T)).T + self.t_m
+
+    def rotation_deg(self) -> float:
+        return float(np.degrees(_angle(self.R)))
+
+
+def _angle(R: np.ndarray) -> float:
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _fit_similarity(src: np.ndarray, dst: np.ndarray, how: str) -> Similarity | None:
+    """A similarity from ≥ 3 non-collinear correspondences, else None."""
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    if len(src) < 3:
+        return None
+    sv = np.linalg.svd(src - src.mean(0), compute_uv=False)
+    if sv[1] <= 1e-9 * max(sv[0], 1e-300):
+        return None
+    s, R, t = similarity_transform(src, dst)
+    return Similarity(s, R, t, how)
+
+
+@dataclass(frozen=True)
+class PoseScore:
+    """Camera poses against the truth, per common image (``names``), in the truth's frame
+    after ``alignment``: ``centre_errors_m`` (n, 3) result − truth, ``rotation_errors_deg``
+    (n,) the angle of ``R_truthᵀ R_result``; their RMS and maximum; ``scale_error``: the
+    result's scale relative to the truth's minus 1, from a similarity fitted on the camera
+    centres (fitted even where it is not applied; NaN with fewer than three non-collinear
+    centres)."""
+
+    names: tuple[str, ...]
+    centre_errors_m: np.ndarray
+    rotation_errors_deg: np.ndarray
+    centre_rmse_m: float
+    centre_max_m: float
+    rotation_rmse_deg: float
+    rotation_max_deg: float
+    scale_error: float
+    alignment: str
+
+
+def _image_key(name: str, truth_names: Iterable[str]) -> str | None:
+    names = set(truth_names)
+    if name in names:
+        return name
+    stem = Path(name).stem
+    return stem if stem in names else None
+
+
+def evaluate_poses(
+    est: dict[str, tuple[np.ndarray, np.ndarray]],
+    truth: dict[str, tuple[np.ndarray, np.ndarray]],
+    *,
+    align: bool = True,
+    transform: Similarity | None = None,
+    source: str = "result",
+) -> PoseScore:
+    """Poses ``est`` (image name -> ``(X0_m (3,), R_wc (3, 3))``, photogrammetric frame,
+    docs/conventions.md) against ``truth`` (the same, by station; a result's image name
+    matches a station by itself or by its stem, ``ST1.png`` -> ``ST1``).
+
+    ``transform``: the result-to-truth similarity to apply (e.g. one fitted on the points);
+    else ``align`` fits one on the camera centres (≥ 3 images, not on a line), else the
+    result's own datum is scored as it is.  An aligned rotation is ``R · R_wc``.
+    :class:`EvaluateError` when no image matches.
+    """
+    pairs = [(n, k) for n in est if (k := _image_key(n, truth)) is not None]
+    if not pairs:
+        raise EvaluateError(
+            f"{source}: none of its images ({', '.join(sorted(est)[:3])}, ...) is an image of the truth "
+            f"({', '.join(sorted(truth))}); is this the result of another image set?"
+        )
+    C_e = np.array([est[n][0] for n, _ in pairs], float)
+    C_t = np.array([truth[k][0] for _, k in pairs], float)
+    fit = _fit_similarity(C_e, C_t, "similarity_on_centres")
+    scale_error = (1.0 / fit.scale - 1.0) if fit is not None else math.nan
+    if transform is None:
+        if align and fit is None:
+            raise EvaluateError(
+                f"{source}: {len(pairs)} image(s), fewer than 3 centres off a line; cannot align "
+                "a similarity on the camera centres (score it with --no-align)"
+            )
+        transform = fit if align else Similarity.identity()
+    C_a = transform.points(C_e)
+    err = C_a - C_t
+    rot = np.array([np.degrees(_angle(truth[k][1].T @ (transform.R @ est[n][1]))) for n, k in pairs], float)
+    d = np.linalg.norm(err, axis=1)
+    return PoseScore(
+        names=tuple(k for _, k in pairs),
+        centre_errors_m=err,
+        rotation_errors_deg=rot,
+        centre_rmse_m=float(np.sqrt(np.mean(d * d))),
+        centre_max_m=float(d.max()),
+        rotation_rmse_deg=float(np.sqrt(np.mean(rot * rot))),
+        rotation_max_deg=float(rot.max()),
+        scale_error=float(scale_error),
+        alignment=transform.how,
+    )
+
+
+@dataclass(frozen=True)
+class IntrinsicsScore:
+    """A result's lens against the truth lens of an image set.
+
+    ``proj_diff_rms_px`` / ``proj_diff_max_px``: the projection difference over the whole
+    sensor (:func:`facadebench.study.distortion_stats.proj_diff`: the truth's rays of a dense
+    pixel grid through both lenses, after the implied rotation when ``model_rotation``);
+    ``pixels`` (n, 2) and ``diff_px`` (n, 2) the grid and the difference (for the heat map);
+    ``focal_error_px``: result − truth focal length; ``principal_point_error_px`` (2,): result −
+    truth pixel of the optical axis (col, row)."""
+
+    model: str
+    truth_model: str
+    proj_diff_rms_px: float
+    proj_diff_max_px: float
+    focal_error_px: float
+    principal_point_error_px: tuple[float, float]
+    implied_rotation_deg: float
+    model_rotation: bool
+    pixels: np.ndarray
+    diff_px: np.ndarray
+
+
+def read_truth_camera(image_set: str | os.PathLike, *, accept_changed: bool = False):
+    """The truth camera of an image set (``truth/cameras.json``: a
+    :class:`facadebench.formats.cameras.CameraFile`), checked against the manifest."""
+    tpath = _truth_dir(image_set) / "cameras.json"
+    check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
+    try:
+        return read_camera_file(tpath)
+    except ValueError as e:
+        raise EvaluateError(str(e)) from None
+
+
+def read_truth_poses(
+    image_set: str | os.PathLike, *, accept_changed: bool = False
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The true exterior orientations of an image set (``truth/cameras.json``): station ->
+    ``(X0_m, R_wc)``; checked against the manifest."""
+    from facadebench.formats.cameras import read_camera_poses
+
+    tpath = _truth_dir(image_set) / "cameras.json"
+    check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
+    try:
+        return read_camera_poses(tpath)
+    except ValueError as e:
+        raise EvaluateError(str(e)) from None
+
+
+def evaluate_intrinsics(
+    lens: LensModel,
+    sensor: Sensor,
+    truth_folder: str | os.PathLike,
+    *,
+    model_rotation: bool = True,
+    columns: int = 61,
+    accept_changed: bool = False,
+) -> IntrinsicsScore:
+    """``lens`` (any registered model, on ``sensor``) against the truth lens of the image set
+    ``truth_folder`` (parametric or traced): no conversion, both project the same rays
+    (:class:`IntrinsicsScore`).  ``model_rotation``: fit the implied rotation first (a
+    principal point trades against the exterior orientation's rotation; docs/evaluate.md).
+    ``sensor`` must have the truth's size in pixels (:class:`EvaluateError` else)."""
+    from facadebench.study.distortion_stats import proj_diff
+
+    truth = read_truth_camera(truth_folder, accept_changed=accept_changed)
+    ts = truth.sensor
+    if (sensor.width_px, sensor.height_px) != (ts.width_px, ts.height_px):
+        raise EvaluateError(
+            f"camera: its sensor is {sensor.width_px} x {sensor.height_px} px, the truth's "
+            f"({truth_folder}) {ts.width_px} x {ts.height_px} px; give the camera of this image set"
+        )
+    pd = proj_diff(lens, truth.lens, sensor=ts, columns=columns, implied_rotation=model_rotation)
+    pp_e = np.array(lens.pinhole_components(0.0, 0.0, -1.0, sensor=ts), float)
+    pp_t = np.array(truth.lens.pinhole_components(0.0, 0.0, -1.0, sensor=ts), float)
+    return IntrinsicsScore(
+        model=lens.name,
+        truth_model=truth.lens.name,
+        proj_diff_rms_px=pd.rms_px,
+        proj_diff_max_px=pd.max_px,
+        focal_error_px=float(lens.focal_px(ts) - truth.lens.focal_px(ts)),
+        principal_point_error_px=(float(pp_e[0] - pp_t[0]), float(pp_e[1] - pp_t[1])),
+        implied_rotation_deg=float(np.degrees(np.linalg.norm(pd.implied_rotation_rad))),
+        model_rotation=model_rotation,
+        pixels=pd.pixels,
+        diff_px=pd.diff_px,
+    )
+
+
+@dataclass(frozen=True)
+class SurfaceScore:
+    """A feature cloud against the true rendered surface (:mod:`facadebench.study.surface`):
+    ``distance_m`` (n,) signed (+ in front, toward the cameras); the median and 95th
+    percentile of the unsigned distance, the fraction within :data:`SURFACE_WITHIN_MM`, and a
+    histogram of the signed distance (``histogram_edges_mm`` (B+1,), ``histogram_counts`` (B,),
+    ``below`` / ``above``: the points beyond its ends)."""
+
+    n: int
+    distance_m: np.ndarray
+    median_m: float
+    p95_m: float
+    fraction_within_1mm: float
+    histogram_edges_mm: tuple[float, ...]
+    histogram_counts: tuple[int, ...]
+    below: int
+    above: int
+
+
+def evaluate_surface(xyz_m: ArrayLike, scene: Scene) -> SurfaceScore:
+    """The points ``xyz_m`` (n, 3) m (truth frame) against the rendered surface of ``scene``."""
+    from facadebench.study.surface import surface_signed_distance_m
+
+    d = surface_signed_distance_m(scene, xyz_m)
+    if not len(d):
+        raise EvaluateError("feature cloud: no points")
+    a = np.abs(d)
+    mm = 1e3 * d
+    edges = np.array(SURFACE_HISTOGRAM_MM)
+    counts, _ = np.histogram(mm, bins=edges)
+    return SurfaceScore(
+        n=len(d),
+        distance_m=d,
+        median_m=float(np.median(a)),
+        p95_m=float(np.percentile(a, 95)),
+        fraction_within_1mm=float(np.mean(a <= SURFACE_WITHIN_MM * 1e-3)),
+        histogram_edges_mm=tuple(float(v) for v in edges),
+        histogram_counts=tuple(int(c) for c in counts),
+        below=int(np.sum(mm < edges[0])),
+        above=int(np.sum(mm > edges[-1])),
+    )
+
+
+def ids_are_targets(points: PointSet, truth: PointSet) -> bool:
+    """Whether every id of ``points`` is a target id of ``truth`` (at least 3 points)."""
+    return len(points.ids) >= 3 and bool(np.all(np.isin(points.ids, truth.ids)))
+
+
+def check_target_ids(points: PointSet, truth: PointSet, *, truth_name: str = "the truth") -> None:
+    """Refuse (:class:`EvaluateError`, one line) points whose ids are target ids but whose
+    positions do not fit the targets: the median 3-D error after a similarity fitted on them
+    beyond :data:`MISMATCH_FRACTION` of the target field's RMS extent."""
+    t_index = {int(i): k for k, i in enumerate(truth.ids)}
+    X_t = truth.xyz_m[[t_index[int(i)] for i in points.ids]]
+    sim = _fit_similarity(points.xyz_m, X_t, "similarity_on_points")
+    if sim is None:
+        return
+    med = float(np.median(np.linalg.norm(sim.points(points.xyz_m) - X_t, axis=1)))
+    extent = float(np.sqrt(np.mean(np.sum((X_t - X_t.mean(0)) ** 2, axis=1))))
+    if med > MISMATCH_FRACTION * extent:
+        raise EvaluateError(
+            f"{points.source or 'points'}: its point ids look like target ids but the points do not match "
+            f"the targets of {truth_name} (median error {1e3 * med:.0f} mm after a similarity, "
+            f"{100 * med / extent:.0f} % of the target field's extent); a feature cloud numbered from 1? "
+            f"number its points above {int(truth.ids.max())} to score it as a feature cloud"
+        )
+
+
+@dataclass(frozen=True)
+class LoadedResult:
+    """A result read for evaluation: ``kind`` (``adjustment``, ``colmap``, ``points``), its
+    target-id or feature ``points`` (object frame of its datum, m), ``poses`` (image name ->
+    ``(X0_m, R_wc)``, photogrammetric frame; empty when it has none), its ``lens`` on ``sensor``
+    (None when it has no camera), ``free``: a free-datum adjustment (aligned on its points),
+    ``image_set``: the image set it names (an adjustment's), and the ``note`` on its camera."""
+
+    kind: str
+    path: Path
+    points: PointSet | None
+    poses: dict[str, tuple[np.ndarray, np.ndarray]]
+    lens: LensModel | None
+    sensor: Sensor | None
+    free: bool = False
+    image_set: Path | None = None
+
+
+def _load_adjustment(p: Path, *, free: bool) -> LoadedResult:
+    import json
+
+    from facadebench.camera import lens_from_dict
+    from facadebench.scenes import frames
+
+    points, align = load_result_points(p, free=free)
+    try:
+        meta = json.loads((p / "adjustment.json").read_text())
+    except (OSError, ValueError):
+        meta = {}
+    lens = sensor = None
+    cams = meta.get("cameras") or []
+    if cams:
+        c = cams[0]
+        try:
+            lens = lens_from_dict(c["model"], {q["name"]: float(q["estimate"]) for q in c["parameters"]})
+            s = c["sensor"]
+            sensor = Sensor(int(s["width_px"]), int(s["height_px"]), float(s["pixel_pitch_mm"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise EvaluateError(f"{p / 'adjustment.json'}: cameras[0]: not a readable camera ({e})") from None
+    poses = {}
+    for im in meta.get("images") or []:
+        try:
+            opk = np.radians(np.asarray(im["opk_deg"], float))
+            poses[str(im["image"])] = (
+                np.asarray(im["X0_m"], float).reshape(3),
+                frames.rotation_from_opk(*opk),
+            )
+        except (KeyError, TypeError, ValueError):
+            raise EvaluateError(f"{p / 'adjustment.json'}: images: needs image, X0_m and opk_deg") from None
+    image_set = None
+    try:
+        image_set = image_set_of(p)
+    except EvaluateError:
+        pass
+    return LoadedResult("adjustment", p, points, poses, lens, sensor, free=align, image_set=image_set)
+
+
+def _load_colmap(folder: Path) -> LoadedResult:
+    from facadebench.camera import lens_from_colmap_camera
+    from facadebench.scenes import frames
+
+    try:
+        model = colmap_format.read_colmap_model(folder)
+    except FormatError as e:
+        raise EvaluateError(str(e)) from None
+    where = colmap_format.colmap_model_folder(folder) or folder
+    lens = sensor = None
+    if model.cameras:
+        if len(model.cameras) > 1:
+            raise EvaluateError(
+                f"{where}: {len(model.cameras)} cameras; an image set has one camera: "
+                "reconstruct with a single shared camera (COLMAP: --ImageReader.single_camera 1)"
+            )
+        c = model.cameras[0]
+        try:
+            lens = lens_from_colmap_camera(c.model, c.params)
+        except ValueError as e:
+            raise EvaluateError(f"{where}: cameras: {e}") from None
+        sensor = Sensor(c.width_px, c.height_px, 1.0)  # COLMAP knows no pitch: pixels only
+    poses = {}
+    for im in model.images:
+        X0, R_wc = frames.photo_pose_from_colmap(R_cw=frames.rotation_from_quaternion(im.qvec), t=im.tvec)
+        poses[im.name] = (np.asarray(X0, float), np.asarray(R_wc, float))
+    pts = PointSet(ids=model.point_id, xyz_m=model.xyz_m, source=str(where))
+    return LoadedResult("colmap", where, pts if len(pts.ids) else None, poses, lens, sensor)
+
+
+def load_result(result: str | os.PathLike, *, free: bool = False) -> LoadedResult:
+    """Read a result for :func:`evaluate_result`: an adjustment folder (``adjustment.json``,
+    ``points.csv``), a COLMAP model (text or binary: its folder or one of its files) or a
+    points CSV.  :class:`EvaluateError` (one line) for anything else."""
+    p = Path(result)
+    if p.is_dir() and (p / "points.csv").is_file():
+        return _load_adjustment(p, free=free)
+    if colmap_format.colmap_model_folder(p) is not None:
+        return _load_colmap(p)
+    if p.is_file():
+        return LoadedResult("points", p, read_points_csv(p), {}, None, None, free=free)
+    raise EvaluateError(
+        f"{result}: neither an adjustment folder, a COLMAP model (cameras, images, points3D as .txt "
+        "or .bin) nor a points CSV"
+    )
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything :func:`evaluate_result` scored (None where a figure does not apply):
+    ``alignment`` (``similarity_on_centres``, ``similarity_on_points`` or ``none``) and its
+    ``transform``; ``poses``, ``intrinsics``, ``points`` (by target id), ``surface`` (a
+    feature cloud)."""
+
+    result: str
+    kind: str
+    truth: str
+    alignment: str
+    transform: Similarity
+    poses: PoseScore | None
+    intrinsics: IntrinsicsScore | None
+    points: PointEvaluation | None
+    surface: SurfaceScore | None
+
+    def to_json(self) -> dict:
+        """The figures as JSON (docs/evaluate.md lists the keys; null where one does not apply)."""
+
+        def num(v, k=1.0):
+            return None if v is None or not math.isfinite(float(v)) else float(v) * k
+
+        ps, it, pt, sf = self.poses, self.intrinsics, self.points, self.surface
+        return {
+            "result": self.result,
+            "kind": self.kind,
+            "truth": self.truth,
+            "alignment": self.alignment,
+            "transform": {
+                "scale": self.transform.scale,
+                "rotation_deg": self.transform.rotation_deg(),
+                "translation_m": [float(v) for v in self.transform.t_m],
+            },
+            "poses": {
+                "n_images": None if ps is None else len(ps.names),
+                "centre_rmse_mm": None if ps is None else num(ps.centre_rmse_m, 1e3),
+                "centre_max_mm": None if ps is None else num(ps.centre_max_m, 1e3),
+                "rotation_rmse_deg": None if ps is None else num(ps.rotation_rmse_deg),
+                "rotation_max_deg": None if ps is None else num(ps.rotation_max_deg),
+                "scale_error": None if ps is None else num(ps.scale_error),
+                "per_image": []
+                if ps is None
+                else [
+                    {
+                        "image": n,
+                        "centre_error_mm": [1e3 * float(v) for v in ps.centre_errors_m[k]],
+                        "rotation_error_deg": float(ps.rotation_errors_deg[k]),
+                    }
+                    for k, n in enumerate(ps.names)
+                ],
+            },
+            "intrinsics": {
+                "model": None if it is None else it.model,
+                "truth_model": None if it is None else it.truth_model,
+                "proj_diff_rms_px": None if it is None else num(it.proj_diff_rms_px),
+                "proj_diff_max_px": None if it is None else num(it.proj_diff_max_px),
+                "focal_error_px": None if it is None else num(it.focal_error_px),
+                "principal_point_error_px": None if it is None else list(it.principal_point_error_px),
+                "implied_rotation_deg": None if it is None else num(it.implied_rotation_deg),
+            },
+            "points": {
+                "n": pt.n_check if pt is not None else (sf.n if sf is not None else None),
+                "rmse_mm": None if pt is None else num(pt.rmse_3d_m, 1e3),
+                "rmse_xyz_mm": None if pt is None else [1e3 * v for v in pt.rmse_m],
+                "max_mm": None if pt is None else num(pt.max_3d_m, 1e3),
+                "mean_nees": None if pt is None else num(pt.mean_nees),
+                "surface_distance_median_mm": None if sf is None else num(sf.median_m, 1e3),
+                "surface_distance_p95_mm": None if sf is None else num(sf.p95_m, 1e3),
+                "fraction_within_1mm": None if sf is None else sf.fraction_within_1mm,
+                "surface_histogram": None
+                if sf is None
+                else {
+                    "edges_mm": list(sf.histogram_edges_mm),
+                    "counts": list(sf.histogram_counts),
+                    "below": sf.below,
+                    "above": sf.above,
+                },
+            },
+        }
+
+
+def evaluate_result(
+    result_path: str | os.PathLike,
+    *,
+    truth_folder: str | os.PathLike | None = None,
+    align: bool = True,
+    free: bool = False,
+    accept_changed: bool = False,
+    model_rotation: bool = True,
+) -> Evaluation:
+    """Score any result (:func:`load_result`) against the truth of the image set
+    ``truth_folder`` (default: the one an adjustment names) in the truth's object frame.
+
+    Alignment (``align``): an adjustment as :func:`evaluate` does (a similarity on its points
+    when its datum is free, else none); another result by a similarity on its camera centres
+    when it has poses, else on its target points; ``align=False``: the result's own datum as it
+    is (its datum and scale errors show).  Points whose ids are target ids are scored by id
+    (refused when they do not match the targets, :func:`check_target_ids`); others are a
+    feature cloud, scored by their signed distance to the rendered surface (the image set's
+    ``scene.toml``).  The camera: :func:`evaluate_intrinsics`.  :class:`EvaluateError` (one line).
+    """
+    res = load_result(result_path, free=free)
+    image_set = Path(truth_folder) if truth_folder is not None else res.image_set
+    if image_set is None:
+        raise EvaluateError(f"{result_path}: no image set recorded with it; give --truth IMAGE_SET")
+    truth_pts = read_truth_targets(image_set, accept_changed=accept_changed)
+    by_id = res.points is not None and (res.kind != "colmap" or ids_are_targets(res.points, truth_pts))
+    if by_id and res.kind == "colmap":
+        check_target_ids(res.points, truth_pts, truth_name=str(image_set))
+    truth_poses = read_truth_poses(image_set, accept_changed=accept_changed) if res.poses else {}
+
+    transform = Similarity.identity()
+    points_fit = False  # evaluate_points fits the similarity on the points itself
+    if align:
+        if res.kind == "adjustment" or (not res.poses and by_id):
+            points_fit = res.kind != "adjustment" or res.free
+        elif res.poses:
+            pairs = [(n, k) for n in res.poses if (k := _image_key(n, truth_poses)) is not None]
+            fit = _fit_similarity(
+                np.array([res.poses[n][0] for n, _ in pairs], float).reshape(-1, 3),
+                np.array([truth_poses[k][0] for _, k in pairs], float).reshape(-1, 3),
+                "similarity_on_centres",
+            )
+            if fit is None:
+                raise EvaluateError(
+                    f"{result_path}: {len(pairs)} image(s) of the truth, fewer than 3 centres off a line; "
+                    "cannot align a similarity on the camera centres (score it with --no-align)"
+                )
+            transform = fit
+    if points_fit:
+        if res.points is None or len(res.points.ids) < 3:
+            raise EvaluateError(f"{result_path}: fewer than 3 points; cannot align a similarity")
+        t_index = {int(i): k for k, i in enumerate(truth_pts.ids)}
+        unknown = [int(i) for i in res.points.ids if int(i) not in t_index]
+        if not unknown:
+            X_t = truth_pts.xyz_m[[t_index[int(i)] for i in res.points.ids]]
+            transform = _fit_similarity(res.points.xyz_m, X_t, "similarity_on_points") or transform
+
+    points = surface = None
+    if res.points is not None and by_id:
+        if points_fit or transform.how == "none":
+            points = evaluate_points(res.points, truth_pts, align=points_fit)
+        else:
+            moved = _moved_points(res.points, transform)
+            points = evaluate_points(moved, truth_pts)
+    elif res.points is not None:
+        surface = evaluate_surface(
+            transform.points(res.points.xyz_m), read_truth_scene(image_set, accept_changed=accept_changed)
+        )
+    poses = None
+    if res.poses:
+        poses = evaluate_poses(
+            res.poses, truth_poses, transform=transform, align=False, source=str(result_path)
+        )
+    intrinsics = None
+    if res.lens is not None:
+        intrinsics = evaluate_intrinsics(
+            res.lens, res.sensor, image_set, model_rotation=model_rotation, accept_changed=accept_changed
+        )
+    return Evaluation(
+        result=str(result_path),
+        kind=res.kind,
+        truth=str(image_set),
+        alignment=transform.how,
+        transform=transform,
+        poses=poses,
+        intrinsics=intrinsics,
+        points=points,
+        surface=surface,
+    )
+
+
+def _moved_points(pts: PointSet, sim: Similarity) -> PointSet:
+    """``pts`` in the truth's datum: positions by the similarity, covariances (where given)
+    rotated and scaled."""
+    cov = pts.cov_m2
+    if cov is None and pts.sigma_m is not None:
+        cov = np.stack([np.diag(v**2) for v in pts.sigma_m])
+    if cov is not None:
+        cov = sim.scale**2 * np.einsum("ij,njk,lk->nil", sim.R, cov, sim.R)
+    return PointSet(
+        ids=pts.ids,
+        xyz_m=sim.points(pts.xyz_m),
+        sigma_m=None if cov is None else np.sqrt(np.einsum("nii->ni", cov)),
+        cov_m2=cov,
+        roles=pts.roles,
+        source=pts.source,
+    )
+
+
+def read_truth_scene(image_set: str | os.PathLike, *, accept_changed: bool = False) -> Scene:
+    """The scene an image set was rendered from (its ``scene.toml``, checked against the
+    manifest)."""
+    from facadebench.scenes.scene import SceneError, load_scene
+
+    p = Path(image_set) / "scene.toml"
+    if not p.is_file():
+        raise EvaluateError(
+            f"{image_set}: has no scene.toml; scoring a feature cloud needs the scene of an image set "
+            "rendered by facadebench"
+        )
+    try:
+        check_image_set(Path(image_set), ["scene.toml"], accept_changed=accept_changed)
+    except FormatError as e:
+        raise EvaluateError(str(e)) from None
+    try:
+        return load_scene(str(p))
+    except SceneError as e:
+        raise EvaluateError(str(e)) from None
+
+
+def evaluation_folder(result: str | os.PathLike) -> Path:
+    """Where ``evaluation.json`` goes by default: into a result folder, beside a result file."""
+    p = Path(result)
+    return p.parent if p.is_file() else p
+
+
+def write_evaluation(ev: Evaluation, folder: str | os.PathLike) -> list[Path]:
+    """Write ``evaluation.json`` (:meth:`Evaluation.to_json`) and the plots that apply into
+    ``folder``, each atomically: ``evaluation_poses.png`` (centre and rotation errors per
+    image), ``evaluation_proj_diff.png`` (the projection difference's length over the sensor,
+    px), ``evaluation_surface.png`` (the signed surface distances, mm).  Returns the paths."""
+    import json
+
+    from facadebench.formats.figures import pyplot, write_figure
+    from facadebench.scenes.io import atomic_write_text
+
+    folder = Path(folder)
+    out = [atomic_write_text(folder / "evaluation.json", json.dumps(ev.to_json(), indent=2) + "\n")]
+    plt = pyplot()
+    if ev.poses is not None:
+        ps = ev.poses
+        fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.2))
+        x = np.arange(len(ps.names))
+        a.bar(x, 1e3 * np.linalg.norm(ps.centre_errors_m, axis=1))
+        a.set_ylabel("centre error [mm]")
+        b.bar(x, ps.rotation_errors_deg, color="tab:orange")
+        b.set_ylabel("rotation error [°]")
+        for ax in (a, b):
+            ax.set_xticks(x, ps.names, rotation=90, fontsize=7)
+        fig.suptitle(f"camera poses against the truth (alignment: {ev.alignment})")
+        out.append(write_figure(fig, folder / "evaluation_poses.png"))
+    if ev.intrinsics is not None:
+        it = ev.intrinsics
+        g = it.pixels
+        cols, rows = np.unique(g[:, 0]), np.unique(g[:, 1])
+        mag = np.hypot(it.diff_px[:, 0], it.diff_px[:, 1]).reshape(len(rows), len(cols))
+        fig, ax = plt.subplots(figsize=(6, 4.2))
+        im = ax.imshow(mag, origin="upper", extent=(cols[0], cols[-1], rows[-1], rows[0]), cmap="viridis")
+        fig.colorbar(im, ax=ax, label="|projection difference| [px]")
+        ax.set_xlabel("col [px]")
+        ax.set_ylabel("row [px]")
+        ax.set_title(
+            f"{it.model} against the truth ({it.truth_model}): RMS {it.proj_diff_rms_px:.3g} px, "
+            f"max {it.proj_diff_max_px:.3g} px",
+            fontsize=9,
+        )
+        out.append(write_figure(fig, folder / "evaluation_proj_diff.png"))
+    if ev.surface is not None:
+        sf = ev.surface
+        fig, ax = plt.subplots(figsize=(6, 3.2))
+        e = np.array(sf.histogram_edges_mm)
+        ax.bar(e[:-1], sf.histogram_counts, width=np.diff(e), align="edge")
+        ax.set_xlabel("signed distance to the true surface [mm] (+: in front)")
+        ax.set_ylabel("points")
+        ax.set_title(
+            f"{sf.n} points: median |d| {1e3 * sf.median_m:.3g} mm, 95 % {1e3 * sf.p95_m:.3g} mm; "
+            f"{sf.below} below, {sf.above} above the range",
+            fontsize=9,
+        )
+        out.append(write_figure(fig, folder / "evaluation_surface.png"))
+    return out

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from facadebench.formats import FormatError
-from facadebench.formats.colmap import read_colmap_points
+from facadebench.formats.colmap import ColmapModel, ColmapModelCamera, read_colmap_points, write_colmap_model
 from facadebench.formats.control_points import ControlPoints, read_control_points, write_control_points
 from facadebench.formats.image_points import read_image_points
 from facadebench.formats.observations import read_observations
@@ -62,7 +62,7 @@ def test_missing_file_and_folder(tmp_path):
             reader(tmp_path / "nope.csv")
         with pytest.raises(FormatError, match="is a folder, not a file$"):
             reader(tmp_path)
-    with pytest.raises(FormatError, match="points3D.txt: no such file$"):
+    with pytest.raises(FormatError, match=r"no COLMAP model \(cameras, images, points3D as .txt or .bin\)"):
         read_colmap_points(tmp_path)
 
 
@@ -106,11 +106,22 @@ def test_truth_files_refuse_unknown_columns(tmp_path):
 
 
 def test_colmap_errors(tmp_path):
-    p = tmp_path / "points3D.txt"
-    assert _error(read_colmap_points, p, "# header\n1 0 0 0 255 255 255\n").startswith(
-        "line 2: expected POINT3D_ID X Y Z R G B ERROR"
+    """A malformed model is refused in one line naming its folder (pycolmap's reader)."""
+    model = ColmapModel(
+        cameras=(ColmapModelCamera(1, "PINHOLE", 640, 480, (500.0, 500.0, 320.0, 240.0)),),
+        images=(),
+        point_id=np.array([1], np.int64),
+        xyz_m=np.zeros((1, 3)),
+        rgb=np.full((1, 3), 255, np.int64),
+        error_px=np.zeros(1),
+        tracks=((),),
     )
-    assert _error(read_colmap_points, p, "1 0 y 0 255 255 255 0\n") == "line 1: Y: not a number: 'y'"
+    write_colmap_model(tmp_path, model)
+    (tmp_path / "points3D.txt").write_text("1 0 y 0 255 255 255 0\n")
+    with pytest.raises(FormatError) as e:
+        read_colmap_points(tmp_path)
+    msg = str(e.value)
+    assert msg.startswith(f"{tmp_path}: not a readable COLMAP model: ") and "\n" not in msg
 
 
 def test_old_control_point_names_read_the_same(tmp_path):

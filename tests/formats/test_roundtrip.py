@@ -9,13 +9,14 @@ import string
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from facadebench.camera import BrownLens, OpenCVLens, Sensor
 from facadebench.formats.cameras import camera_entry, read_camera_file, write_camera_file
 from facadebench.formats.colmap import (
+    COLMAP_FILES,
     ColmapModel,
     ColmapModelCamera,
     ColmapModelImage,
@@ -239,8 +240,19 @@ def _one_row():
     )
 
 
-@given(data=st.data())
-def test_colmap(tmp_path_factory, data):
+def _unit_quaternion(draw):
+    """A unit quaternion (w, x, y, z), w ≥ 0 (COLMAP stores rotations so)."""
+    q = draw(hnp.arrays(float, 4, elements=st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.1))
+    q = q / np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+@settings(max_examples=30)
+@given(data=st.data(), binary=st.booleans())
+def test_colmap(tmp_path_factory, data, binary):
+    """A model written (text or binary, through pycolmap) reads back: integers and names
+    exactly, numbers to the last bits (the text export writes 17 significant digits; a
+    quaternion is renormalised: 1e-15 relative)."""
     ids = data.draw(IDS)
     P = len(ids)
     images, tracks = [], {i: [] for i in ids}
@@ -251,10 +263,10 @@ def test_colmap(tmp_path_factory, data):
         images.append(
             ColmapModelImage(
                 image_id=k,
-                qvec=_arr(data.draw, 4, FINITE),
+                qvec=_unit_quaternion(data.draw),
                 tvec=_arr(data.draw, 3, FINITE),
                 camera_id=1,
-                name=data.draw(NAME) + ".png",
+                name=f"{k}_" + data.draw(NAME) + ".png",
                 xy_px=_arr(data.draw, len(seen), FINITE, (2,)),
                 point3d_id=np.array(seen, np.int64),
             )
@@ -271,21 +283,32 @@ def test_colmap(tmp_path_factory, data):
         rgb=np.full((P, 3), 255, np.int64),
         error_px=_arr(data.draw, P, st.floats(0, 10)),
         tracks=tuple(tuple(tracks[i]) for i in ids),
-        comment="a test model",
+        comment="facadebench test model",
     )
     folder = tmp_path_factory.mktemp("colmap")
-    write_colmap_model(folder, model)
+    write_colmap_model(folder, model, binary=binary)
+    assert all((folder / f"{n}.{'bin' if binary else 'txt'}").is_file() for n in COLMAP_FILES)
     back = read_colmap_model(folder)
-    assert back.cameras == model.cameras and back.comment == model.comment and back.tracks == model.tracks
-    for f in ("point_id", "xyz_m", "rgb", "error_px"):
-        np.testing.assert_array_equal(getattr(back, f), getattr(model, f))
+    o = np.argsort(model.point_id)  # a model is read back in the order of the point ids
+    assert back.comment == model.comment and back.tracks == tuple(model.tracks[k] for k in o)
+    assert [(c.camera_id, c.model, c.width_px, c.height_px) for c in back.cameras] == [
+        (1, "FULL_OPENCV", 640, 480)
+    ]
+    np.testing.assert_allclose(back.cameras[0].params, model.cameras[0].params, rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(back.point_id, model.point_id[o])
+    np.testing.assert_array_equal(back.rgb, model.rgb[o])
+    np.testing.assert_allclose(back.xyz_m, model.xyz_m[o], rtol=1e-15, atol=0)
+    np.testing.assert_allclose(back.error_px, model.error_px[o], rtol=1e-15, atol=0)
+    assert len(back.images) == len(model.images)
     for a, b in zip(back.images, model.images):
         assert (a.image_id, a.camera_id, a.name) == (b.image_id, b.camera_id, b.name)
-        for f in ("qvec", "tvec", "xy_px", "point3d_id"):
-            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        np.testing.assert_allclose(a.qvec, b.qvec, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(a.tvec, b.tvec, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(a.xy_px, b.xy_px, rtol=1e-15, atol=0)
+        np.testing.assert_array_equal(a.point3d_id, b.point3d_id)
     pts = read_colmap_points(folder)
-    np.testing.assert_array_equal(pts.ids, model.point_id)
-    np.testing.assert_array_equal(pts.xyz_m, model.xyz_m)
+    np.testing.assert_array_equal(pts.ids, model.point_id[o])
+    np.testing.assert_allclose(pts.xyz_m, model.xyz_m[o], rtol=1e-15, atol=0)
 
 
 @pytest.mark.parametrize(
