@@ -363,7 +363,9 @@ class OpenCVFisheyeLens(LensModel):
         if layout is None:
             return None
         if len(params) != len(layout):
-            raise ValueError(f"COLMAP {model} camera: expected {len(layout)} parameters {layout}, got {len(params)}")
+            raise ValueError(
+                f"COLMAP {model} camera: expected {len(layout)} parameters {layout}, got {len(params)}"
+            )
         v = dict(zip(layout, map(float, params)))
         if "f" in v:
             v["fx_px"] = v["fy_px"] = v.pop("f")

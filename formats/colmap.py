@@ -108,7 +108,9 @@ def _reconstruction(model: ColmapModel):
                 for xy, pid in zip(im.xy_px, im.point3d_id)
             ]
         )
-        image = pycolmap.Image(name=im.name, points2D=pts, camera_id=int(im.camera_id), image_id=int(im.image_id))
+        image = pycolmap.Image(
+            name=im.name, points2D=pts, camera_id=int(im.camera_id), image_id=int(im.image_id)
+        )
         w, x, y, z = (float(v) for v in im.qvec)
         pose = pycolmap.Rigid3d(pycolmap.Rotation3d([x, y, z, w]), np.asarray(im.tvec, float))
         rec.add_image_with_trivial_frame(image, pose)
@@ -238,9 +240,7 @@ def read_colmap_model(folder: str | os.PathLike) -> ColmapModel:
                 camera_id=int(im.camera_id),
                 name=im.name,
                 xy_px=np.array([p.xy for p in pts], float).reshape(-1, 2),
-                point3d_id=np.array(
-                    [int(p.point3D_id) if p.has_point3D() else -1 for p in pts], np.int64
-                ),
+                point3d_id=np.array([int(p.point3D_id) if p.has_point3D() else -1 for p in pts], np.int64),
             )
         )
     items = sorted(rec.points3D.items())
@@ -251,7 +251,9 @@ def read_colmap_model(folder: str | os.PathLike) -> ColmapModel:
         xyz_m=np.array([p.xyz for _, p in items], float).reshape(-1, 3),
         rgb=np.array([p.color for _, p in items], np.int64).reshape(-1, 3),
         error_px=np.array([p.error for _, p in items], float),
-        tracks=tuple(tuple((int(e.image_id), int(e.point2D_idx)) for e in p.track.elements) for _, p in items),
+        tracks=tuple(
+            tuple((int(e.image_id), int(e.point2D_idx)) for e in p.track.elements) for _, p in items
+        ),
         comment=_comment(where),
     )
 
