@@ -293,34 +293,48 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )
         )
         return 0
-    r = ev.evaluate(target, truth=truth_dir, free=args.free, accept_changed=args.accept_changed)
-    if truth_dir is None:
-        truth_dir = ev.image_set_of(target)
-    t = Table(
-        title=escape(
-            f"{target}: {r.n_check} check points against the truth of {truth_dir}"
-            + (" (aligned by a similarity)" if r.aligned else "")
+    if args.free and args.no_align:
+        raise CLIError("--free and --no-align contradict each other; give one")
+    result = ev.evaluate_result(
+        target,
+        truth_folder=truth_dir,
+        align=not args.no_align,
+        free=args.free,
+        accept_changed=args.accept_changed,
+    )
+    truth_dir = result.truth
+    console.print(_evaluation_table(result))
+    r = result.points
+    if r is not None:
+        t = Table(
+            title=escape(
+                f"{target}: {r.n_check} check points against the truth of {truth_dir}"
+                + (" (aligned by a similarity)" if result.alignment != "none" else "")
+            )
         )
-    )
-    for c in ("", "X", "Y", "Z", "3-D"):
-        t.add_column(c, justify="right")
-    t.add_row(
-        escape("true error RMSE [mm]"), *(f"{1e3 * v:.3f}" for v in r.rmse_m), f"{1e3 * r.rmse_3d_m:.3f}"
-    )
-    if r.mean_sigma_m is not None:
+        for c in ("", "X", "Y", "Z", "3-D"):
+            t.add_column(c, justify="right")
         t.add_row(
-            escape("predicted σ RMS [mm]"),
-            *(f"{1e3 * v:.3f}" for v in r.mean_sigma_m),
-            f"{1e3 * r.mean_sp_m:.3f}",
+            escape("true error RMSE [mm]"), *(f"{1e3 * v:.3f}" for v in r.rmse_m), f"{1e3 * r.rmse_3d_m:.3f}"
         )
-    console.print(t)
+        if r.mean_sigma_m is not None:
+            t.add_row(
+                escape("predicted σ RMS [mm]"),
+                *(f"{1e3 * v:.3f}" for v in r.mean_sigma_m),
+                f"{1e3 * r.mean_sp_m:.3f}",
+            )
+        console.print(t)
+        console.print(
+            f"max 3-D error {1e3 * r.max_3d_m:.3f} mm"
+            + (
+                f"; mean NEES {r.mean_nees:.2f} (3 for σ that match the errors)"
+                if r.mean_nees is not None
+                else ""
+            )
+        )
+    written = ev.write_evaluation(result, args.output or ev.evaluation_folder(target))
     console.print(
-        f"max 3-D error {1e3 * r.max_3d_m:.3f} mm"
-        + (
-            f"; mean NEES {r.mean_nees:.2f} (3 for σ that match the errors)"
-            if r.mean_nees is not None
-            else ""
-        )
+        escape(f"wrote {written[0]}" + (f" and {len(written) - 1} plot(s)" if len(written) > 1 else ""))
     )
     if Path(target).is_dir() and (Path(target) / "adjustment.json").is_file():
         cam = ev.evaluate_camera(target, truth_dir, accept_changed=args.accept_changed)
@@ -344,6 +358,34 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 )
             console.print(ct)
     return 0
+
+
+def _evaluation_table(e):
+    """The console table of an :class:`facadebench.study.evaluate.Evaluation`: figure, value, unit."""
+    from rich.table import Table
+
+    j = e.to_json()
+    t = Table(title=escape(f"{e.result} ({e.kind}) against the truth of {e.truth}; alignment: {e.alignment}"))
+    for c, just in (("figure", "left"), ("value", "right"), ("unit", "left")):
+        t.add_column(c, justify=just)
+    rows = [
+        ("similarity scale (applied)", e.transform.scale, "", ".6f"),
+        ("poses: images", j["poses"]["n_images"], "", "d"),
+        ("poses: centre error RMS", j["poses"]["centre_rmse_mm"], "mm", ".3f"),
+        ("poses: rotation error RMS", j["poses"]["rotation_rmse_deg"], "°", ".4f"),
+        ("poses: scale error", j["poses"]["scale_error"], "relative", "+.2e"),
+        ("intrinsics: projection difference RMS", j["intrinsics"]["proj_diff_rms_px"], "px", ".4f"),
+        ("intrinsics: projection difference max", j["intrinsics"]["proj_diff_max_px"], "px", ".4f"),
+        ("intrinsics: focal length error", j["intrinsics"]["focal_error_px"], "px", "+.3f"),
+        ("points", j["points"]["n"], "", "d"),
+        ("points: 3-D error RMS (by target id)", j["points"]["rmse_mm"], "mm", ".3f"),
+        ("points: surface distance median", j["points"]["surface_distance_median_mm"], "mm", ".3f"),
+        ("points: surface distance 95 %", j["points"]["surface_distance_p95_mm"], "mm", ".3f"),
+        ("points: within 1 mm of the surface", j["points"]["fraction_within_1mm"], "fraction", ".3f"),
+    ]
+    for name, v, unit, fmt in rows:
+        t.add_row(escape(name), "–" if v is None else format(v, fmt), unit)
+    return t
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -827,12 +869,19 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "result",
         help="an adjustment folder, a points CSV (target_id,x_m,y_m,z_m[,sx_m,...]), "
-        "a COLMAP text model folder, or (with --observations) an observations CSV",
+        "a COLMAP model (text or binary: its folder), or (with --observations) an observations CSV",
     )
     e.add_argument("--truth", help="the image set with truth/ (default: the one the adjustment read)")
     e.add_argument(
-        "--free", action="store_true", help="the result's datum is free: align it by a similarity first"
+        "--free", action="store_true", help="the adjustment's datum is free: align it by a similarity first"
     )
+    e.add_argument(
+        "--no-align",
+        action="store_true",
+        help="score the result's own datum as it is (its datum and scale errors show); default: a "
+        "similarity on the camera centres, else on the target points (an adjustment: as its datum)",
+    )
+    e.add_argument("-o", "--output", help="folder for evaluation.json and its plots (default: beside RESULT)")
     e.add_argument(
         "--observations", action="store_true", help="RESULT is an observations CSV from a detector"
     )
