@@ -1,5 +1,13 @@
-"""Compare results with the truth of an image set, through gauge-invariant quantities.
+"""Compare results with the truth of an image set, through gauge-invariant quantities
+(docs/evaluate.md).
 
+* :func:`evaluate_result`: any result (an adjustment folder, a COLMAP model text or binary, a
+  points CSV: :func:`load_result`) in one :class:`Evaluation`: camera poses
+  (:func:`evaluate_poses`), the camera against the truth lens (:func:`evaluate_intrinsics`),
+  target points by id (:func:`evaluate_points`) or a feature cloud's distance to the rendered
+  surface (:func:`evaluate_surface`), after a similarity on the camera centres or the points;
+  :func:`write_evaluation` writes ``evaluation.json`` and the plots: what ``facadebench
+  evaluate RESULT`` prints and writes.
 * :func:`evaluate_points`: estimated object coordinates (ours or another tool's) against
   ``truth/targets.csv`` at the check points: errors per axis and in 3-D (RMSE, max), and,
   where σ are given, the normalised estimation error squared (NEES) per point and its mean
@@ -7,13 +15,13 @@
   a 7-parameter similarity transform over *all* common points (then only the shape is judged).
 * :func:`evaluate_observations`: image observations from any detector against
   ``truth/image_points.csv``: detection rate, wrong identities, centre error RMS and bias.
-* :func:`evaluate`: a result (an adjustment folder, a points CSV or a COLMAP model) against
-  the truth of its image set in one call: what ``facadebench evaluate RESULT`` prints.
+* :func:`evaluate`: a result's check-point errors in one call (the Python API's figure).
 
 Readers (thin wrappers of :mod:`facadebench.formats`, which owns the files):
 :func:`read_points_csv` (:mod:`formats.points`: ``target_id,x_m,y_m,z_m[,sigma_x_m,sigma_y_m,
-sigma_z_m][,role]``), :func:`read_colmap_points` (a COLMAP ``points3D.txt`` whose POINT3D_ID
-is the target id), :func:`read_truth_targets`, :func:`read_truth_image_points`. Each raises
+sigma_z_m][,role]``), :func:`read_colmap_points` (a COLMAP model, text or binary, whose
+POINT3D_ID is the target id), :func:`read_truth_targets`, :func:`read_truth_image_points`,
+:func:`read_truth_camera`, :func:`read_truth_poses`, :func:`read_truth_scene`. Each raises
 :class:`EvaluateError` with a one-line message naming the file and the problem.
 """
 
@@ -30,7 +38,7 @@ from numpy.typing import ArrayLike
 
 from facadebench.camera import LensModel, Sensor
 from facadebench.formats import colmap as colmap_format
-from facadebench.formats.cameras import read_camera_file
+from facadebench.formats.cameras import CameraFile, read_camera_file
 from facadebench.formats.image_points import read_image_points
 from facadebench.formats.manifest import check_image_set
 from facadebench.formats.observations import read_observations
@@ -128,7 +136,8 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
 
 
 def read_colmap_points(path: str | os.PathLike) -> PointSet:
-    """A COLMAP text model's ``points3D.txt`` (or its folder); POINT3D_ID must be the target id."""
+    """The points of a COLMAP model, text or binary (its folder or one of its files);
+    POINT3D_ID must be the target id."""
     try:
         pts = colmap_format.read_colmap_points(path)
     except FormatError as e:
@@ -324,7 +333,7 @@ def evaluate_observations(
 
 def load_result_points(result: str | os.PathLike, *, free: bool = False) -> tuple[PointSet, bool]:
     """Points of a result: an adjustment folder (its points.csv), a points CSV, or a COLMAP
-    text model (folder with points3D.txt, or the file). Returns (points, align) where align
+    model, text or binary (its folder or one of its files). Returns (points, align) where align
     is true for a COLMAP model or a free-network adjustment (or when ``free``)."""
     import json
 
@@ -337,11 +346,11 @@ def load_result_points(result: str | os.PathLike, *, free: bool = False) -> tupl
         except (OSError, ValueError):
             pass
         return read_points_csv(p / "points.csv"), align
-    if (p.is_dir() and (p / "points3D.txt").is_file()) or p.name == "points3D.txt":
+    if colmap_format.colmap_model_folder(p) is not None:
         return read_colmap_points(p), True
     if p.is_file():
         return read_points_csv(p), free
-    raise EvaluateError(f"{result}: neither an adjustment folder, a points CSV nor a COLMAP text model")
+    raise EvaluateError(f"{result}: neither an adjustment folder, a points CSV nor a COLMAP model")
 
 
 def image_set_of(result: str | os.PathLike) -> Path:
@@ -610,7 +619,7 @@ class IntrinsicsScore:
     diff_px: np.ndarray
 
 
-def read_truth_camera(image_set: str | os.PathLike, *, accept_changed: bool = False):
+def read_truth_camera(image_set: str | os.PathLike, *, accept_changed: bool = False) -> CameraFile:
     """The truth camera of an image set (``truth/cameras.json``: a
     :class:`facadebench.formats.cameras.CameraFile`), checked against the manifest."""
     tpath = _truth_dir(image_set) / "cameras.json"
