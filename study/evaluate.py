@@ -759,7 +759,9 @@ class LoadedResult:
     target-id or feature ``points`` (object frame of its datum, m), ``poses`` (image name ->
     ``(X0_m, R_wc)``, photogrammetric frame; empty when it has none), its ``lens`` on ``sensor``
     (None when it has no camera), ``free``: a free-datum adjustment (aligned on its points),
-    ``image_set``: the image set it names (an adjustment's), and the ``note`` on its camera."""
+    ``image_set``: the image set it names (an adjustment's); ``cameras``: every distinct camera
+    ``(name, lens, sensor)`` where it has several (a COLMAP model with one camera per image,
+    COLMAP's default), ``lens`` is the first."""
 
     kind: str
     path: Path
@@ -769,6 +771,7 @@ class LoadedResult:
     sensor: Sensor | None
     free: bool = False
     image_set: Path | None = None
+    cameras: tuple[tuple[str, LensModel, Sensor], ...] = ()
 
 
 def _load_adjustment(p: Path, *, free: bool) -> LoadedResult:
@@ -819,25 +822,31 @@ def _load_colmap(folder: Path) -> LoadedResult:
     except FormatError as e:
         raise EvaluateError(str(e)) from None
     where = colmap_format.colmap_model_folder(folder) or folder
-    lens = sensor = None
-    if model.cameras:
-        if len(model.cameras) > 1:
-            raise EvaluateError(
-                f"{where}: {len(model.cameras)} cameras; an image set has one camera: "
-                "reconstruct with a single shared camera (COLMAP: --ImageReader.single_camera 1)"
-            )
-        c = model.cameras[0]
+    lenses = []
+    used = {im.camera_id for im in model.images}
+    for c in model.cameras:
+        if used and c.camera_id not in used:
+            continue
         try:
             lens = lens_from_colmap_camera(c.model, c.params)
         except ValueError as e:
-            raise EvaluateError(f"{where}: cameras: {e}") from None
-        sensor = Sensor(c.width_px, c.height_px, 1.0)  # COLMAP knows no pitch: pixels only
+            raise EvaluateError(f"{where}: cameras: camera {c.camera_id}: {e}") from None
+        # COLMAP knows no pixel pitch: the lenses it holds are in pixels
+        lenses.append((f"camera {c.camera_id}", lens, Sensor(c.width_px, c.height_px, 1.0)))
+    distinct = {
+        (type(lens).__name__, tuple(lens.to_vector()), s.width_px, s.height_px): (n, lens, s)
+        for n, lens, s in lenses
+    }
+    lenses = list(distinct.values())
+    lens, sensor = (lenses[0][1], lenses[0][2]) if lenses else (None, None)
     poses = {}
     for im in model.images:
         X0, R_wc = frames.photo_pose_from_colmap(R_cw=frames.rotation_from_quaternion(im.qvec), t=im.tvec)
         poses[im.name] = (np.asarray(X0, float), np.asarray(R_wc, float))
     pts = PointSet(ids=model.point_id, xyz_m=model.xyz_m, source=str(where))
-    return LoadedResult("colmap", where, pts if len(pts.ids) else None, poses, lens, sensor)
+    return LoadedResult(
+        "colmap", where, pts if len(pts.ids) else None, poses, lens, sensor, cameras=tuple(lenses)
+    )
 
 
 def load_result(result: str | os.PathLike, *, free: bool = False) -> LoadedResult:
@@ -861,8 +870,9 @@ def load_result(result: str | os.PathLike, *, free: bool = False) -> LoadedResul
 class Evaluation:
     """Everything :func:`evaluate_result` scored (None where a figure does not apply):
     ``alignment`` (``similarity_on_centres``, ``similarity_on_points`` or ``none``) and its
-    ``transform``; ``poses``, ``intrinsics``, ``points`` (by target id), ``surface`` (a
-    feature cloud)."""
+    ``transform``; ``poses``, ``intrinsics`` (of the camera farthest from the truth where the
+    result has several: all in ``cameras``), ``points`` (by target id), ``surface`` (a feature
+    cloud)."""
 
     result: str
     kind: str
@@ -873,6 +883,8 @@ class Evaluation:
     intrinsics: IntrinsicsScore | None
     points: PointEvaluation | None
     surface: SurfaceScore | None
+    #: every camera's score where the result has several (``intrinsics``: the worst of them)
+    cameras: tuple[tuple[str, IntrinsicsScore], ...] = ()
 
     def to_json(self) -> dict:
         """The figures as JSON (docs/evaluate.md lists the keys; null where one does not apply)."""
@@ -917,6 +929,18 @@ class Evaluation:
                 "focal_error_px": None if it is None else num(it.focal_error_px),
                 "principal_point_error_px": None if it is None else list(it.principal_point_error_px),
                 "implied_rotation_deg": None if it is None else num(it.implied_rotation_deg),
+                "n_cameras": (len(self.cameras) or 1) if it is not None else 0,
+                "per_camera": [
+                    {
+                        "camera": name,
+                        "model": sc.model,
+                        "proj_diff_rms_px": num(sc.proj_diff_rms_px),
+                        "proj_diff_max_px": num(sc.proj_diff_max_px),
+                        "focal_error_px": num(sc.focal_error_px),
+                        "principal_point_error_px": list(sc.principal_point_error_px),
+                    }
+                    for name, sc in self.cameras
+                ],
             },
             "points": {
                 "n": pt.n_check if pt is not None else (sf.n if sf is not None else None),
@@ -1012,11 +1036,20 @@ def evaluate_result(
         poses = evaluate_poses(
             res.poses, truth_poses, transform=transform, align=False, source=str(result_path)
         )
-    intrinsics = None
-    if res.lens is not None:
-        intrinsics = evaluate_intrinsics(
-            res.lens, res.sensor, image_set, model_rotation=model_rotation, accept_changed=accept_changed
+    per_camera = ()
+    cams = res.cameras or (() if res.lens is None else (("camera", res.lens, res.sensor),))
+    if cams:
+        per_camera = tuple(
+            (
+                name,
+                evaluate_intrinsics(
+                    lens, sensor, image_set, model_rotation=model_rotation, accept_changed=accept_changed
+                ),
+            )
+            for name, lens, sensor in cams
         )
+    # several cameras: the headline figures are those of the camera farthest from the truth
+    intrinsics = max((sc for _, sc in per_camera), key=lambda sc: sc.proj_diff_rms_px, default=None)
     return Evaluation(
         result=str(result_path),
         kind=res.kind,
@@ -1027,6 +1060,7 @@ def evaluate_result(
         intrinsics=intrinsics,
         points=points,
         surface=surface,
+        cameras=tuple((name, sc) for name, sc in per_camera) if len(per_camera) > 1 else (),
     )
 
 

@@ -269,3 +269,25 @@ def test_cli_writes_evaluation_json_and_plots(image_set, tmp_path, capsys):
         "evaluation_poses.png",
         "evaluation_proj_diff.png",
     }
+
+
+def test_one_camera_per_image_is_scored_camera_by_camera(image_set, tmp_path):
+    """COLMAP's default: a camera per image. Identical cameras count once; where they differ
+    each is scored and the headline figures are the worst camera's."""
+    truth = read_colmap_model(image_set / "colmap")
+    cam = truth.cameras[0]
+    cams, images = [], []
+    for k, im in enumerate(truth.images, 1):
+        params = list(cam.params)
+        if k == 2:
+            params[0] += 3.0  # one camera with fx off by 3 px
+            params[1] += 3.0
+        cams.append(dataclasses.replace(cam, camera_id=k, params=tuple(params)))
+        images.append(dataclasses.replace(im, camera_id=k))
+    write_colmap_model(tmp_path / "m", dataclasses.replace(truth, cameras=tuple(cams), images=tuple(images)))
+    j = evaluate_result(tmp_path / "m", truth_folder=image_set).to_json()
+    it = j["intrinsics"]
+    assert it["n_cameras"] == 2 and len(it["per_camera"]) == 2  # five identical cameras count once
+    # the worst is camera 2: +3 px less the export's own fit error (< 0.01 px)
+    assert abs(it["focal_error_px"] - 3.0) < 0.01
+    assert sorted(round(c["focal_error_px"]) for c in it["per_camera"]) == [0, 3]
