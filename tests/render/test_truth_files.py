@@ -174,6 +174,34 @@ def test_colmap_export_reprojects_onto_the_truth(quick, tmp_path, model):
             assert 1e-4 < facts["colmap_camera_max_error_px"] < 1.0
 
 
+def test_colmap_binary_copy_is_the_text_model(quick, tmp_path):
+    """Every image set holds the truth model twice: text in colmap/, binary (COLMAP's default)
+    in colmap/bin/; pycolmap reads both to the same numbers, and the camera's fit error (no
+    comment in a binary file) survives in cameras.txt's header, README.txt and the manifest."""
+    import pycolmap
+
+    facts = write_truth(quick, quick.station_names, tmp_path)
+    assert {p.name for p in (tmp_path / "colmap" / "bin").iterdir()} >= {
+        "cameras.bin",
+        "images.bin",
+        "points3D.bin",
+    }
+    text = pycolmap.Reconstruction(str(tmp_path / "colmap"))
+    binary = pycolmap.Reconstruction(str(tmp_path / "colmap" / "bin"))
+    assert text.num_images() == binary.num_images() == len(quick.station_names)
+    np.testing.assert_array_equal(text.cameras[1].params, binary.cameras[1].params)  # 17 digits: exact
+    for i, im in text.images.items():
+        a, b = im.cam_from_world(), binary.images[i].cam_from_world()
+        np.testing.assert_array_equal(a.matrix(), b.matrix())
+    for pid, p in text.points3D.items():
+        np.testing.assert_array_equal(p.xyz, binary.points3D[pid].xyz)
+    comment = facts["colmap_comment"]
+    assert comment.startswith("facadebench truth: FULL_OPENCV fitted to the brown lens, max error")
+    assert f"# {comment}\n" in (tmp_path / "colmap" / "cameras.txt").read_text()
+    for folder in (tmp_path / "colmap", tmp_path / "colmap" / "bin"):
+        assert comment in (folder / "README.txt").read_text()
+
+
 def test_resolution_scale_keeps_rays(quick):
     cam = quick.camera
     half = cam.scaled(0.5)
