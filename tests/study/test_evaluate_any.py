@@ -8,21 +8,24 @@ written without rendering (``write_truth`` and the scene file): everything score
 geometry, no image is needed.
 """
 
+import csv
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from facadebench.formats.colmap import ColmapModel, read_colmap_model, write_colmap_model
+from facadebench.formats.observations import Observation, write_observations
 from facadebench.render.build import SLOPE_OFFSET_M, decal_geometry
 from facadebench.render.truth_files import write_truth
 from facadebench.scenes import frames
 from facadebench.scenes.io import atomic_write_text
 from facadebench.scenes.scene import Station, load_scene, scene_to_toml
 from facadebench.study.cli import main
-from facadebench.study.evaluate import EvaluateError, evaluate_result
+from facadebench.study.evaluate import EvaluateError, evaluate, evaluate_result
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +90,55 @@ def _perturbed(
         xyz_m=(scale * (R0 @ model.xyz_m.T)).T + t0,
         point_id=model.point_id if point_ids is None else np.asarray(point_ids, np.int64),
     )
+
+
+def _truth_observations(d, rng, sigma_px=0.05):
+    """What a perfect detector reports: the visible truth image points plus N(0, σ) noise."""
+    rows = [r for r in csv.DictReader(open(d / "truth" / "image_points.csv")) if r["visible"] == "1"]
+    nan = float("nan")
+    obs = [
+        Observation(
+            r["image"],
+            int(r["target_id"]),
+            float(r["col_px"]) + rng.normal(0.0, sigma_px),
+            float(r["row_px"]) + rng.normal(0.0, sigma_px),
+            sigma_px,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+        )
+        for r in rows
+    ]
+    write_observations(d / "observations.csv", obs)
+
+
+def test_an_adjustment_scores_its_poses_and_camera(image_set, tmp_path):
+    """Our own adjustment (control datum: no alignment), from the truth image points plus
+    0.05 px noise: its camera poses and camera are scored besides its check points."""
+    d = tmp_path / "set"
+    shutil.copytree(image_set, d)
+    _truth_observations(d, np.random.default_rng(3))
+    assert main(["adjust", str(d), "--control", "case1", "--ap", "auto", "-o", str(d / "adj"), "-q"]) == 0
+    ev = evaluate_result(d / "adj")  # the image set found from adjustment.json
+    j = ev.to_json()
+    assert j["kind"] == "adjustment" and j["alignment"] == "none" and j["poses"]["n_images"] == 6
+    assert j["intrinsics"]["model"] == j["intrinsics"]["truth_model"] == "brown"
+    adj = json.loads((d / "adj" / "adjustment.json").read_text())
+    truth = json.loads((d / "truth" / "cameras.json").read_text())["images"]
+    for im, row in zip(adj["images"], j["poses"]["per_image"]):
+        assert row["image"] == im["image"]
+        err_m = np.subtract(im["X0_m"], truth[im["image"]]["X0_m"])
+        np.testing.assert_allclose(row["centre_error_mm"], 1e3 * err_m, atol=1e-9)  # read, not refitted
+        # a consistent estimate: each centre coordinate within 4 of its a-posteriori σ
+        assert np.all(np.abs(err_m) < 4 * np.asarray(im["sigma_X0_m"]))
+    # the check points as `evaluate` scored them before (the same figures, by target id)
+    before = evaluate(d / "adj")
+    assert j["points"]["n"] == before.n_check and j["points"]["rmse_mm"] == pytest.approx(
+        1e3 * before.rmse_3d_m
+    )
+    assert (d / "adj" / "evaluation.json").is_file() is False  # evaluate_result writes nothing
 
 
 def test_exact_truth_model_scores_zero(image_set):
