@@ -833,10 +833,9 @@ def _load_colmap(folder: Path) -> LoadedResult:
             raise EvaluateError(f"{where}: cameras: camera {c.camera_id}: {e}") from None
         # COLMAP knows no pixel pitch: the lenses it holds are in pixels
         lenses.append((f"camera {c.camera_id}", lens, Sensor(c.width_px, c.height_px, 1.0)))
-    distinct = {
-        (type(lens).__name__, tuple(lens.to_vector()), s.width_px, s.height_px): (n, lens, s)
-        for n, lens, s in lenses
-    }
+    distinct: dict = {}
+    for n, lens, sen in lenses:  # identical cameras count once (the first names them)
+        distinct.setdefault((lens.name, tuple(lens.to_vector()), sen.width_px, sen.height_px), (n, lens, sen))
     lenses = list(distinct.values())
     lens, sensor = (lenses[0][1], lenses[0][2]) if lenses else (None, None)
     poses = {}

@@ -342,4 +342,7 @@ def test_one_camera_per_image_is_scored_camera_by_camera(image_set, tmp_path):
     assert it["n_cameras"] == 2 and len(it["per_camera"]) == 2  # five identical cameras count once
     # the worst is camera 2: +3 px less the export's own fit error (< 0.01 px)
     assert abs(it["focal_error_px"] - 3.0) < 0.01
-    assert sorted(round(c["focal_error_px"]) for c in it["per_camera"]) == [0, 3]
+    assert [(c["camera"], round(c["focal_error_px"])) for c in it["per_camera"]] == [
+        ("camera 1", 0),
+        ("camera 2", 3),
+    ]
