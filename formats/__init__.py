@@ -10,7 +10,8 @@ file                       module                          record
 ``truth/targets.csv``      :mod:`.targets`                 :class:`Targets`
 ``truth/image_points.csv`` :mod:`.image_points`            :class:`ImagePoints`
 camera JSON                :mod:`.cameras`                 :class:`CameraFile`
-COLMAP text model          :mod:`.colmap`                  :class:`ColmapModel`
+COLMAP model (text, bin)   :mod:`.colmap`                  :class:`ColmapModel`
+``evaluation.json``        :mod:`.evaluation`              a JSON object (its keys checked)
 ``manifest.json``          :mod:`.manifest`                :class:`Manifest`
 ``settings.json``          :mod:`.manifest`                :class:`Settings`
 ``*.inputs.json``          :mod:`.manifest`                :class:`ObservationInputs`

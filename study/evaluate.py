@@ -1113,13 +1113,11 @@ def write_evaluation(ev: Evaluation, folder: str | os.PathLike) -> list[Path]:
     ``folder``, each atomically: ``evaluation_poses.png`` (centre and rotation errors per
     image), ``evaluation_proj_diff.png`` (the projection difference's length over the sensor,
     px), ``evaluation_surface.png`` (the signed surface distances, mm).  Returns the paths."""
-    import json
-
+    from facadebench.formats.evaluation import EVALUATION_FILE, write_evaluation_json
     from facadebench.formats.figures import pyplot, write_figure
-    from facadebench.scenes.io import atomic_write_text
 
     folder = Path(folder)
-    out = [atomic_write_text(folder / "evaluation.json", json.dumps(ev.to_json(), indent=2) + "\n")]
+    out = [write_evaluation_json(folder / EVALUATION_FILE, ev.to_json())]
     plt = pyplot()
     if ev.poses is not None:
         ps = ev.poses

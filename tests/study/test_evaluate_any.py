@@ -18,6 +18,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from facadebench.formats.colmap import ColmapModel, read_colmap_model, write_colmap_model
+from facadebench.formats.evaluation import read_evaluation_json
 from facadebench.formats.observations import Observation, write_observations
 from facadebench.render.build import SLOPE_OFFSET_M, decal_geometry
 from facadebench.render.truth_files import write_truth
@@ -306,7 +307,7 @@ def test_cli_writes_evaluation_json_and_plots(image_set, tmp_path, capsys):
     )
     text = capsys.readouterr().out
     assert "centre error RMS" in text and "mm" in text and "px" in text
-    j = json.loads((out / "evaluation.json").read_text())
+    j = read_evaluation_json(out / "evaluation.json")  # every key the issue lists is there
     for key in ("n_images", "centre_rmse_mm", "rotation_rmse_deg", "scale_error"):
         assert key in j["poses"]
     for key in ("proj_diff_rms_px", "proj_diff_max_px", "focal_error_px"):
