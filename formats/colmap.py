@@ -114,7 +114,14 @@ def _reconstruction(model: ColmapModel):
         w, x, y, z = (float(v) for v in im.qvec)
         pose = pycolmap.Rigid3d(pycolmap.Rotation3d([x, y, z, w]), np.asarray(im.tvec, float))
         rec.add_image_with_trivial_frame(image, pose)
+    n2d = {int(im.image_id): len(im.xy_px) for im in model.images}
     for k, pid in enumerate(model.point_id):
+        for a, b in model.tracks[k]:
+            if not 0 <= int(b) < n2d.get(int(a), 0):
+                raise ValueError(
+                    f"COLMAP model: point {int(pid)}: its track names point {int(b)} of image {int(a)}, "
+                    "which the model's images do not have"
+                )
         track = pycolmap.Track([pycolmap.TrackElement(int(a), int(b)) for a, b in model.tracks[k]])
         p = pycolmap.Point3D(
             xyz=np.asarray(model.xyz_m[k], float),
@@ -131,7 +138,8 @@ def write_colmap_model(folder: str | os.PathLike, model: ColmapModel, *, binary:
     ``rigs``, ``frames`` as ``.txt`` (``binary``: ``.bin``), each file replaced atomically;
     with a :attr:`ColmapModel.comment` (starting with ``facadebench``) the text export's
     ``cameras.txt`` carries it as a header line ``# <comment>`` and ``README.txt`` states it
-    (beside either kind).  Returns the paths written."""
+    (beside either kind).  Returns the paths written.  ValueError (one line) for a track that
+    names an image or 2-D point the model does not have."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rec = _reconstruction(model)

@@ -163,3 +163,20 @@ def test_a_spreadsheet_byte_order_mark_is_read(tmp_path):
     p.write_bytes(("\ufeff" + CTRL + "4,1.5,2.5,3.5,0.001,0.002,0.003\n").encode("utf-8"))
     cp = read_control_points(p)
     assert cp.target_id.tolist() == [4] and cp.sigma_m.tolist() == [[0.001, 0.002, 0.003]]
+
+
+def test_colmap_track_without_its_image_point_is_refused(tmp_path):
+    model = ColmapModel(
+        cameras=(ColmapModelCamera(1, "PINHOLE", 640, 480, (500.0, 500.0, 320.0, 240.0)),),
+        images=(),
+        point_id=np.array([1], np.int64),
+        xyz_m=np.zeros((1, 3)),
+        rgb=np.full((1, 3), 255, np.int64),
+        error_px=np.zeros(1),
+        tracks=(((1, 0),),),
+    )
+    with pytest.raises(
+        ValueError, match="point 1: its track names point 0 of image 1, which the model's images"
+    ):
+        write_colmap_model(tmp_path, model)
+    assert not any(tmp_path.iterdir())  # nothing written
