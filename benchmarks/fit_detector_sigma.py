@@ -71,13 +71,6 @@ CSV_COLUMNS = (
 )
 
 
-def image_noise_sigma(img: np.ndarray) -> float:
-    """Robust noise of a grey image: MAD of horizontal neighbour differences on every 3rd
-    row, / sqrt(2) (the detector's own estimate in ``detect.ring``)."""
-    d = np.diff(np.asarray(img, np.float32)[::3], axis=1).ravel()
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
-
-
 def edge_width_px(img: np.ndarray, det) -> float:
     """The edge's width (px): contrast / mean gradient magnitude (3 x 3 Sobel) at the edge
     points; a blurred step of Gaussian sigma s gives about s sqrt(2 pi)."""
@@ -157,6 +150,10 @@ def _low_light(d):
     d["slope"]["texture_contrast"] = 0.4
 
 
+def _no_sensor_noise(d):
+    d["camera"]["imaging"]["noise"] = False  # the render's Monte Carlo noise alone
+
+
 #: The scenes of the fit: name -> settings (render at ``scale`` and ``spp``).
 FIT_SCENES = [
     _scene("quick", name="quick_s16", spp=16, scale=1.0),
@@ -216,6 +213,23 @@ FIT_SCENES = [
     _scene("paper", name="paper_half_s16_r2", spp=16, scale=0.5, replicate=2),
     _scene("paper", name="paper_06_s32_r3", spp=32, scale=0.6, replicate=3),
     _scene("paper", name="paper_half_s64_r4", spp=64, scale=0.5, replicate=4),
+    # the sensor noise relative to the dot's contrast (the term of the white and black levels,
+    # docs/conventions.md): small dots in low light (2-3 x the presets' noise / contrast) and
+    # the same scenes without sensor noise (the edge residual's part alone)
+    _scene("quick", name="quick_lowlight_small_s16_r18", spp=16, scale=1.0, edit=_low_light, replicate=18),
+    _scene("quick", name="quick_lowlight_small_half_r19", spp=16, scale=0.6, edit=_low_light, replicate=19),
+    _scene(
+        "quick",
+        name="quick_lowlight_steep14_half_r20",
+        spp=16,
+        scale=0.6,
+        edit=_chain(_low_light, _steep_ring14),
+        replicate=20,
+    ),
+    _scene("paper", name="paper_lowlight_half_s16_r5", spp=16, scale=0.5, edit=_low_light, replicate=5),
+    _scene("quick", name="quick_clean_s16_r21", spp=16, scale=1.0, edit=_no_sensor_noise, replicate=21),
+    _scene("quick", name="quick_clean_half_s8_r22", spp=8, scale=0.6, edit=_no_sensor_noise, replicate=22),
+    _scene("paper", name="paper_clean_half_s16_r6", spp=16, scale=0.5, edit=_no_sensor_noise, replicate=6),
 ]
 
 
@@ -286,7 +300,6 @@ def extract_rows(folder: Path, *, scene_name: str, scene, spp: int) -> list[dict
     rows = []
     for p in list_images(folder):
         img = read_image(p)
-        noise = image_noise_sigma(img)
         ecc = true_biases(img, scene, np.array(poses[p.stem]["R_world_from_camera"], float))
         for det in detect_rings(img, family):
             t = truth.get((p.stem, det.target_id))
@@ -305,7 +318,7 @@ def extract_rows(folder: Path, *, scene_name: str, scene, spp: int) -> list[dict
                     b_px=det.ellipse[3],
                     theta_rad=det.ellipse[4],
                     contrast=abs(det.contrast),
-                    noise=noise,
+                    noise=det.image_noise,
                     edge_width_px=edge_width_px(img, det),
                     rms_px=det.rms_px,
                     n_edge=det.n_edge,
@@ -378,18 +391,21 @@ def read_fit_table(path: Path = CSV_PATH) -> dict[str, np.ndarray]:
 def _model(p: np.ndarray, meta=None):
     """The model of the fit's parameters (log fit_scale, radius exponent, minor and major
     axis-ratio exponents, log misfit_px, log (floor_px - MIN_FLOOR_PX), log minor and major
-    eccentricity_scale)."""
+    level-noise scale, level-noise radius exponent, log minor and major eccentricity_scale)."""
     from facadebench.detect.sigma import SigmaModel
 
     return SigmaModel(
-        float(np.exp(p[0])),
-        float(p[1]),
-        float(p[2]),
-        float(p[3]),
-        float(np.exp(p[4])),
-        float(MIN_FLOOR_PX + np.exp(p[5])),
-        float(np.exp(p[6])),
-        float(np.exp(p[7])),
+        fit_scale=float(np.exp(p[0])),
+        radius_exponent=float(p[1]),
+        minor_axis_ratio_exponent=float(p[2]),
+        major_axis_ratio_exponent=float(p[3]),
+        misfit_px=float(np.exp(p[4])),
+        floor_px=float(MIN_FLOOR_PX + np.exp(p[5])),
+        minor_level_noise_scale=float(np.exp(p[6])),
+        major_level_noise_scale=float(np.exp(p[7])),
+        level_noise_radius_exponent=float(p[8]),
+        minor_eccentricity_scale=float(np.exp(p[9])),
+        major_eccentricity_scale=float(np.exp(p[10])),
         meta=meta,
     )
 
@@ -427,12 +443,23 @@ def _sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
         a_px=t["a_px"],
         b_px=t["b_px"],
         eccentricity_px=_eccentricity(t),
+        relative_noise=relative_noise(t),
     )
+
+
+def relative_noise(t: dict[str, np.ndarray]) -> np.ndarray:
+    """(n,) each row's image noise over its dot's contrast (the model's level-noise feature)."""
+    c = np.abs(t["contrast"])
+    return np.where(c > 0, t["noise"] / np.where(c > 0, c, 1.0), 0.0)
 
 
 def _noise_sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
     return model.axis_noise_sigma_px(
-        sigma_fit_px=t["sigma_fit_px"], rms_px=t["rms_px"], a_px=t["a_px"], b_px=t["b_px"]
+        sigma_fit_px=t["sigma_fit_px"],
+        rms_px=t["rms_px"],
+        a_px=t["a_px"],
+        b_px=t["b_px"],
+        relative_noise=relative_noise(t),
     )
 
 
@@ -467,10 +494,11 @@ def fit_ml(t: dict[str, np.ndarray]) -> np.ndarray:
     """Maximum likelihood of zero-mean normal errors along each dot's minor and major axis
     (independent), every scene weighted alike (:func:`_scene_weights`), in two steps: the
     noise part (log fit_scale, radius exponent, minor and major axis-ratio exponents, log
-    misfit_px, log floor_px above :data:`MIN_FLOOR_PX`) on the errors of the centres corrected
-    with the true camera and plane normal (``err - ecc`` projected on the axes, the rows where
-    that correction exists), then the two log eccentricity scales on the raw errors with the
-    noise part fixed.  Returns the eight parameters."""
+    misfit_px, log floor_px above :data:`MIN_FLOOR_PX`, log minor and major level-noise
+    scale, level-noise radius exponent) on the errors of the centres corrected with the true
+    camera and plane normal (``err - ecc`` projected on the axes, the rows where that
+    correction exists), then the two log eccentricity scales on the raw errors with the noise
+    part fixed.  Returns the eleven parameters (:func:`_model`)."""
     ok = np.isfinite(t["ecc_col_px"]) & np.isfinite(t["ecc_row_px"])
     tc = {k: v[ok] for k, v in t.items()}
     wc = _scene_weights(tc["scene"])
@@ -479,7 +507,9 @@ def fit_ml(t: dict[str, np.ndarray]) -> np.ndarray:
     def nll_noise(p):
         return _nll(wc, ec, _noise_sigma(_model(np.r_[p, 0.0, 0.0]), tc))
 
-    pn = _minimise(nll_noise, np.array([0.3, 0.0, 0.0, 0.0, np.log(0.02), np.log(0.001)]))
+    pn = _minimise(
+        nll_noise, np.array([0.3, 0.0, 0.0, 0.0, np.log(0.02), np.log(0.001), np.log(0.5), np.log(0.5), -0.5])
+    )
     w = _scene_weights(t["scene"])
     e = axis_errors(t)
 
@@ -571,7 +601,9 @@ def fit(plot: str | None = None) -> None:
         f"fit_scale {model.fit_scale:.4f}, radius_exponent {model.radius_exponent:.4f}, "
         f"axis_ratio_exponent minor {model.minor_axis_ratio_exponent:.4f} major "
         f"{model.major_axis_ratio_exponent:.4f}, misfit_px {model.misfit_px:.5f}, floor_px "
-        f"{model.floor_px:.5f}, eccentricity_scale minor {model.minor_eccentricity_scale:.4f} major "
+        f"{model.floor_px:.5f}, level_noise_scale minor {model.minor_level_noise_scale:.4f} major "
+        f"{model.major_level_noise_scale:.4f} radius exponent {model.level_noise_radius_exponent:.4f}, "
+        f"eccentricity_scale minor {model.minor_eccentricity_scale:.4f} major "
         f"{model.major_eccentricity_scale:.4f} ({len(sig)} detections)"
     )
     print(f"{'scene':20s} {'n':>5s}  conic-fit sigma col/row   model col/row/minor/major")

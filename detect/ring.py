@@ -137,7 +137,10 @@ class RingDetection:
     (theta in radians from +col toward +row); ``conic`` its matrix; ``edge_points`` (M, 2)
     the sub-pixel edge points (real image); ``sigma_px`` the 1-sigma per-coordinate
     uncertainty; ``contrast`` the dot-minus-gap level in the image's units; ``quality`` in
-    [0, 1]: the smallest normalised decision margin of the reading (sectors, gap, outside).
+    [0, 1]: the smallest normalised decision margin of the reading (sectors, gap, outside);
+    ``image_noise`` the image's robust noise sigma (the image's units: the MAD of horizontal
+    neighbour differences / sqrt 2, what the detector's thresholds use; ``image_noise /
+    contrast`` is the relative sensor noise the calibrated sigma model uses, detect.sigma).
     """
 
     target_id: int
@@ -156,6 +159,7 @@ class RingDetection:
     sectors: np.ndarray = field(repr=False)
     corrections: tuple[str, ...] = ()
     ring_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
+    image_noise: float = 0.0
 
     @property
     def a_px(self) -> float:
@@ -987,4 +991,5 @@ def _measure(img, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil=Fa
         sectors=mk,
         corrections=applied,
         ring_points=ring_pts,
+        image_noise=float(noise),
     )

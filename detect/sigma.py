@@ -11,7 +11,7 @@ default.  The model, fitted against the truth on rendered image sets
 ellipse (1-sigma along its minor and along its major axis, px; axis ``x`` = minor / major):
 
     sigma_x^2 = (k r^p (a / b)^q_x sigma_fit sqrt(1 - (m / rms)^2))^2 + s0^2
-                + (kappa_x (r^2 / f) sin(2 alpha) / 2)^2
+                + (c_x (n / C) r^w)^2 + (kappa_x (r^2 / f) sin(2 alpha) / 2)^2
 
 The centre's 2x2 image covariance is ``R diag(sigma_major^2, sigma_minor^2) R^T`` with ``R``
 the rotation by the ellipse's angle (the a axis's direction, :func:`axis_covariance_px2`);
@@ -23,8 +23,13 @@ coordinate.
 square root is kept at least :data:`MIN_NOISE_FRACTION`), ``a >= b`` the dot ellipse's
 semi-axes (px), ``r = sqrt(a b)`` the imaged dot radius, ``alpha = acos(b / a)`` its tilt and
 ``f`` the focal length in px (the lens's when it is known, an image set's
-``camera_nominal.json``'s, else :data:`FOCAL_PER_WIDTH` x the image width).  The eccentricity
-term is dropped for a detection whose eccentricity the detector corrected (``normals``, ``pencil``).
+``camera_nominal.json``'s, else :data:`FOCAL_PER_WIDTH` x the image width).  ``n / C`` is the
+image's sensor noise (``RingDetection.image_noise``) over the dot's contrast: the *level
+noise*, the sensor noise of the white and black levels the sub-pixel edges are measured
+against, which shifts the edges together over long arcs and so moves the centre without
+showing in the edge residual (measured on the own scene of issue 16: its centre error along
+the major axis 1.17 x the model without this term, 1.00 x when rendered without sensor noise;
+docs/conventions.md).  The eccentricity term is dropped for a detection whose eccentricity the detector corrected (``normals``, ``pencil``).
 docs/conventions.md (coded targets) gives the fit's figures and its checks.
 """
 
@@ -51,6 +56,7 @@ __all__ = [
     "covariance_without_eccentricity_px2",
     "eccentricity_scale_px",
     "load_sigma_model",
+    "relative_noise",
     "sigma_without_eccentricity_px",
 ]
 
@@ -70,8 +76,16 @@ _KEYS = (
     "floor_px",
     "minor_eccentricity_scale",
     "major_eccentricity_scale",
+    "minor_level_noise_scale",
+    "major_level_noise_scale",
+    "level_noise_radius_exponent",
 )
-_SIGNED = ("radius_exponent", "minor_axis_ratio_exponent", "major_axis_ratio_exponent")
+_SIGNED = (
+    "radius_exponent",
+    "minor_axis_ratio_exponent",
+    "major_axis_ratio_exponent",
+    "level_noise_radius_exponent",
+)
 
 #: Smallest share ``sqrt(1 - (m / rms)^2)`` of the conic fit's sigma the model keeps (an edge
 #: residual at or below the misfit ``m``).
@@ -94,8 +108,10 @@ def eccentricity_scale_px(
 class SigmaModel:
     """Per axis ``x`` of the dot's ellipse (minor, major): ``sigma_x^2 = (fit_scale
     r^radius_exponent (a / b)^x_axis_ratio_exponent sigma_fit sqrt(1 - (misfit_px / rms)^2))^2
-    + floor_px^2 + (x_eccentricity_scale e)^2`` with ``e`` from :func:`eccentricity_scale_px`
-    (module docstring); ``meta``: the fit's date, data hash, command and figures."""
+    + floor_px^2 + (x_level_noise_scale (n / c) r^level_noise_radius_exponent)^2
+    + (x_eccentricity_scale e)^2`` with ``n / c`` the image noise over the dot's contrast and
+    ``e`` from :func:`eccentricity_scale_px` (module docstring); ``meta``: the fit's date,
+    data hash, command and figures."""
 
     fit_scale: float
     radius_exponent: float
@@ -105,6 +121,9 @@ class SigmaModel:
     floor_px: float
     minor_eccentricity_scale: float
     major_eccentricity_scale: float
+    minor_level_noise_scale: float
+    major_level_noise_scale: float
+    level_noise_radius_exponent: float
     meta: Mapping[str, object] | None = None
 
     @property
@@ -124,20 +143,31 @@ class SigmaModel:
         rms_px: np.ndarray | Sequence[float],
         a_px: np.ndarray | Sequence[float],
         b_px: np.ndarray | Sequence[float],
+        relative_noise: np.ndarray | Sequence[float] | None = None,
     ) -> np.ndarray:
         """(N, 2) the noise part (px, every term but the eccentricity bias's) along the minor
         (column 0) and the major axis (column 1) of N detections: conic-fit sigmas and edge
-        residual RMS (px), semi-axes (px)."""
+        residual RMS (px), semi-axes (px), ``relative_noise`` (N,) the image's noise sigma
+        over the dot's contrast (unitless, :attr:`detect.ring.RingDetection.image_noise` /
+        ``contrast``; None: 0, no level-noise term)."""
         a = np.maximum(np.asarray(a_px, float), 1e-3)
         b = np.maximum(np.asarray(b_px, float), 1e-3)
         r, q = np.sqrt(a * b), np.maximum(a, b) / np.minimum(a, b)
         rms = np.maximum(np.asarray(rms_px, float), 1e-12)
         share = np.sqrt(np.maximum(1.0 - (self.misfit_px / rms) ** 2, MIN_NOISE_FRACTION**2))
         base = self.fit_scale * r**self.radius_exponent * share * np.asarray(sigma_fit_px, float)
+        rel = np.zeros(len(base)) if relative_noise is None else np.asarray(relative_noise, float)
+        level = rel * r**self.level_noise_radius_exponent
         out = np.empty((len(base), 2))
-        for j, qx in enumerate((self.minor_axis_ratio_exponent, self.major_axis_ratio_exponent)):
+        for j, (qx, cx) in enumerate(
+            (
+                (self.minor_axis_ratio_exponent, self.minor_level_noise_scale),
+                (self.major_axis_ratio_exponent, self.major_level_noise_scale),
+            )
+        ):
             s = base * q**qx
-            out[:, j] = np.sqrt(s * s + self.floor_px**2)
+            w = cx * level
+            out[:, j] = np.sqrt(s * s + w * w + self.floor_px**2)
         return out
 
     def axis_sigma_px(
@@ -148,11 +178,15 @@ class SigmaModel:
         a_px: np.ndarray | Sequence[float],
         b_px: np.ndarray | Sequence[float],
         eccentricity_px: np.ndarray | Sequence[float],
+        relative_noise: np.ndarray | Sequence[float] | None = None,
     ) -> np.ndarray:
         """(N, 2) σ (px) along the minor (column 0) and the major axis (column 1):
-        :meth:`axis_noise_sigma_px` and each axis's share of the on-axis eccentricity biases
-        ``eccentricity_px`` (N,) (px; 0 where corrected) in quadrature."""
-        s = self.axis_noise_sigma_px(sigma_fit_px=sigma_fit_px, rms_px=rms_px, a_px=a_px, b_px=b_px)
+        :meth:`axis_noise_sigma_px` (``relative_noise`` there) and each axis's share of the
+        on-axis eccentricity biases ``eccentricity_px`` (N,) (px; 0 where corrected) in
+        quadrature."""
+        s = self.axis_noise_sigma_px(
+            sigma_fit_px=sigma_fit_px, rms_px=rms_px, a_px=a_px, b_px=b_px, relative_noise=relative_noise
+        )
         e = np.asarray(eccentricity_px, float)[:, None] * self.eccentricity_scales[None, :]
         return np.sqrt(s * s + e * e)
 
@@ -163,9 +197,12 @@ class SigmaModel:
         rms_px: np.ndarray | Sequence[float],
         a_px: np.ndarray | Sequence[float],
         b_px: np.ndarray | Sequence[float],
+        relative_noise: np.ndarray | Sequence[float] | None = None,
     ) -> np.ndarray:
         """(N,) the RMS of the two axes' noise parts (:meth:`axis_noise_sigma_px`, px)."""
-        s = self.axis_noise_sigma_px(sigma_fit_px=sigma_fit_px, rms_px=rms_px, a_px=a_px, b_px=b_px)
+        s = self.axis_noise_sigma_px(
+            sigma_fit_px=sigma_fit_px, rms_px=rms_px, a_px=a_px, b_px=b_px, relative_noise=relative_noise
+        )
         return np.sqrt(0.5 * np.sum(s * s, axis=1))
 
     def sigma_px(
@@ -176,10 +213,16 @@ class SigmaModel:
         a_px: np.ndarray | Sequence[float],
         b_px: np.ndarray | Sequence[float],
         eccentricity_px: np.ndarray | Sequence[float],
+        relative_noise: np.ndarray | Sequence[float] | None = None,
     ) -> np.ndarray:
         """(N,) the isotropic σ (px): the RMS of the two axes' σ (:meth:`axis_sigma_px`)."""
         s = self.axis_sigma_px(
-            sigma_fit_px=sigma_fit_px, rms_px=rms_px, a_px=a_px, b_px=b_px, eccentricity_px=eccentricity_px
+            sigma_fit_px=sigma_fit_px,
+            rms_px=rms_px,
+            a_px=a_px,
+            b_px=b_px,
+            eccentricity_px=eccentricity_px,
+            relative_noise=relative_noise,
         )
         return np.sqrt(0.5 * np.sum(s * s, axis=1))
 
@@ -241,7 +284,15 @@ def calibrated_axis_sigma_px(
         a_px=a,
         b_px=b,
         eccentricity_px=ecc,
+        relative_noise=[relative_noise(d) for d in detections],
     )
+
+
+def relative_noise(detection: RingDetection) -> float:
+    """The image's noise sigma over the dot's contrast (unitless) of one detection: the
+    level-noise feature of the model (0 where the contrast is not positive)."""
+    c = abs(float(detection.contrast))
+    return float(detection.image_noise) / c if c > 0 else 0.0
 
 
 def calibrated_sigma_px(

@@ -149,18 +149,11 @@ def _draws(scene, base: Path, *, n: int, spp: int, scale: float = 1.0, stations=
 
 
 @pytest.mark.slow
-# An honest expected failure: issue 16's "Done when" names this scene and it does not meet
-# σ0 <= 1.1 yet (measured 1.15).  strict=True makes the test fail the day it passes (remove
-# the mark then); raises=AssertionError keeps any other error (a crash, a changed API) a
-# failure.  The assertions themselves are the issue's, unloosened.
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,  # only the asserted figures; a crash is not this expected failure
-    reason="issue 16 open: sigma0 1.15 on the own scene with the per-axis (2x2) covariance (1.13 with one "
-    "sigma); its bias-corrected centre errors are 1.04 x the model's sigma along the dots' minor axis and "
-    "1.14 x along the major axis (6 draws, 672 detections): noise the fit's features do not predict "
-    "(docs/conventions.md, Limits); without the eccentricity pass sigma0 is 1.03, the bias absorbed",
-)
+# Failed (sigma0 1.15) until the sigma model carried the level noise (detect/sigma.py): the
+# scene is darker than the presets (the image noise 1.6 % of the dots' contrast, 0.8 % on the
+# presets), and the sensor noise of the white and black levels moves its small dots' centres
+# (most along the major axis) without showing in the edge residual; measured 1.07 (r = 258)
+# with it (docs/conventions.md, "Level noise").
 def test_own_scene_metashape_self_calibration(tmp_path):
     # the scene of this project's design (another slope, camera, lens model, family and layout
     # than the presets): rendered at half size (dot radius 5-7 px), 16 spp, a metashape lens
