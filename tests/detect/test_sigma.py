@@ -30,10 +30,15 @@ ROOT = Path(__file__).resolve().parents[2]
 MIN_DETECTIONS = 400
 
 
-def _normalised_errors(folders) -> np.ndarray:
+def _normalised_errors(folders, *, covariance: bool = False) -> np.ndarray:
     """(n, 4) (error_col / sigma_px, error_row / sigma_px, error along the dot's minor axis /
     sigma_minor_px, along its major axis / sigma_major_px) of every matched detection of the
-    image sets ``folders`` (default detection options, as ``facadebench detect``)."""
+    image sets ``folders`` (default detection options, as ``facadebench detect``);
+    ``covariance``: the first two over the col and row sigma of the 2x2 covariance instead
+    (``sqrt(C_cc)``, ``sqrt(C_rr)``, :func:`detect.sigma.axis_covariance_px2`: what the
+    adjustment weights with)."""
+    from facadebench.detect.sigma import axis_covariance_px2
+
     z = []
     for d in folders:
         fam = load_scene(str(d / "scene.toml")).targets.family
@@ -42,14 +47,22 @@ def _normalised_errors(folders) -> np.ndarray:
         tp = read_image_points(d / "truth" / "image_points.csv")
         truth = {(i, int(t)): (c, r) for i, t, c, r in zip(tp.image, tp.target_id, tp.col_px, tp.row_px)}
         t = np.radians(obs.angle_deg)
+        cov = axis_covariance_px2(
+            sigma_minor_px=obs.sigma_minor_px, sigma_major_px=obs.sigma_major_px, angle_deg=obs.angle_deg
+        )
         for k, (im, tid) in enumerate(zip(obs.image, obs.target_id)):
             tc, tr = truth[(im, int(tid))]
             e = np.array([obs.col_px[k] - tc, obs.row_px[k] - tr])
-            s = obs.sigma_px[k]
+            s = np.sqrt(np.diag(cov[k])) if covariance else np.array([obs.sigma_px[k]] * 2)
             major = np.array([np.cos(t[k]), np.sin(t[k])])
             minor = np.array([-major[1], major[0]])
             z.append(
-                (e[0] / s, e[1] / s, e @ minor / obs.sigma_minor_px[k], e @ major / obs.sigma_major_px[k])
+                (
+                    e[0] / s[0],
+                    e[1] / s[1],
+                    e @ minor / obs.sigma_minor_px[k],
+                    e @ major / obs.sigma_major_px[k],
+                )
             )
     return np.array(z)
 
@@ -66,7 +79,8 @@ def _render(scene, base: Path, *, replicates: int, spp: int, scale: float) -> li
 def _check_unit_spread(z: np.ndarray, label: str) -> None:
     assert len(z) >= MIN_DETECTIONS, (label, len(z))
     # spread: the RMS about zero (a bias counts, as it does in the adjustment's residuals); per
-    # coordinate with the isotropic sigma_px, and per axis of the dot's ellipse with its own
+    # coordinate (with the isotropic sigma_px, or the covariance's: _normalised_errors), and
+    # per axis of the dot's ellipse with its own
     spread = np.sqrt(np.mean(z**2, axis=0))
     print(
         f"{label}: n = {len(z)}, spread of error / sigma: col {spread[0]:.3f}, row {spread[1]:.3f}; "
@@ -89,6 +103,33 @@ def test_unit_spread_paper_preset(tmp_path):
     # detections (at 8 spp the row spread is 1.13, over the band: docs/conventions.md, "Limits")
     z = _normalised_errors(_render(load_scene("paper"), tmp_path, replicates=1, spp=16, scale=0.6))
     _check_unit_spread(z, "paper")
+
+
+def _low_light(scene):
+    """``scene`` in low light: half the light on a sensor of half the full well (the image
+    noise 1.5 x its share of the dots' contrast)."""
+    from facadebench.scenes.scene import parse_scene, scene_to_dict
+
+    d = scene_to_dict(scene)
+    d["scene"]["name"] += "_low_light"
+    d["camera"]["imaging"].update(full_well_e=6000.0, white_fraction=0.3)
+    return parse_scene(d, file=d["scene"]["name"])
+
+
+@pytest.mark.slow
+def test_unit_spread_held_out_scene_in_low_light(tmp_path):
+    # issue 16's own scene failed sigma0 <= 1.1 for this: the held-out scene in low light
+    # (image noise / dot contrast 2.9 %, the held-out's 1.9 %, the presets' 0.8 %, the own
+    # scene's 1.6 %) at scale 0.6 (dot radius 3-6 px),
+    # 16 spp, 3 draws: 432 detections.  Without the model's level-noise term the spreads are
+    # 1.15 (minor axis) and 1.34 (major; col / row 1.36 / 1.18): the sensor noise of the white
+    # and black levels moves the centre and not the edge residual.  Per coordinate with the
+    # covariance's sigma (what observations.csv carries and the adjustment weights with): the
+    # dots' major axes lie within 45 deg of the columns here, where the isotropic sigma_px
+    # understates the col error (1.11; docs/conventions.md, "Centre uncertainty")
+    scene = _low_light(load_scene(str(HELDOUT)))
+    z = _normalised_errors(_render(scene, tmp_path, replicates=3, spp=16, scale=0.6), covariance=True)
+    _check_unit_spread(z, "held-out, low light")
 
 
 @pytest.mark.slow
@@ -179,6 +220,42 @@ def test_a_corrected_eccentricity_leaves_the_models_term_out(brown_scene):
         b_px=[d.ellipse[3] for d in cor],
     )
     np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_the_level_noise_term_uses_the_image_noise_over_the_dots_contrast(brown_scene):
+    # the detector measures the image's noise (RingDetection.image_noise, one value per
+    # image): with 0.02 of Gaussian noise added to the synthetic image it lies between 0.02 and
+    # 1.1 x the hypot of 0.02 and the clean image's own value (its smooth background texture
+    # counts as noise too; the MAD of 130 000 neighbour differences: 0.3 % standard error);
+    # the calibrated sigma carries the model's level-noise term of image_noise / contrast,
+    # in quadrature, which for these 5-15 px dots adds at least 5 % to the major axis's noise
+    from facadebench.detect.sigma import calibrated_axis_sigma_px
+
+    n_clean = detect_rings(brown_scene.image)[0].image_noise
+    rng = np.random.default_rng(5)
+    noisy = (brown_scene.image + rng.normal(0.0, 0.02, brown_scene.image.shape)).astype(np.float32)
+    dets = detect_rings(noisy)
+    assert len(dets) >= 20
+    assert len({d.image_noise for d in dets}) == 1
+    assert 0.02 <= dets[0].image_noise <= 1.1 * np.hypot(0.02, n_clean), (dets[0].image_noise, n_clean)
+    m = load_sigma_model()
+    kw = dict(
+        sigma_fit_px=[d.sigma_px for d in dets],
+        rms_px=[d.rms_px for d in dets],
+        a_px=[d.ellipse[2] for d in dets],
+        b_px=[d.ellipse[3] for d in dets],
+    )
+    rel = np.array([d.image_noise / d.contrast for d in dets])
+    e = eccentricity_scale_px(a_px=kw["a_px"], b_px=kw["b_px"], focal_px=0.87 * noisy.shape[1])
+    got = calibrated_axis_sigma_px(dets, image_width_px=noisy.shape[1])
+    np.testing.assert_allclose(got, m.axis_sigma_px(**kw, eccentricity_px=e, relative_noise=rel), rtol=1e-12)
+    with_level = m.axis_noise_sigma_px(**kw, relative_noise=rel)
+    without = m.axis_noise_sigma_px(**kw)
+    r = np.sqrt(np.array(kw["a_px"]) * np.array(kw["b_px"]))
+    for j, c in enumerate((m.minor_level_noise_scale, m.major_level_noise_scale)):
+        level = c * rel * r**m.level_noise_radius_exponent
+        np.testing.assert_allclose(with_level[:, j] ** 2, without[:, j] ** 2 + level**2, rtol=1e-10)
+    assert np.all(with_level[:, 1] > 1.05 * without[:, 1])
 
 
 @pytest.mark.slow
