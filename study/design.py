@@ -272,7 +272,8 @@ def _axis_noise_power_laws() -> tuple[tuple[float, float, float], ...]:
     """Per ellipse axis (minor, major), ``log σ_noise = a + b log r + c log spp`` (least squares)
     over the detector's fit data (detect/data/sigma_fit.csv.gz): ``σ_noise`` the shipped
     model's noise part along that axis
-    (:meth:`~facadebench.detect.sigma.SigmaModel.axis_noise_sigma_px`) of each detection, ``r``
+    (:meth:`~facadebench.detect.sigma.SigmaModel.axis_noise_sigma_px`, its level-noise term
+    with each detection's image noise / contrast) of each detection, ``r``
     its imaged radius, ``spp`` its render's sample count."""
     from facadebench.detect.sigma import load_sigma_model
 
@@ -283,8 +284,13 @@ def _axis_noise_power_laws() -> tuple[tuple[float, float, float], ...]:
         return np.array([float(x[name]) for x in rows])
 
     a, b = col("a_px"), col("b_px")
+    contrast = np.abs(col("contrast"))
     noise = load_sigma_model().axis_noise_sigma_px(
-        sigma_fit_px=col("sigma_fit_px"), rms_px=col("rms_px"), a_px=a, b_px=b
+        sigma_fit_px=col("sigma_fit_px"),
+        rms_px=col("rms_px"),
+        a_px=a,
+        b_px=b,
+        relative_noise=np.where(contrast > 0, col("noise") / np.where(contrast > 0, contrast, 1.0), 0.0),
     )
     r, spp = np.sqrt(a * b), col("spp")
     out = []
