@@ -203,7 +203,7 @@ def test_the_models_noise_part_is_the_share_of_the_residual_above_the_misfit():
 
 def test_a_corrected_eccentricity_leaves_the_models_term_out(brown_scene):
     # detections corrected with the plane normal (the detector's normals) carry no
-    # eccentricity term: their sigma is the model's noise part
+    # eccentricity term: their sigma is the model's noise part (its level-noise term included)
     from facadebench.detect.bias import pinhole_matrix
 
     img = brown_scene.image
@@ -211,6 +211,8 @@ def test_a_corrected_eccentricity_leaves_the_models_term_out(brown_scene):
     K = pinhole_matrix(brown_scene.lens, brown_scene.sensor)
     cor = detect_rings(img, K=K, normals={t: np.array([0.0, 0.0, 1.0]) for t in raw})
     assert cor and all("eccentricity" in d.corrections for d in cor)
+    from facadebench.detect.sigma import relative_noise
+
     m = load_sigma_model()
     got = calibrated_sigma_px(cor, image_width_px=img.shape[1])
     want = m.noise_sigma_px(
@@ -218,6 +220,7 @@ def test_a_corrected_eccentricity_leaves_the_models_term_out(brown_scene):
         rms_px=[d.rms_px for d in cor],
         a_px=[d.ellipse[2] for d in cor],
         b_px=[d.ellipse[3] for d in cor],
+        relative_noise=[relative_noise(d) for d in cor],
     )
     np.testing.assert_allclose(got, want, rtol=1e-12)
 
