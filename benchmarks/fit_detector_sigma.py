@@ -4,7 +4,8 @@
         [--only render|extract|fit] [--scenes NAME,...] [--plot docs/figures/detector_sigma.png]
 
 1. **render** every scene of :data:`FIT_SCENES` (variants of the presets that vary the imaged
-   dot radius, incidence, image noise, contrast, blur, spp (4-64) and family; all Brown
+   dot radius, incidence, image noise (none at all in three), contrast, blur, spp (4-64) and
+   family; all Brown
    lenses; every scene its own seeds) into
    ``WORK/<name>`` (default ``out/sigma``; a rerun resumes);
 2. **extract**: detect every image (default options: no camera, no normals, as
@@ -12,10 +13,12 @@
    ``truth/image_points.csv`` (same image and id, within 3 px), detect again with the true
    lens and plane normal (the raw minus that centre: the detection's true eccentricity and
    distortion bias, ``ecc_col_px``, ``ecc_row_px``), and write one row per detection, what
-   the detector measured (:data:`CSV_COLUMNS`; ``contrast``, ``noise``, ``edge_width_px``
-   and ``flat_noise`` are kept for other model forms and to show that the render's noise
-   does not reach the dot's flat inside; ``spp`` only labels the checks per spp, a user's
-   photo has none), the bias and the true error, to ``detect/data/sigma_fit.csv.gz`` (with
+   the detector measured (:data:`CSV_COLUMNS`; ``noise`` is the detection's
+   ``image_noise`` and ``noise / contrast`` the model's level-noise feature;
+   ``edge_width_px`` and ``flat_noise`` are kept for other model forms and to show that the
+   render's noise does not reach the dot's flat inside; ``spp`` only labels the checks per
+   spp, a user's photo has none), the bias and the true error, to
+   ``detect/data/sigma_fit.csv.gz`` (with
    ``--scenes``, the other scenes' rows of the table are kept);
 3. **fit** the model of :mod:`detect.sigma` by maximum likelihood (:func:`fit_ml`) and write
    ``detect/data/sigma_model.json`` with the fit's date, the data's SHA-256, this command and
