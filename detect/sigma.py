@@ -25,11 +25,12 @@ semi-axes (px), ``r = sqrt(a b)`` the imaged dot radius, ``alpha = acos(b / a)``
 ``f`` the focal length in px (the lens's when it is known, an image set's
 ``camera_nominal.json``'s, else :data:`FOCAL_PER_WIDTH` x the image width).  ``n / C`` is the
 image's sensor noise (``RingDetection.image_noise``) over the dot's contrast: the *level
-noise*, the sensor noise of the white and black levels the sub-pixel edges are measured
-against, which shifts the edges together over long arcs and so moves the centre without
-showing in the edge residual (measured on the own scene of issue 16: its centre error along
-the major axis 1.17 x the model without this term, 1.00 x when rendered without sensor noise;
-docs/conventions.md).  The eccentricity term is dropped for a detection whose eccentricity the detector corrected (``normals``, ``pencil``).
+noise*, the sensor noise of the pixels the edge profiles measure against the white and black
+levels, which shifts the edges of neighbouring profiles together (they share pixels) and so
+moves the centre without showing in the edge residual (measured on the own scene of issue 16:
+its centre error along the major axis 1.17 x the model without this term, 1.00 x when
+rendered without sensor noise; docs/conventions.md, "Level noise").  The eccentricity term is
+dropped for a detection whose eccentricity the detector corrected (``normals``, ``pencil``).
 docs/conventions.md (coded targets) gives the fit's figures and its checks.
 """
 
