@@ -239,7 +239,7 @@ def _render_files(out: Path, stations: Sequence[str]) -> list[str]:
     later stage put into the folder (observations, adjustments)."""
     rels = ["settings.json", "scene.toml", "camera_nominal.json"]
     rels += [f"images/{s}.png" for s in stations]
-    for sub in ("truth", "survey", "colmap"):
+    for sub in ("truth", "survey", "colmap", "export"):
         rels += [
             p.relative_to(out).as_posix()
             for p in (out / sub).rglob("*")

@@ -3,7 +3,8 @@
 Everything here is computed from the scene alone (no rendering): the targets, the cameras
 with their interior and exterior orientation, the exact image points, the surveyor's control
 coordinates (truth plus seeded survey noise), the nominal camera a user knows before
-calibration, and the truth as a COLMAP text model. Each file is written by its module of
+calibration, the truth as a COLMAP text model, and what other tools read (``export/``:
+:mod:`.export_files`). Each file is written by its module of
 :mod:`facadebench.formats` (docs/formats.md names the columns).
 
 A truth-only lens (``traced``, a real lens design; docs/lenses.md) images each target centre
@@ -35,6 +36,8 @@ from facadebench.scenes import frames
 from facadebench.scenes.scene import Camera, Scene
 from facadebench.scenes.truth import ImagePoints as StationPoints
 from facadebench.scenes.truth import image_points
+
+from .export_files import exports
 
 __all__ = [
     "CAMERA_ID",
@@ -356,7 +359,7 @@ def truth_colmap_model(
 
 
 def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLike) -> dict[str, Any]:
-    """Write the truth, survey, nominal camera and COLMAP files of an image set.
+    """Write the truth, survey, nominal camera, COLMAP and export files of an image set.
 
     ``stations``: names of the stations in the set.  Everything is computed before the first
     file is written (a lens that cannot cover the sensor raises first: nothing partial).
@@ -371,17 +374,21 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     control = survey_control_points(scene)
     nominal = nominal_camera(scene, fit=fit)
     model, cc = truth_colmap_model(scene, stations, fit=fit, points=per_station)
+    # what other tools read (export/): OpenCV, Metashape, the markers, a PLY of the targets
+    export = exports(scene, colmap=cc, fit=fit, control=control, targets=targets)
     write_targets(out / "truth" / "targets.csv", targets)
     write_camera_file(out / "truth" / "cameras.json", cameras)
     write_image_points(out / "truth" / "image_points.csv", points)
     write_control_points(out / "survey" / "control_points.csv", control)
     write_camera_file(out / "camera_nominal.json", nominal)
     write_colmap_model(out / "colmap", model)
+    export.write(out)
     facts = {
         "colmap_camera_exact": cc.exact,
         "colmap_camera_max_error_px": cc.max_error_px,
         "survey_seed": scene.render.survey_seed,
     }
+    facts |= export.facts()
     if fit is not None:
         facts["nominal_fit"] = fit.record()
     return facts

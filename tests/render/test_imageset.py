@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from facadebench.camera import OpenCVLens
+from facadebench.formats.metashape_markers import read_marker_reference
 from facadebench.render import imageset
 from facadebench.render.imageset import RenderError, render_image_set
 from facadebench.render.imaging import read_png
@@ -100,6 +101,10 @@ def test_manifest_resume_and_refusal(quick, tmp_path):
         "colmap/images.txt",
         "survey/control_points.csv",
         "camera_nominal.json",
+        "export/opencv_camera.yml",
+        "export/metashape_camera.xml",
+        "export/metashape_markers.csv",
+        "export/targets.ply",
     } <= set(m["files"])
     # the resolved scene reloads to what was rendered
     again = load_scene(str(out / "scene.toml"))
@@ -121,6 +126,8 @@ def test_manifest_resume_and_refusal(quick, tmp_path):
     assert r3.rendered == () and r3.survey_updated and not r2.survey_updated
     assert (out / "images" / "ST3.png").read_bytes() == before
     assert (out / "survey" / "control_points.csv").read_text() != survey_before
+    # the markers are the new survey too
+    assert read_marker_reference(out / "export" / "metashape_markers.csv").sigma_m.max() == 0.004
     assert load_scene(str(out / "scene.toml")).control_cases[0].sigma_m == (0.004, 0.004, 0.004)
     m = json.loads((out / "manifest.json").read_text())
     for rel, digest in m["files"].items():

@@ -232,3 +232,54 @@ def test_calibrated_prior_is_the_truth_off_by_its_errors(quick, model):
         distortion_px(cam.lens, pix, sensor=sensor)
     )
     assert abs(ratio - 0.75) < 0.03
+
+
+@pytest.mark.parametrize("model", ["brown", "opencv", "metashape"])
+def test_exports_project_onto_the_truth_and_record_their_fit(quick, tmp_path, model):
+    """export/: the OpenCV and Metashape cameras image the targets where the truth does (exact,
+    or within the fit error recorded in the manifest's facts), the markers are the survey and
+    the PLY the targets."""
+    from facadebench.formats.control_points import read_control_points
+    from facadebench.formats.metashape_markers import read_marker_reference
+    from facadebench.formats.metashape_xml import read_metashape_xml
+    from facadebench.formats.opencv_yaml import read_opencv_yaml
+    from facadebench.formats.ply import read_ply
+    from facadebench.scenes import frames
+
+    scene = (
+        quick
+        if model == "brown"
+        else _opencv_scene(quick)
+        if model == "opencv"
+        else _new_model_scene(quick, model)
+    )
+    facts = write_truth(scene, scene.station_names, tmp_path)
+    ex = tmp_path / "export"
+    sensor = scene.camera.sensor
+    ocv = read_opencv_yaml(ex / "opencv_camera.yml")
+    ms = read_metashape_xml(ex / "metashape_camera.xml")
+    assert ocv.sensor == sensor and ms.sensor(sensor.pixel_pitch_mm) == sensor
+    X = scene.target_points()
+    for st in scene.station_names:
+        eo = scene.orientation(st)
+        p = frames.camera_from_world(X, X0=eo.X0, R_wc=eo.R_wc)
+        truth = scene.camera.lens.project(p, sensor=sensor)
+        for lens, key in ((ocv.lens, "opencv"), (ms.lens, "metashape")):
+            err = np.linalg.norm(lens.project(p, sensor=sensor) - truth, axis=-1).max()
+            # exact: to rounding; a fit: within its recorded maximum over a dense grid
+            assert err <= facts[f"{key}_camera_max_error_px"] + 1e-9, (key, err)
+    # opencv (k1, k2, p1, p2): exact in both; brown: fitted in both (the OpenCV camera is the
+    # COLMAP fit, the same camera as colmap/); metashape (B2, K4, P3 set): OpenCV's model lacks
+    # them (the COLMAP fit), Metashape's file holds it exactly
+    assert facts["opencv_camera_exact"] == (model == "opencv")
+    assert facts["metashape_camera_exact"] == (model != "brown")
+    if model != "opencv":
+        assert facts["opencv_camera_max_error_px"] == facts["colmap_camera_max_error_px"]
+    survey = read_control_points(tmp_path / "survey" / "control_points.csv")
+    markers = read_marker_reference(ex / "metashape_markers.csv")
+    np.testing.assert_array_equal(markers.target_id, survey.target_id)
+    np.testing.assert_array_equal(markers.xyz_m, survey.xyz_m)
+    np.testing.assert_array_equal(markers.sigma_m, survey.sigma_m)
+    cloud = read_ply(ex / "targets.ply")
+    np.testing.assert_array_equal(cloud.xyz_m, X)
+    np.testing.assert_array_equal(cloud.normal, scene.target_normals())
