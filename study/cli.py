@@ -40,6 +40,7 @@ def _expected_errors():
         from facadebench.render.variant import VariantError
         from facadebench.study.distortion import DistortionConfigError
         from facadebench.study.evaluate import EvaluateError
+        from facadebench.study.external import ExternalError
         from facadebench.study.paper import StudyConfigError
         from facadebench.study.verify import VerifyError
 
@@ -48,6 +49,7 @@ def _expected_errors():
             VariantError,
             AdjustError,
             EvaluateError,
+            ExternalError,
             ImageReadError,
             NothingDetectedError,
             StudyConfigError,
@@ -344,6 +346,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 )
             console.print(ct)
     return 0
+
+
+def cmd_external(args: argparse.Namespace) -> int:
+    from facadebench.study import external
+
+    if args.tool == "colmap":
+        r = external.run_colmap(
+            args.dir, camera_model=args.camera_model, fix_intrinsics=args.fix_intrinsics, seed=args.seed
+        )
+    else:
+        r = external.run_opencv(args.dir, flags=args.flags, observations=args.observations)
+    print(external.summary_line(r))
+    print(f"table: {Path(args.dir) / 'external.md'}")
+    return 0 if r.row["ok"] else 1
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -838,6 +854,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_accept_changed(e)
     e.set_defaults(func=cmd_evaluate)
+    x = sub.add_parser(
+        "external", help="run COLMAP or OpenCV on an image set and score them against its truth"
+    )
+    xs = x.add_subparsers(dest="tool", required=True)
+    xc = xs.add_parser("colmap", help="pycolmap's pipeline (SIFT, exhaustive matching, incremental mapping)")
+    xc.add_argument("dir", help="the image set")
+    xc.add_argument(
+        "--camera-model", help="COLMAP camera model (default SIMPLE_RADIAL), e.g. OPENCV, FULL_OPENCV"
+    )
+    xc.add_argument(
+        "--fix-intrinsics",
+        choices=("truth", "nominal"),
+        help="hold the camera at the truth's or the nominal one",
+    )
+    xc.add_argument("--seed", type=int, default=0, help="pycolmap's random seed (default 0)")
+    xo = xs.add_parser("opencv", help="cv2.calibrateCamera with the detected, surveyed targets")
+    xo.add_argument("dir", help="the image set (with observations.csv: run detect first)")
+    xo.add_argument(
+        "--flags",
+        nargs="*",
+        default=[],
+        metavar="FLAG",
+        help="cv2.CALIB_* flags without the prefix, e.g. RATIONAL_MODEL FIX_K3 ZERO_TANGENT_DIST",
+    )
+    xo.add_argument("--observations", help="observations CSV (default DIR/observations.csv)")
+    for xp in (xc, xo):
+        xp.set_defaults(func=cmd_external)
     v = sub.add_parser(
         "verify", help="check an image set (its observations, adjustments) against the recorded hashes"
     )
