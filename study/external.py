@@ -47,6 +47,7 @@ __all__ = [
     "write_comparison",
     "to_8bit",
     "summary_line",
+    "add_row",
     "calibrate_opencv",
     "OpenCVRun",
 ]
@@ -112,6 +113,7 @@ class ExternalResult:
     row: dict[str, Any]
     evaluation: dict[str, Any] = field(default_factory=dict)
     details: dict[str, Any] = field(default_factory=dict)
+    calibration: OpenCVRun | None = None  # OpenCV's estimate (run_opencv)
 
 
 # ---- shared -----------------------------------------------------------------------------------
@@ -303,7 +305,7 @@ def run_colmap(
         row = _row(
             "COLMAP", None, ok=False, reason=reason, registered=f"0/{n_all}", evaluation={}, seconds=seconds
         )
-        _add_row(d, row)
+        add_row(d, row)
         return ExternalResult("COLMAP", None, row, details={"camera_model": camera_model})
     k, rec = max(recs.items(), key=lambda kv: kv[1].num_reg_images())
     model = work / "model"
@@ -336,7 +338,7 @@ def run_colmap(
         evaluation=evaluation,
         seconds=seconds,
     )
-    _add_row(d, row)
+    add_row(d, row)
     return ExternalResult("COLMAP", model, row, evaluation=evaluation, details=details)
 
 
@@ -390,12 +392,12 @@ def run_opencv(
 
     d = _image_set(folder)
     t0 = time.perf_counter()
+    flag_value = _flags(flags)
     obs_path = Path(observations) if observations is not None else d / "observations.csv"
     if not obs_path.is_file():
         raise ExternalError(
             f"{obs_path}: missing; detect the targets first (`facadebench detect {d}`), or give --observations"
         )
-    flag_value = _flags(flags)
     obs = read_observations(obs_path)
     survey = read_control_points(d / "survey" / "control_points.csv")
     nominal = read_camera_file(d / "camera_nominal.json")
@@ -420,8 +422,10 @@ def run_opencv(
         evaluation=evaluation,
         seconds=seconds,
     )
-    _add_row(d, row)
-    return ExternalResult("OpenCV", out / "model", row, evaluation=evaluation, details=details)
+    add_row(d, row)
+    return ExternalResult(
+        "OpenCV", out / "model", row, evaluation=evaluation, details=details, calibration=run
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -606,7 +610,7 @@ def _own_rows(d: Path, *, score: Callable[[Path, Path], dict] | None = None) -> 
     return rows
 
 
-def _add_row(d: Path, row: Mapping[str, Any]) -> None:
+def add_row(d: str | os.PathLike, row: Mapping[str, Any]) -> None:
     """Replace the tool's row in ``external.csv`` (adding it), refresh facadebench's own rows,
     and write both tables."""
     kept = [

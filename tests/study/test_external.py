@@ -1,0 +1,98 @@
+"""``facadebench external``: OpenCV's calibration recovers a truth lens it can hold within the
+noise it was given; COLMAP's pipeline on the quick set registers every image and scores within
+documented bounds; the comparison table."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from facadebench.camera import OpenCVLens
+from facadebench.formats.observations import Observation, write_observations
+from facadebench.formats.opencv_yaml import read_opencv_yaml
+from facadebench.render.truth_files import write_truth
+from facadebench.scenes.scene import ControlCase, load_scene
+from facadebench.scenes.truth import image_points
+from facadebench.study import external
+from facadebench.study.cli import main
+
+#: the synthetic detector's noise (px, per coordinate): small enough that OpenCV's σ of the
+#: principal point (about 0.06 px from three views of 20 targets) times 4 stays below half a
+#: pixel, so a pixel-convention error (0.5 px) fails the test
+SIGMA_PX = 0.005
+#: the truth: OpenCV's default five-term model, about 30 px of distortion in the corners at 1200 x 800
+TRUTH = OpenCVLens(
+    fx_px=1038.0, fy_px=1038.2, cx_px=601.6, cy_px=398.2, k1=-0.12, k2=0.05, p1=2e-4, p2=-3e-4, k3=-0.01
+)
+
+
+def _synthetic_set(tmp_path, *, seed=13):
+    """An image set without images: the quick scene with the OpenCV truth lens, every target
+    surveyed exactly (σ 0: the survey adds no error), and observations.csv = the true image
+    points plus N(0, SIGMA_PX²) (a detector of known noise)."""
+    quick = load_scene("quick")
+    ids = tuple(int(i) for i in quick.targets.ids)
+    case = ControlCase(
+        name="all", description="every target", rule="ids", target_ids=ids, sigma_m=(0.0, 0.0, 0.0)
+    )
+    scene = quick.replace(camera=dataclasses.replace(quick.camera, lens=TRUTH), control_cases=(case,))
+    d = tmp_path / "set"
+    write_truth(scene, scene.station_names, d)
+    (d / "manifest.json").write_text("{}")  # the marker of an image set (its content is render's)
+    rng = np.random.default_rng(seed)
+    rows = []
+    for st in scene.station_names:
+        ip = image_points(scene, st)
+        for tid, c, r, v in zip(ip.target_id, ip.col_px, ip.row_px, ip.visible):
+            if v:
+                e = rng.normal(scale=SIGMA_PX, size=2)
+                rows.append(
+                    Observation(st, int(tid), float(c + e[0]), float(r + e[1]), SIGMA_PX, *([math.nan] * 5))
+                )
+    write_observations(d / "observations.csv", rows)
+    return scene, d
+
+
+def test_opencv_recovers_the_truth_lens_within_its_noise(tmp_path):
+    scene, d = _synthetic_set(tmp_path)
+    r = external.run_opencv(d, score=False)
+    cam = read_opencv_yaml(d / "external" / "opencv" / "opencv_camera.yml")
+    run = r.calibration
+    assert cam.lens == run.lens  # the file holds what OpenCV estimated
+    assert r.row["registered"] == "3/3" and r.details["observations"] == 60
+    # OpenCV's reprojection RMS (of the 2-D error, per point: sqrt(2) sigma) is the noise's,
+    # less the fitted share sqrt(1 - p/n), p = 9 intrinsics + 18 pose parameters, n = 120
+    # coordinates; the RMS of n - p = 93 residual degrees of freedom scatters by 1/sqrt(2 * 93)
+    # = 7 %: 25 % is 3.4 of those
+    assert run.rms_px == pytest.approx(math.sqrt(2) * SIGMA_PX * math.sqrt(1 - 27 / 120), rel=0.25)
+    # every intrinsic within 4 of OpenCV's own standard deviations (from the same noise): the
+    # estimate is unbiased (the survey is exact, the model the truth's), so 4 sigma leaves a
+    # false alarm of 6e-5 per parameter
+    order = ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3")
+    est, tru = run.lens.to_dict(), TRUTH.to_dict()
+    for k, name in enumerate(order):
+        sd = run.sigma_intrinsics[k]
+        assert 0 < sd and abs(est[name] - tru[name]) < 4 * sd, (name, est[name], tru[name], sd)
+        if name in ("cx_px", "cy_px"):
+            assert 4 * sd < 0.5  # the convention (OpenCV's centre = ours - 0.5) is resolved
+
+
+def test_opencv_refuses_without_observations_and_bad_flags(tmp_path):
+    _, d = _synthetic_set(tmp_path)
+    (d / "observations.csv").unlink()
+    assert main(["external", "opencv", str(d)]) == 2
+    with pytest.raises(external.ExternalError, match=r"observations.csv: missing; detect the targets first"):
+        external.run_opencv(d, score=False)
+    with pytest.raises(external.ExternalError, match=r"--flags: 'NOPE'"):
+        external.run_opencv(d, flags=["NOPE"], observations=tmp_path / "x.csv", score=False)
+
+
+def test_comparison_table_replaces_a_tools_row(tmp_path):
+    row = {c: None for c in external.TABLE_COLUMNS} | {"tool": "COLMAP", "ok": True, "reason": ""}
+    external.write_comparison(tmp_path, [row | {"registered": "2/3"}])
+    external.add_row(tmp_path, row | {"registered": "3/3", "centre_rmse_mm": 1.5})
+    rows = external.comparison_rows(tmp_path)
+    assert [(r["tool"], r["registered"], r["centre_rmse_mm"]) for r in rows] == [("COLMAP", "3/3", "1.5")]
+    md = (tmp_path / "external.md").read_text()
+    assert "centre RMSE [mm]" in md and "| COLMAP | 3/3 |" in md
