@@ -11,6 +11,10 @@ file                       module                          record
 ``truth/image_points.csv`` :mod:`.image_points`            :class:`ImagePoints`
 camera JSON                :mod:`.cameras`                 :class:`CameraFile`
 COLMAP text model          :mod:`.colmap`                  :class:`ColmapModel`
+OpenCV camera YAML         :mod:`.opencv_yaml`             :class:`OpenCVCameraFile`
+Metashape calibration XML  :mod:`.metashape_xml`           :class:`MetashapeCalibration`
+Metashape marker CSV       :mod:`.metashape_markers`       :class:`ControlPoints`
+``export/targets.ply``     :mod:`.ply`                     :class:`TargetCloud`
 ``manifest.json``          :mod:`.manifest`                :class:`Manifest`
 ``settings.json``          :mod:`.manifest`                :class:`Settings`
 ``*.inputs.json``          :mod:`.manifest`                :class:`ObservationInputs`

@@ -2,7 +2,8 @@
 
 The folder holds ``images/<station>.png`` (16-bit grey), the resolved ``scene.toml``, the
 exact truth (``truth/``), the surveyor's control coordinates (``survey/``), the nominal camera
-(``camera_nominal.json``), the truth as a COLMAP text model (``colmap/``) and
+(``camera_nominal.json``), the truth as a COLMAP text model (``colmap/``), what other tools
+read (``export/``: OpenCV and Metashape cameras, Metashape markers, a PLY of the targets) and
 ``manifest.json`` (versions, variant, seeds, settings, a hash of every file).
 
 Every file is written atomically, ``manifest.json`` and ``settings.json`` by
