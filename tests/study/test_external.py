@@ -96,3 +96,25 @@ def test_comparison_table_replaces_a_tools_row(tmp_path):
     assert [(r["tool"], r["registered"], r["centre_rmse_mm"]) for r in rows] == [("COLMAP", "3/3", "1.5")]
     md = (tmp_path / "external.md").read_text()
     assert "centre RMSE [mm]" in md and "| COLMAP | 3/3 |" in md
+
+
+@pytest.fixture(scope="module")
+def quick_set(tmp_path_factory):
+    """The quick preset rendered small (600 x 400 px, 4 spp: about 3 s), as in the README."""
+    from facadebench.render.imageset import render_image_set
+
+    d = tmp_path_factory.mktemp("quick") / "set"
+    render_image_set(load_scene("quick"), d, spp=4, resolution_scale=0.5, progress=False)
+    return d
+
+
+@pytest.mark.slow
+def test_colmap_with_the_truth_camera_fixed_registers_every_image(quick_set):
+    """The truth's FULL_OPENCV fit of the quick set's Brown lens has rational terms of a few
+    units; COLMAP's mapper discards such a camera as bogus (max_extra_param = 1) unless the
+    check is lifted for a fixed camera: then all three images register."""
+    r = external.run_colmap(quick_set, fix_intrinsics="truth", score=False)
+    assert r.details["camera_model"] == "FULL_OPENCV"
+    assert r.row["registered"] == "3/3" and r.details["reconstructions"] == 1, r.row
+    with pytest.raises(external.ExternalError, match="--camera-model SIMPLE_RADIAL: --fix-intrinsics truth"):
+        external.run_colmap(quick_set, fix_intrinsics="truth", camera_model="SIMPLE_RADIAL", score=False)
