@@ -29,11 +29,16 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from facadebench.scenes.io import atomic_write_text
+
+if TYPE_CHECKING:
+    from facadebench.camera import LensModel, Sensor
+    from facadebench.formats.control_points import ControlPoints
+    from facadebench.formats.observations import ObservationTable
 
 __all__ = [
     "ExternalError",
@@ -438,8 +443,8 @@ class OpenCVRun:
     fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6, s1..s4, tau_x, tau_y) and the images
     ``left_out``."""
 
-    lens: Any
-    sensor: Any
+    lens: LensModel
+    sensor: Sensor
     images: tuple[str, ...]
     R_cw: np.ndarray
     t_m: np.ndarray
@@ -510,7 +515,15 @@ class OpenCVRun:
         write_colmap_model(folder / "model", model)
 
 
-def calibrate_opencv(obs, survey, nominal_lens, sensor, *, flags: int, min_points: int = 6) -> OpenCVRun:
+def calibrate_opencv(
+    obs: ObservationTable,
+    survey: ControlPoints,
+    nominal_lens: LensModel,
+    sensor: Sensor,
+    *,
+    flags: int,
+    min_points: int = 6,
+) -> OpenCVRun:
     """``cv2.calibrateCameraExtended`` of the observations ``obs`` (an ObservationTable) of the
     surveyed targets ``survey`` (ControlPoints), started at ``nominal_lens``'s pinhole on
     ``sensor`` with the calibration ``flags`` (``cv2.CALIB_*``, or-ed); see :func:`run_opencv`.
