@@ -17,6 +17,8 @@ EXAMPLES: dict[str, str] = {
     "adjust": "facadebench adjust out/quick --control case1 --ap brown -o out/quick/adj",
     "evaluate": "facadebench evaluate out/quick/adj",
     "verify": "facadebench verify out/quick",
+    "external": "facadebench external colmap out/quick",
+    "external opencv": "facadebench external opencv out/quick --flags FIX_K3",
     "study": "facadebench study paper -o out/paper --scale 0.5 --spp 16",
     "study distortion": "facadebench study distortion -o out/distortion --quick",
     "demo": "facadebench demo -o out/demo",
