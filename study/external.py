@@ -9,8 +9,8 @@ external``; docs/formats.md, "External tools").
 - :func:`run_opencv`: ``cv2.calibrateCamera`` with the detected targets (``DIR/observations.csv``)
   that have surveyed coordinates (``DIR/survey/control_points.csv``), started at the nominal
   camera, into ``DIR/external/opencv/`` (``opencv_camera.yml``, and ``model/``: a COLMAP text
-  model of the calibrated camera, the poses from ``rvecs``/``tvecs`` and the control points
-  used), scored the same way.
+  model of the calibrated camera and the poses from ``rvecs``/``tvecs``, its 2-D observations
+  without 3-D points: OpenCV estimates none), scored the same way.
 
 Both add (or replace) their row in ``DIR/external.csv`` and ``DIR/external.md``: facadebench's
 own adjustment (each ``DIR/*/adjustment.json`` folder), COLMAP and OpenCV, each scored by the
@@ -389,8 +389,8 @@ def run_opencv(
     The camera starts at the nominal camera's pinhole (``camera_nominal.json``: focal length,
     the image centre, no distortion; ``CALIB_USE_INTRINSIC_GUESS``, needed for a non-planar
     field and harmless for a planar one); ``flags``: :data:`OPENCV_FLAGS` names.  Writes
-    ``opencv_camera.yml`` and ``model/`` (a COLMAP text model: the camera, the poses, the
-    control points used) into ``folder/external/opencv/``; scored as for :func:`run_colmap`."""
+    ``opencv_camera.yml`` and ``model/`` (a COLMAP text model: the camera, the poses, no 3-D
+    points) into ``folder/external/opencv/``; scored as for :func:`run_colmap`."""
     from facadebench.formats.cameras import read_camera_file
     from facadebench.formats.control_points import read_control_points
     from facadebench.formats.observations import read_observations
@@ -483,13 +483,9 @@ class OpenCVRun:
             folder / "opencv_camera.yml", OpenCVCameraFile(lens=self.lens, sensor=self.sensor, comment=note)
         )
         cc = self.lens.colmap_camera(self.sensor)
-        index = {int(t): k for k, t in enumerate(self.point_ids)}
-        tracks: list[list[tuple[int, int]]] = [[] for _ in self.point_ids]
         images = []
         for i, name in enumerate(self.images, start=1):
-            ids, px = self.target_ids[i - 1], self.pixels_px[i - 1]
-            for j, tid in enumerate(ids):
-                tracks[index[int(tid)]].append((i, j))
+            px = self.pixels_px[i - 1]
             images.append(
                 ColmapModelImage(
                     image_id=i,
@@ -498,17 +494,19 @@ class OpenCVRun:
                     camera_id=1,
                     name=f"{name}.png",
                     xy_px=np.asarray(px, float).reshape(-1, 2),
-                    point3d_id=np.asarray(ids, np.int64),
+                    # the observations, without 3-D points: OpenCV estimates none (the control
+                    # points are its input, their error the survey's)
+                    point3d_id=np.full(len(px), -1, np.int64),
                 )
             )
         model = ColmapModel(
             cameras=(ColmapModelCamera(1, cc.model, self.sensor.width_px, self.sensor.height_px, cc.params),),
             images=tuple(images),
-            point_id=np.asarray(self.point_ids, np.int64),
-            xyz_m=np.asarray(self.xyz_m, float).reshape(-1, 3),
-            rgb=np.full((len(self.point_ids), 3), 255, np.int64),
-            error_px=np.zeros(len(self.point_ids)),
-            tracks=tuple(tuple(t) for t in tracks),
+            point_id=np.zeros(0, np.int64),
+            xyz_m=np.zeros((0, 3)),
+            rgb=np.zeros((0, 3), np.int64),
+            error_px=np.zeros(0),
+            tracks=(),
             comment=f"facadebench external opencv: {note}"
             + ("" if cc.exact else f"; COLMAP fit max error {cc.max_error_px:.4f} px"),
         )
