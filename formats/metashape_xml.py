@@ -64,7 +64,7 @@ _ELEMENTS = {
     "p3": "p3",
     "p4": "p4",
 }
-_FIT_COLUMNS = 61
+_FIT_COLUMNS = 31
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ def metashape_camera_of(
     lens; the exact conversion of its exact OpenCV camera (``opencv``: :func:`~.opencv_yaml.
     opencv_camera_of`, computed when None) where Metashape's model holds it
     (``MetashapeLens.from_opencv``: no k4–k6, no thin prism); else the ``metashape`` model with
-    every group free fitted to the lens's rays over a 61-column pixel grid reaching the corners
+    every group free fitted to the lens's rays over a 31-column pixel grid reaching the corners
     (:func:`facadebench.camera.lens_fit.fit_continued`, noise-free), its maximum error over a
     dense 241-column grid recorded.  ``note``: the comment of a fitted camera (default: what was
     fitted)."""

@@ -148,7 +148,7 @@ def _metashape_project(xml_path, p_cam):
 
 @pytest.mark.parametrize(
     "name",
-    # the thin-prism lens's Metashape fit takes about 8 s (its continuation through every preset)
+    # the thin-prism lens's Metashape fit takes about 5 s (its continuation through every preset)
     [pytest.param(n, marks=pytest.mark.slow) if n == "opencv_thin_prism" else n for n in sorted(LENSES)],
 )
 def test_metashape_xml_projects_as_the_lens(tmp_path, name):
