@@ -163,7 +163,10 @@ def _score(result: Path, truth: Path) -> dict[str, Any]:
 
     ev = evaluate_result(result, truth_folder=truth, align=True)
     doc = ev.to_json()
-    return json.loads(doc) if isinstance(doc, str) else dict(doc)
+    doc = json.loads(doc) if isinstance(doc, str) else dict(doc)
+    folder = result if result.is_dir() else result.parent
+    atomic_write_text(folder / "evaluation.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return doc
 
 
 def to_8bit(image: np.ndarray, *, white: float) -> np.ndarray:
