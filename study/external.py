@@ -25,6 +25,7 @@ import io
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -217,6 +218,44 @@ def _fixed_camera(d: Path, which: str):
     raise ExternalError(f"--fix-intrinsics: {which!r}; choose truth or nominal")
 
 
+def _colmap_pipeline(pycolmap, work: Path, img_dir: Path, *, camera_model: str, fixed, threads: int) -> dict:
+    """Feature extraction, exhaustive matching and incremental mapping into ``work``; the
+    reconstructions by index."""
+    db = work / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = camera_model
+    if fixed is not None:
+        reader.camera_params = _colmap_params(fixed)
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = int(threads)
+    extraction.use_gpu = False
+    pycolmap.extract_features(
+        db,
+        img_dir,
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = int(threads)
+    matching.use_gpu = False
+    pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = int(threads)
+    if fixed is not None:
+        opts.ba_refine_focal_length = False
+        opts.ba_refine_principal_point = False
+        opts.ba_refine_extra_params = False
+        # COLMAP discards a camera with a distortion term beyond 1 as "bogus"; a fixed camera is
+        # the truth's (a rational FULL_OPENCV fit has terms of a few units) or the nominal one
+        opts.max_extra_param = 1e9
+    sparse = work / "sparse"
+    sparse.mkdir(parents=True, exist_ok=True)
+    recs = pycolmap.incremental_mapping(db, img_dir, sparse, options=opts)
+    return recs
+
+
 def run_colmap(
     folder: str | os.PathLike,
     *,
@@ -274,38 +313,18 @@ def run_colmap(
     db = work / "database.db"
     for stale in (db, work / "database.db-shm", work / "database.db-wal"):
         stale.unlink(missing_ok=True)
+    for stale in (work / "sparse", work / "model"):  # an earlier run's reconstructions
+        shutil.rmtree(stale, ignore_errors=True)
     pycolmap.set_random_seed(int(seed))
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = camera_model
-    if fixed is not None:
-        reader.camera_params = _colmap_params(fixed)
-    extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = int(num_threads)
-    extraction.use_gpu = False
-    pycolmap.extract_features(
-        db,
-        img_dir,
-        camera_mode=pycolmap.CameraMode.SINGLE,
-        reader_options=reader,
-        extraction_options=extraction,
-        device=pycolmap.Device.cpu,
-    )
-    matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = int(num_threads)
-    matching.use_gpu = False
-    pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
-    opts = pycolmap.IncrementalPipelineOptions()
-    opts.num_threads = int(num_threads)
-    if fixed is not None:
-        opts.ba_refine_focal_length = False
-        opts.ba_refine_principal_point = False
-        opts.ba_refine_extra_params = False
-        # COLMAP discards a camera with a distortion term beyond 1 as "bogus"; a fixed camera is
-        # the truth's (a rational FULL_OPENCV fit has terms of a few units) or the nominal one
-        opts.max_extra_param = 1e9
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 2  # COLMAP's own log: errors only (it logs every step)
+    try:
+        recs = _colmap_pipeline(
+            pycolmap, work, img_dir, camera_model=camera_model, fixed=fixed, threads=num_threads
+        )
+    finally:
+        pycolmap.logging.minloglevel = level
     sparse = work / "sparse"
-    sparse.mkdir(parents=True, exist_ok=True)
-    recs = pycolmap.incremental_mapping(db, img_dir, sparse, options=opts)
     seconds = time.perf_counter() - t0
     n_all = len(pngs)
     if not recs:
