@@ -219,6 +219,11 @@ def read_metashape_xml(path: str | os.PathLike) -> MetashapeCalibration:
             f"{path}: <projection>: {kind!r}; only Metashape's frame camera is read "
             "(fisheye, spherical and cylindrical have other models)"
         )
+    if root.find("f") is None and root.find("fx") is not None:
+        raise FormatError(
+            f"{path}: <f>: missing; <fx>, <fy> and absolute <cx>, <cy> are PhotoScan's older calibration "
+            "format: export the calibration again from Metashape 1.6 or later"
+        )
     size = {}
     for tag in ("width", "height"):
         v = value(tag, required=True)

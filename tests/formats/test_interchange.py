@@ -177,15 +177,17 @@ def test_metashape_xml_projects_as_the_lens(tmp_path, name):
 def test_metashape_xml_reader_errors(tmp_path):
     path = write_metashape_xml(tmp_path / "c.xml", metashape_camera_of(METASHAPE_EXACT, SENSOR))
     text = path.read_text()
-    for tag, bad in {
-        "f": text.replace("<f>1000</f>", ""),
-        "projection": text.replace("frame", "fisheye"),
-        "width": text.replace(f"<width>{W}</width>", "<width>-3</width>"),
-        "k1": text.replace("<k1>-0.9</k1>", "<k1>abc</k1>"),
-    }.items():
-        p = tmp_path / f"bad_{tag}.xml"
+    cases = [
+        ("f", text.replace("<f>1000</f>", ""), "missing"),
+        ("projection", text.replace("frame", "fisheye"), "only Metashape's frame camera"),
+        ("width", text.replace(f"<width>{W}</width>", "<width>-3</width>"), "positive integer"),
+        ("k1", text.replace("<k1>-0.9</k1>", "<k1>abc</k1>"), "not a number"),
+        ("f", text.replace("<f>1000</f>", "<fx>1000</fx><fy>1000</fy>"), "PhotoScan's older calibration"),
+    ]
+    for k, (tag, bad, why) in enumerate(cases):
+        p = tmp_path / f"bad_{k}.xml"
         p.write_text(bad)
-        with pytest.raises(FormatError, match=f"{p}: <{tag}>"):
+        with pytest.raises(FormatError, match=f"{p}: <{tag}>: .*{why}"):
             read_metashape_xml(p)
 
 
