@@ -332,7 +332,7 @@ def run_colmap(
         row = _row(
             "COLMAP", None, ok=False, reason=reason, registered=f"0/{n_all}", evaluation={}, seconds=seconds
         )
-        add_row(d, row)
+        add_row(d, row, score_own=score)
         return ExternalResult("COLMAP", None, row, details={"camera_model": camera_model})
     k, rec = max(recs.items(), key=lambda kv: kv[1].num_reg_images())
     model = work / "model"
@@ -365,7 +365,7 @@ def run_colmap(
         evaluation=evaluation,
         seconds=seconds,
     )
-    add_row(d, row)
+    add_row(d, row, score_own=score)
     return ExternalResult("COLMAP", model, row, evaluation=evaluation, details=details)
 
 
@@ -449,7 +449,7 @@ def run_opencv(
         evaluation=evaluation,
         seconds=seconds,
     )
-    add_row(d, row)
+    add_row(d, row, score_own=score)
     return ExternalResult(
         "OpenCV", out / "model", row, evaluation=evaluation, details=details, calibration=run
     )
@@ -643,13 +643,16 @@ def _own_rows(d: Path, *, score: Callable[[Path, Path], dict] | None = None) -> 
     return rows
 
 
-def add_row(d: str | os.PathLike, row: Mapping[str, Any]) -> None:
-    """Replace the tool's row in ``external.csv`` (adding it), refresh facadebench's own rows,
-    and write both tables."""
+def add_row(d: str | os.PathLike, row: Mapping[str, Any], *, score_own: bool = True) -> None:
+    """Replace the tool's row in ``external.csv`` (adding it), refresh facadebench's own rows
+    (scored again with ``score_own``, else kept as they are), and write both tables."""
+    d = Path(d)
     kept = [
-        r for r in comparison_rows(d) if r["tool"] != row["tool"] and not r["tool"].startswith("facadebench")
+        r
+        for r in comparison_rows(d)
+        if r["tool"] != row["tool"] and not (score_own and r["tool"].startswith("facadebench"))
     ]
-    rows = _own_rows(d) + kept + [dict(row)]
+    rows = (_own_rows(d) if score_own else []) + kept + [dict(row)]
     order = {"facadebench": 0, "COLMAP": 1, "OpenCV": 2}
     rows.sort(key=lambda r: order.get(r["tool"].split(" ")[0], 3))
     write_comparison(d, rows)
