@@ -10,7 +10,8 @@ file                       module                          record
 ``truth/targets.csv``      :mod:`.targets`                 :class:`Targets`
 ``truth/image_points.csv`` :mod:`.image_points`            :class:`ImagePoints`
 camera JSON                :mod:`.cameras`                 :class:`CameraFile`
-COLMAP text model          :mod:`.colmap`                  :class:`ColmapModel`
+COLMAP model (text, bin)   :mod:`.colmap`                  :class:`ColmapModel`
+``evaluation.json``        :mod:`.evaluation`              a JSON object (its keys checked)
 OpenCV camera YAML         :mod:`.opencv_yaml`             :class:`OpenCVCameraFile`
 Metashape calibration XML  :mod:`.metashape_xml`           :class:`MetashapeCalibration`
 Metashape marker CSV       :mod:`.metashape_markers`       :class:`ControlPoints`
