@@ -91,7 +91,7 @@ FIGURES = (
     ("n_images", "poses.n_images", "", "images scored"),
     ("centre_rmse_mm", "poses.centre_rmse_mm", "mm", "centre RMSE"),
     ("rotation_rmse_deg", "poses.rotation_rmse_deg", "deg", "rotation RMSE"),
-    ("scale_error", "poses.scale_error", "1", "scale error"),
+    ("scale_error", "poses.scale_error", "", "scale error (relative)"),
     ("proj_diff_rms_px", "intrinsics.proj_diff_rms_px", "px", "camera RMS"),
     ("proj_diff_max_px", "intrinsics.proj_diff_max_px", "px", "camera max"),
     ("focal_error_px", "intrinsics.focal_error_px", "px", "focal error"),
@@ -157,17 +157,14 @@ def _row(
     return row
 
 
-def _score(result: Path, truth: Path) -> dict[str, Any]:
-    """evaluate_result's figures of ``result`` against the image set ``truth``, written to
-    ``evaluation.json`` beside the result (the evaluator's own output)."""
-    from facadebench.study.evaluate import evaluate_result
+def _score(result: Path, truth: Path, *, align: bool) -> dict[str, Any]:
+    """evaluate_result's figures of ``result`` against the image set ``truth``; its
+    ``evaluation.json`` and plots are written beside the result (``facadebench evaluate``'s)."""
+    from facadebench.study.evaluate import evaluate_result, evaluation_folder, write_evaluation
 
-    ev = evaluate_result(result, truth_folder=truth, align=True)
-    doc = ev.to_json()
-    doc = json.loads(doc) if isinstance(doc, str) else dict(doc)
-    folder = result if result.is_dir() else result.parent
-    atomic_write_text(folder / "evaluation.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    return doc
+    ev = evaluate_result(result, truth_folder=truth, align=align)
+    write_evaluation(ev, evaluation_folder(result))
+    return ev.to_json()
 
 
 def to_8bit(image: np.ndarray, *, white: float) -> np.ndarray:
@@ -327,13 +324,14 @@ def run_colmap(
     sparse = work / "sparse"
     seconds = time.perf_counter() - t0
     n_all = len(pngs)
+    tool = f"COLMAP ({camera_model}{f', fixed at the {fix_intrinsics} camera' if fix_intrinsics else ''})"
     if not recs:
         reason = "COLMAP reconstructed nothing (no initial image pair)"
         row = _row(
-            "COLMAP", None, ok=False, reason=reason, registered=f"0/{n_all}", evaluation={}, seconds=seconds
+            tool, None, ok=False, reason=reason, registered=f"0/{n_all}", evaluation={}, seconds=seconds
         )
         add_row(d, row, score_own=score)
-        return ExternalResult("COLMAP", None, row, details={"camera_model": camera_model})
+        return ExternalResult(tool, None, row, details={"camera_model": camera_model})
     k, rec = max(recs.items(), key=lambda kv: kv[1].num_reg_images())
     model = work / "model"
     model.mkdir(parents=True, exist_ok=True)
@@ -357,7 +355,7 @@ def run_colmap(
     if ok and n_reg < n_all:
         reason = f"{n_all - n_reg} of {n_all} images not registered"
     row = _row(
-        "COLMAP",
+        tool,
         model,
         ok=ok,
         reason=reason,
@@ -366,15 +364,15 @@ def run_colmap(
         seconds=seconds,
     )
     add_row(d, row, score_own=score)
-    return ExternalResult("COLMAP", model, row, evaluation=evaluation, details=details)
+    return ExternalResult(tool, model, row, evaluation=evaluation, details=details)
 
 
-def _safe_score(result: Path, truth: Path) -> tuple[dict, bool, str]:
+def _safe_score(result: Path, truth: Path, *, align: bool = True) -> tuple[dict, bool, str]:
     """(figures, ok, reason): an evaluation the evaluator refuses is a row with its reason."""
     from facadebench.study.evaluate import EvaluateError
 
     try:
-        return _score(result, truth), True, ""
+        return _score(result, truth, align=align), True, ""
     except (EvaluateError, ValueError) as e:
         return {}, False, str(e).splitlines()[0] if str(e) else type(e).__name__
 
@@ -436,12 +434,15 @@ def run_opencv(
     atomic_write_text(out / "run.json", json.dumps(details, indent=2) + "\n")
     evaluation, ok, reason = ({}, True, "")
     if score:
-        evaluation, ok, reason = _safe_score(out / "model", d)
+        # OpenCV's poses are in the survey's frame (the object frame): scored as they are, so its
+        # datum and scale errors show (evaluate --no-align)
+        evaluation, ok, reason = _safe_score(out / "model", d, align=False)
     n_all = len(set(obs.image))
+    tool = f"OpenCV ({' '.join(flags) or 'default flags'})"
     if ok and run.left_out:
         reason = f"left out (fewer than {min_points} surveyed targets): {', '.join(run.left_out)}"
     row = _row(
-        "OpenCV",
+        tool,
         out / "model",
         ok=ok,
         reason=reason,
@@ -450,9 +451,7 @@ def run_opencv(
         seconds=seconds,
     )
     add_row(d, row, score_own=score)
-    return ExternalResult(
-        "OpenCV", out / "model", row, evaluation=evaluation, details=details, calibration=run
-    )
+    return ExternalResult(tool, out / "model", row, evaluation=evaluation, details=details, calibration=run)
 
 
 @dataclass(frozen=True, eq=False)
@@ -658,13 +657,17 @@ def add_row(d: str | os.PathLike, row: Mapping[str, Any], *, score_own: bool = T
     write_comparison(d, rows)
 
 
-def _cell(v: Any) -> str:
+def _cell(v: Any, *, digits: int | None = 4) -> str:
+    """A table cell: empty for None; floats with ``digits`` significant digits (None: ``repr``,
+    the CSV's exact round trip)."""
     if v is None or v == "":
         return ""
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
-        return "" if not math.isfinite(v) else f"{v:.6g}"
+        if not math.isfinite(v):
+            return ""
+        return repr(v) if digits is None else f"{v:.{digits}g}"
     return str(v)
 
 
@@ -676,7 +679,7 @@ def write_comparison(folder: str | os.PathLike, rows: Sequence[Mapping[str, Any]
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(TABLE_COLUMNS)
     for r in rows:
-        w.writerow([_cell(r.get(c)) for c in TABLE_COLUMNS])
+        w.writerow([_cell(r.get(c), digits=None) for c in TABLE_COLUMNS])
     csv_path = atomic_write_text(d / "external.csv", buf.getvalue())
     head = (
         ["tool", "registered"] + [f"{label} [{u}]" if u else label for _, _, u, label in FIGURES] + ["note"]

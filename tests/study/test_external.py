@@ -120,23 +120,34 @@ def test_colmap_with_the_truth_camera_fixed_registers_every_image(quick_set):
         external.run_colmap(quick_set, fix_intrinsics="truth", camera_model="SIMPLE_RADIAL", score=False)
 
 
-#: bounds of COLMAP on the quick set at 600 x 400 px (seed 0 gives about a third of each; see
-#: the test's docstring)
-CENTRE_MM, ROTATION_DEG, FOCAL_PX, PROJ_RMS_PX, SURFACE_MEDIAN_MM = 5.0, 0.6, 4.0, 3.0, 3.0
+#: bounds of COLMAP on the quick set at 600 x 400 px: about three times what seed 0 gives
+#: (centre RMSE 1.5 mm, rotation 0.18 deg, focal length -1.1 px, projection difference RMS
+#: 0.44 px over the sensor (SIMPLE_RADIAL's one radial term against the Brown truth, principal
+#: point held at the centre), surface distance median 3.8 mm, p95 16 mm: a ground pixel is
+#: 10.6 mm at 5.5 m and 519 px, SIFT's 0.1-0.2 px give 1-2 mm across and ~4 mm in depth at a
+#: base of a third of the distance)
+CENTRE_MM, ROTATION_DEG, FOCAL_PX, PROJ_RMS_PX, SURFACE_MEDIAN_MM, SURFACE_P95_MM = (
+    5.0,
+    0.6,
+    4.0,
+    1.5,
+    12.0,
+    50.0,
+)
 
 
 @pytest.mark.slow
 def test_colmap_on_the_quick_set_registers_every_image_and_scores_within_bounds(quick_set, capsys):
     """COLMAP's own pipeline (SIMPLE_RADIAL, focal length free) on the quick set at 600 x 400 px.
 
-    Bounds: about three times what seed 0 gives here, far below what a failed or
+    Bounds (above): about three times what seed 0 gives here, far below what a failed or
     mis-registered reconstruction gives (metres, tens of degrees, a focal length off by 20 %:
     COLMAP starts at 1.2 x the larger side = 720 px against the true 519 px)."""
     import json
 
     assert main(["external", "colmap", str(quick_set)]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("COLMAP: 3/3 images") and "external.md" in out
+    assert out.startswith("COLMAP (SIMPLE_RADIAL): 3/3 images") and "external.md" in out
     ev = json.loads((quick_set / "external" / "colmap" / "model" / "evaluation.json").read_text())
     assert ev["alignment"] == "similarity_on_centres" and ev["poses"]["n_images"] == 3
     assert ev["poses"]["centre_rmse_mm"] < CENTRE_MM
@@ -145,5 +156,12 @@ def test_colmap_on_the_quick_set_registers_every_image_and_scores_within_bounds(
     assert ev["intrinsics"]["proj_diff_rms_px"] < PROJ_RMS_PX
     assert ev["points"]["n"] > 500 and ev["points"]["rmse_mm"] is None  # a feature cloud, no target ids
     assert abs(ev["points"]["surface_distance_median_mm"]) < SURFACE_MEDIAN_MM
+    assert ev["points"]["surface_distance_p95_mm"] < SURFACE_P95_MM
     rows = external.comparison_rows(quick_set)
-    assert [r["tool"] for r in rows] == ["COLMAP"] and rows[0]["registered"] == "3/3"
+    row = next(r for r in rows if r["tool"] == "COLMAP (SIMPLE_RADIAL)")
+    assert row["registered"] == "3/3" and float(row["centre_rmse_mm"]) == pytest.approx(
+        ev["poses"]["centre_rmse_mm"]
+    )
+    assert "COLMAP (FULL_OPENCV, fixed at the truth camera)" in {
+        r["tool"] for r in rows
+    }  # the other run's row
