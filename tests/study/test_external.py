@@ -56,11 +56,19 @@ def _synthetic_set(tmp_path, *, seed=13):
 
 def test_opencv_recovers_the_truth_lens_within_its_noise(tmp_path):
     scene, d = _synthetic_set(tmp_path)
-    r = external.run_opencv(d, score=False)
+    r = external.run_opencv(d)
     cam = read_opencv_yaml(d / "external" / "opencv" / "opencv_camera.yml")
     run = r.calibration
     assert cam.lens == run.lens  # the file holds what OpenCV estimated
     assert r.row["registered"] == "3/3" and r.details["observations"] == 60
+    # scored by evaluate in OpenCV's own datum (the survey's frame, no alignment): the camera's
+    # projection difference over the sensor stays within a few noise sigma (0.005 px); a
+    # pixel-convention error (0.5 px) or a wrong pose frame would show a hundredfold
+    ev = r.evaluation
+    assert ev["alignment"] == "none" and ev["poses"]["n_images"] == 3 and ev["points"]["n"] is None
+    assert ev["intrinsics"]["proj_diff_rms_px"] < 10 * SIGMA_PX
+    assert (d / "external" / "opencv" / "model" / "evaluation.json").is_file()
+    assert "| OpenCV (default flags) | 3/3 | 3 |" in (d / "external.md").read_text()
     # OpenCV's reprojection RMS (of the 2-D error, per point: sqrt(2) sigma) is the noise's,
     # less the fitted share sqrt(1 - p/n), p = 9 intrinsics + 18 pose parameters, n = 120
     # coordinates; the RMS of n - p = 93 residual degrees of freedom scatters by 1/sqrt(2 * 93)
