@@ -848,15 +848,34 @@ def _load_colmap(folder: Path) -> LoadedResult:
     )
 
 
+def _load_camera_file(p: Path) -> LoadedResult:
+    """An OpenCV camera YAML or a Metashape calibration XML: a camera only (scored as
+    intrinsics; the pitch, which neither needs for its pixels, is taken as 1 mm where the file
+    has none: evaluate_intrinsics projects on the truth's sensor)."""
+    from facadebench.formats.metashape_xml import read_metashape_xml
+    from facadebench.formats.opencv_yaml import read_opencv_yaml
+
+    try:
+        if p.suffix.lower() == ".xml":
+            cal = read_metashape_xml(p)
+            return LoadedResult("metashape", p, None, {}, cal.lens, cal.sensor(1.0))
+        cam = read_opencv_yaml(p, pixel_pitch_mm=1.0)
+        return LoadedResult("opencv", p, None, {}, cam.lens, cam.sensor)
+    except FormatError as e:
+        raise EvaluateError(str(e)) from None
+
+
 def load_result(result: str | os.PathLike, *, free: bool = False) -> LoadedResult:
     """Read a result for :func:`evaluate_result`: an adjustment folder (``adjustment.json``,
-    ``points.csv``), a COLMAP model (text or binary: its folder or one of its files) or a
-    points CSV.  :class:`EvaluateError` (one line) for anything else."""
+    ``points.csv``), a COLMAP model (text or binary: its folder or one of its files), an OpenCV
+    camera YAML (``.yml``, ``.yaml``) or Metashape calibration XML (``.xml``) or a points CSV.  :class:`EvaluateError` (one line) for anything else."""
     p = Path(result)
     if p.is_dir() and (p / "points.csv").is_file():
         return _load_adjustment(p, free=free)
     if colmap_format.colmap_model_folder(p) is not None:
         return _load_colmap(p)
+    if p.is_file() and p.suffix.lower() in (".yml", ".yaml", ".xml"):
+        return _load_camera_file(p)
     if p.is_file():
         return LoadedResult("points", p, read_points_csv(p), {}, None, None, free=free)
     raise EvaluateError(

@@ -173,3 +173,32 @@ def test_colmap_on_the_quick_set_registers_every_image_and_scores_within_bounds(
     assert "COLMAP (FULL_OPENCV, fixed at the truth camera)" in {
         r["tool"] for r in rows
     }  # the other run's row
+
+
+@pytest.mark.slow  # about 5 s each (the truth files' fits, two evaluations)
+@pytest.mark.parametrize("truth", ["brown", "opencv"])
+def test_evaluate_scores_the_exported_cameras_to_their_recorded_fit(tmp_path, truth):
+    """``evaluate`` reads the OpenCV YAML and the Metashape XML (a camera only) and finds the
+    image set's own exports as far from the truth lens as the manifest records: 0 when exact
+    (the OpenCV truth), the fit's maximum error (over a denser grid than evaluate's) else."""
+    from facadebench.study.evaluate import evaluate_result
+
+    quick = load_scene("quick")
+    scene = quick if truth == "brown" else quick.replace(camera=dataclasses.replace(quick.camera, lens=TRUTH))
+    d = tmp_path / "set"
+    facts = write_truth(scene, scene.station_names, d)
+    (d / "manifest.json").write_text("{}")
+    for name, key, kind in (
+        ("opencv_camera.yml", "opencv", "opencv"),
+        ("metashape_camera.xml", "metashape", "metashape"),
+    ):
+        ev = evaluate_result(d / "export" / name, truth_folder=d, align=False, model_rotation=False)
+        assert ev.kind == kind and ev.poses is None and ev.points is None and ev.surface is None
+        # without the implied rotation evaluate's difference is the recorded one's on a 61-column
+        # grid, a subset of the 241-column grid the maximum was recorded on
+        assert ev.intrinsics.proj_diff_max_px <= facts[f"{key}_camera_max_error_px"] + 1e-6, (
+            name,
+            ev.intrinsics,
+        )
+        if facts[f"{key}_camera_exact"]:
+            assert ev.intrinsics.proj_diff_max_px < 1e-6
