@@ -628,13 +628,14 @@ def _own_rows(d: Path, *, score: Callable[[Path, Path], dict] | None = None) -> 
         t0 = time.perf_counter()
         evaluation, ok, reason = _safe_score(adj, d)
         n = _figure(evaluation, "poses.n_images") if evaluation else None
+        n_all = len(list((d / "images").glob("*.png")))
         rows.append(
             _row(
                 f"facadebench ({adj.name})",
                 adj,
                 ok=ok,
                 reason=reason,
-                registered="" if n is None else str(n),
+                registered="" if n is None else f"{n}/{n_all}",
                 evaluation=evaluation,
                 seconds=time.perf_counter() - t0,
             )
@@ -687,9 +688,10 @@ def write_comparison(folder: str | os.PathLike, rows: Sequence[Mapping[str, Any]
     lines = [
         f"# Other tools on {d.name}, scored against the same truth",
         "",
-        "Each row: `facadebench evaluate RESULT --truth DIR` (poses after a similarity on the camera "
-        "centres; intrinsics as the projection difference over the sensor; points by target id or "
-        "as distances to the true surface). Empty: not applicable.",
+        "Each row: `facadebench evaluate RESULT --truth DIR` (docs/evaluate.md): camera poses after "
+        "the alignment named (a similarity on the camera centres for a result in its own datum, "
+        "none for one in the survey's), intrinsics as the projection difference over the sensor, "
+        "points by target id or as distances to the true surface. Empty: not applicable.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
