@@ -26,8 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facadebench.camera import ColmapCamera, LensModel, Sensor, lens_from_dict
-from facadebench.scenes import frames
+from facadebench.camera import ColmapCamera, LensModel, Sensor, lens_from_colmap_camera, lens_from_dict
 from facadebench.scenes.io import atomic_write_text
 
 from .table import FormatError
@@ -36,7 +35,6 @@ __all__ = [
     "OPENCV_MODELS",
     "OpenCVCameraFile",
     "opencv_camera_of",
-    "lens_from_colmap_camera",
     "read_opencv_yaml",
     "write_opencv_yaml",
 ]
@@ -50,14 +48,6 @@ OPENCV_MODELS = {
 #: How many distortion coefficients a file may hold, per model (OpenCV's accepted lengths;
 #: 14, with the tilted-sensor tau_x, tau_y, has no registered model).
 _LENGTHS = {"opencv": (4, 5, 8, 12), "opencv_fisheye": (4,)}
-#: COLMAP camera models -> the registered model of the same parameters (principal point in
-#: COLMAP's convention, OpenCV's + 0.5).
-_FROM_COLMAP = {"FULL_OPENCV": "opencv", "OPENCV": "opencv", "OPENCV_FISHEYE": "opencv_fisheye"}
-_COLMAP_PARAMS = {
-    "FULL_OPENCV": ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
-    "OPENCV": ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2"),
-    "OPENCV_FISHEYE": ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "k3", "k4"),
-}
 CONVENTION = "integer"
 
 
@@ -105,7 +95,7 @@ def opencv_camera_of(
         except ValueError:
             pass  # a term OpenCV lacks: fitted below
     cc = colmap if colmap is not None else lens.colmap_camera(sensor)
-    cv = lens_from_colmap_camera(cc)
+    cv = lens_from_colmap_camera(cc.model, cc.params)
     exact = bool(cc.exact)
     text = note or (
         "exact" if exact else f"{cc.model} fitted to the {lens.name} lens, max error {cc.max_error_px:.4f} px"
@@ -113,18 +103,6 @@ def opencv_camera_of(
     return OpenCVCameraFile(
         lens=cv, sensor=sensor, exact=exact, max_error_px=float(cc.max_error_px), comment=text
     )
-
-
-def lens_from_colmap_camera(cc: ColmapCamera) -> LensModel:
-    """The registered lens of a COLMAP camera (FULL_OPENCV, OPENCV, OPENCV_FISHEYE; COLMAP's
-    principal point is ours, converted to OpenCV's by ``frames.opencv_pixel_from_pixel``)."""
-    if cc.model not in _FROM_COLMAP:
-        raise ValueError(f"COLMAP camera model {cc.model!r}: not one of {', '.join(_FROM_COLMAP)}")
-    names = _COLMAP_PARAMS[cc.model]
-    params = dict(zip(names, map(float, cc.params)))
-    c = frames.opencv_pixel_from_pixel([params["cx_px"], params["cy_px"]])
-    params["cx_px"], params["cy_px"] = float(c[0]), float(c[1])
-    return lens_from_dict(_FROM_COLMAP[cc.model], params)
 
 
 def _distortion(lens: LensModel, model: str) -> np.ndarray:
