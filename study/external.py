@@ -5,12 +5,14 @@ external``; docs/formats.md, "External tools").
   matching, incremental mapping) on 8-bit copies of the image set's 16-bit images, into
   ``DIR/external/colmap/`` (``images/``, ``database.db``, ``sparse/<k>/`` binary and
   ``model/`` text of the largest reconstruction), scored by
-  :func:`facadebench.study.evaluate.evaluate_result` (its ``evaluation.json`` beside the model).
+  :func:`facadebench.study.evaluate.evaluate_result` after a similarity on the camera centres
+  (its ``evaluation.json`` and plots beside the model).
 - :func:`run_opencv`: ``cv2.calibrateCamera`` with the detected targets (``DIR/observations.csv``)
   that have surveyed coordinates (``DIR/survey/control_points.csv``), started at the nominal
   camera, into ``DIR/external/opencv/`` (``opencv_camera.yml``, and ``model/``: a COLMAP text
   model of the calibrated camera and the poses from ``rvecs``/``tvecs``, its 2-D observations
-  without 3-D points: OpenCV estimates none), scored the same way.
+  without 3-D points: OpenCV estimates none), scored the same way but in its own datum (the
+  survey's frame: no alignment, so its datum and scale errors show).
 
 Both add (or replace) their row in ``DIR/external.csv`` and ``DIR/external.md``: facadebench's
 own adjustment (each ``DIR/*/adjustment.json`` folder), COLMAP and OpenCV, each scored by the
