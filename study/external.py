@@ -336,8 +336,11 @@ def run_colmap(
         return ExternalResult(tool, None, row, details={"camera_model": camera_model})
     k, rec = max(recs.items(), key=lambda kv: kv[1].num_reg_images())
     model = work / "model"
-    model.mkdir(parents=True, exist_ok=True)
-    rec.write_text(str(model))
+    part = work / ".model.part"  # written whole, then renamed: never a half model
+    shutil.rmtree(part, ignore_errors=True)
+    part.mkdir(parents=True)
+    rec.write_text(str(part))
+    os.replace(part, model)
     n_reg = int(rec.num_reg_images())
     details = {
         "camera_model": camera_model,
