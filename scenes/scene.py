@@ -237,9 +237,15 @@ class Camera:
 
 @dataclass(frozen=True)
 class Station:
-    """A camera station: azimuth (deg, at O from +X toward +Z), horizontal distance, height,
-    and the roll ``roll_deg`` about the viewing direction (docs/conventions.md, Stations:
-    positive turns the camera's x axis toward its y axis, the image content clockwise)."""
+    """A camera station (docs/conventions.md, Stations; the forms in :mod:`.network`).
+
+    Arc form: azimuth (deg, at O from +X toward +Z), horizontal distance and height. Look-at
+    and pose forms give the projection centre ``X0_m`` (m, object space; azimuth, distance and
+    height are then derived from it, for reports); a pose also gives ``opk_deg`` (ω, φ, κ in
+    deg, ``frames.rotation_from_opk``), else the camera aims at ``aim`` (default: the slope's
+    centre) with its image x horizontal. ``roll_deg`` turns the camera about its viewing
+    direction (positive turns the camera's x axis toward its y axis, the image content
+    clockwise). ``camera``: the body it uses (``None``: the scene's default ``[camera]``)."""
 
     name: str
     azimuth_deg: float
@@ -247,9 +253,41 @@ class Station:
     height_m: float
     aim: tuple[float, float, float] | None = None  # object coordinates; None: slope centre
     roll_deg: float = 0.0
+    X0_m: tuple[float, float, float] | None = None  # look-at and pose forms
+    opk_deg: tuple[float, float, float] | None = None  # pose form
+    camera: str | None = None
+
+    @classmethod
+    def at(
+        cls,
+        *,
+        name: str,
+        X0_m: tuple[float, float, float],
+        aim: tuple[float, float, float] | None = None,
+        opk_deg: tuple[float, float, float] | None = None,
+        roll_deg: float = 0.0,
+        camera: str | None = None,
+    ) -> Station:
+        """A look-at (``opk_deg`` None) or pose station at ``X0_m`` (m); azimuth, distance and
+        height derived from it."""
+        x, y, z = (float(v) for v in X0_m)
+        return cls(
+            name=name,
+            azimuth_deg=math.degrees(math.atan2(z, x)),
+            distance_m=math.hypot(x, z),
+            height_m=y,
+            aim=None if aim is None else tuple(float(v) for v in aim),
+            roll_deg=float(roll_deg),
+            X0_m=(x, y, z),
+            opk_deg=None if opk_deg is None else tuple(float(v) for v in opk_deg),
+            camera=camera,
+        )
 
     @property
     def position(self) -> np.ndarray:
+        """Projection centre (3,) m in object space."""
+        if self.X0_m is not None:
+            return np.array(self.X0_m, dtype=float)
         a = math.radians(self.azimuth_deg)
         return np.array([self.distance_m * math.cos(a), self.height_m, self.distance_m * math.sin(a)])
 
@@ -363,12 +401,16 @@ class ExteriorOrientation:
 
 
 def station_orientation(station: Station, slope: Slope) -> ExteriorOrientation:
-    """Exterior orientation of a station aimed at its aim point with the image x horizontal,
-    then rolled by ``station.roll_deg`` about the viewing direction: ``R_wc = R_look · R_z(roll)``
-    (a roll of 0 leaves the rotation bit for bit as it is)."""
+    """Exterior orientation of a station: a pose's rotation ``R_x(ω) R_y(φ) R_z(κ)``, else the
+    camera aimed at its aim point with the image x horizontal (``R_look``); then rolled by
+    ``station.roll_deg`` about the viewing direction: ``R_wc = R · R_z(roll)`` (a roll of 0
+    leaves the rotation bit for bit as it is)."""
     X0 = station.position
-    aim = np.asarray(station.aim, float) if station.aim is not None else slope.centre
-    R = frames.look_at_rotation(X0, aim)
+    if station.opk_deg is not None:  # a pose: its rotation as given
+        R = frames.rotation_from_opk(*(math.radians(a) for a in station.opk_deg))
+    else:
+        aim = np.asarray(station.aim, float) if station.aim is not None else slope.centre
+        R = frames.look_at_rotation(X0, aim)
     if station.roll_deg != 0.0:
         R = R @ frames.rotation_from_opk(0.0, 0.0, math.radians(station.roll_deg))
     omega, phi, kappa = frames.opk_from_rotation(R)
@@ -415,19 +457,9 @@ def scene_to_dict(scene: Scene) -> dict:
             "distortion_error": cam.prior.distortion_error,
         },
     }
-    stations = []
-    for st in scene.stations:
-        d = {
-            "name": st.name,
-            "azimuth_deg": st.azimuth_deg,
-            "distance_m": st.distance_m,
-            "height_m": st.height_m,
-        }
-        if st.aim is not None:
-            d["aim"] = list(st.aim)
-        if st.roll_deg != 0.0:  # written only when set: an unrolled scene's file is unchanged
-            d["roll_deg"] = st.roll_deg
-        stations.append(d)
+    from .network import station_to_dict
+
+    stations = [station_to_dict(st) for st in scene.stations]
     control = {}
     for c in scene.control_cases:
         d = {"description": c.description, "rule": c.rule, "sigma_m": list(c.sigma_m)}
@@ -714,34 +746,15 @@ def _parse_camera(t: Table) -> Camera:
     )
 
 
-def _parse_stations(top: Table, slope: Slope) -> tuple[Station, ...]:
+def _parse_stations(top: Table, slope: Slope, camera_names: tuple[str, ...] = ()) -> tuple[Station, ...]:
+    from .network import parse_station_entry
+
     out: list[Station] = []
     for t in top.tables("stations"):
-        name = t.string("name")
-        if not name or not all(c.isalnum() or c in "-_." for c in name):
-            raise t.error("name", f"{name!r}: use letters, digits, '-', '_' or '.' (it names files)")
-        if any(s.name == name for s in out):
-            raise t.error("name", f"station {name!r} appears twice")
-        st = Station(
-            name=name,
-            azimuth_deg=t.number("azimuth_deg", min=0, max=180),
-            distance_m=t.number("distance_m", min=0, min_open=True),
-            height_m=t.number("height_m"),
-            aim=t.numbers("aim", None, length=3),
-            roll_deg=t.number("roll_deg", 0.0, min=-180, max=180),
-        )
-        # a camera behind (or inside) the slope plane cannot see its face
-        if float(np.dot(st.position, slope.normal)) <= 0.0:
-            raise t.error(
-                "distance_m",
-                "the station stands behind or inside the slope; move it "
-                "in front (larger distance, lower height or other azimuth)",
-            )
-        aim = np.asarray(st.aim) if st.aim is not None else slope.centre
-        if np.linalg.norm(np.cross(aim - st.position, [0.0, 1.0, 0.0])) < 1e-9:
-            raise t.error("aim", "the view direction is vertical; the image x axis is undefined")
-        t.done()
-        out.append(st)
+        for st in parse_station_entry(t, slope, camera_names):
+            if any(s.name == st.name for s in out):
+                raise t.error("name", f"station {st.name!r} appears twice")
+            out.append(st)
     return tuple(out)
 
 
