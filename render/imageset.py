@@ -37,6 +37,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from facadebench.formats import FormatError
 from facadebench.formats.manifest import (
@@ -60,7 +61,18 @@ from . import imaging
 from .mitsuba_log import MitsubaLog, mitsuba_warning_line
 from .truth_files import write_truth
 
-__all__ = ["RenderError", "ImageSetResult", "resolve_scene", "render_image_set", "noise_seed"]
+if TYPE_CHECKING:
+    from facadebench.study.executor import Executor
+
+__all__ = [
+    "RenderError",
+    "ImageSetResult",
+    "StationTask",
+    "resolve_scene",
+    "render_image_set",
+    "render_station_image",
+    "noise_seed",
+]
 
 
 class RenderError(RuntimeError):
@@ -277,6 +289,40 @@ def _guard_disk(fn, *args, what: str, **kw):
         raise
 
 
+@dataclass(frozen=True)
+class StationTask:
+    """One station image to render: the resolved scene (:func:`resolve_scene`, its spp the
+    sampler's count), the station's name, the image set folder and the Mitsuba variant."""
+
+    scene: Scene
+    station: str
+    out: str
+    variant: str
+
+
+def render_station_image(task: StationTask) -> dict:
+    """Render one station of an image set and write ``images/<station>.png`` (atomically).
+
+    A top-level, picklable function: an executor may run it in another process or on a Dask
+    worker (which must see ``task.out``). Returns ``{"station", "seconds": {render_s, load_s,
+    write_s}, "record": ImageRecord fields, "sha256": of the PNG}``."""
+    from .render import render_station
+
+    scene, st = task.scene, task.station
+    r = render_station(scene, st, variant=task.variant)
+    t0 = time.perf_counter()
+    nseed = noise_seed(scene, st)
+    dn = imaging.form_image(r.image, imaging=scene.camera.imaging, lighting=scene.lighting, seed=nseed)
+    png = Path(task.out) / "images" / f"{st}.png"
+    _guard_disk(imaging.write_png, png, dn, what=str(png))
+    return {
+        "station": st,
+        "seconds": {"render_s": r.render_s, "load_s": r.load_s, "write_s": time.perf_counter() - t0},
+        "record": ImageRecord(noise_seed=nseed, sampler_seed=r.seed, spp=r.spp).to_dict(),
+        "sha256": sha256_file(png),
+    }
+
+
 def render_image_set(
     scene: Scene,
     out_dir: str | os.PathLike,
@@ -288,11 +334,15 @@ def render_image_set(
     variant: str | None = None,
     progress: bool = True,
     say: Callable[[str], None] | None = None,
+    executor: Executor | None = None,
 ) -> ImageSetResult:
     """Render ``scene`` into the image set folder ``out_dir`` (module docstring). ``say``:
-    called with one line for each image found changed and rendered again."""
+    called with one line for each image found changed and rendered again. ``executor``
+    (:mod:`facadebench.study.executor`; None: here, one image after another): runs one
+    :func:`render_station_image` task per image to render, e.g. on a Dask cluster whose
+    workers have the same install and see ``out_dir``; the images are the same bits."""
     from . import build
-    from .render import render_station, sample_count
+    from .render import sample_count
 
     out = Path(out_dir)
     _check_station_names(scene, stations)
@@ -350,7 +400,7 @@ def render_image_set(
     seconds: dict = {}
     manifest_images = {}
     bar = None
-    if progress and todo:
+    if progress and todo and executor is None:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
         bar = Progress(
@@ -361,26 +411,30 @@ def render_image_set(
             transient=False,
         )
         bar.start()
-        task = bar.add_task(resolved.name, total=len(todo))
+        bar_task = bar.add_task(resolved.name, total=len(todo))
+    tasks = [StationTask(scene=resolved, station=st, out=str(out), variant=var) for st in todo]
+
+    def record(done: dict) -> None:
+        st = done["station"]
+        seconds[st] = done["seconds"]
+        manifest_images[st] = ImageRecord(**done["record"])
+        log[st] = {**done["record"], "sha256": done["sha256"]}
+
+    if executor is not None and tasks:  # one task per station image, wherever the executor runs
+        for done in executor.map(
+            render_station_image, tasks, label=f"render {resolved.name}", progress=progress
+        ):
+            record(done)
+        _guard_disk(write_render_log, out, log, what=str(out / RENDER_LOG))
     mitsuba_log.start()
     try:
-        for st in todo:
+        for task in tasks if executor is None else ():
             if bar is not None:
-                bar.update(task, description=f"{resolved.name}: {st}")
-            r = render_station(resolved, st, variant=var)
-            t0 = time.perf_counter()
-            nseed = noise_seed(resolved, st)
-            dn = imaging.form_image(
-                r.image, imaging=resolved.camera.imaging, lighting=resolved.lighting, seed=nseed
-            )
-            png = out / "images" / f"{st}.png"
-            _guard_disk(imaging.write_png, png, dn, what=str(png))
-            seconds[st] = {"render_s": r.render_s, "load_s": r.load_s, "write_s": time.perf_counter() - t0}
-            manifest_images[st] = ImageRecord(noise_seed=nseed, sampler_seed=r.seed, spp=r.spp)
-            log[st] = {**manifest_images[st].to_dict(), "sha256": sha256_file(png)}
+                bar.update(bar_task, description=f"{resolved.name}: {task.station}")
+            record(render_station_image(task))
             _guard_disk(write_render_log, out, log, what=str(out / RENDER_LOG))
             if bar is not None:
-                bar.advance(task)
+                bar.advance(bar_task)
     finally:
         mitsuba_log.stop()
         if bar is not None:
