@@ -185,6 +185,25 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_family(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from facadebench.study.executor import DaskExecutor
+    from facadebench.study.family import load_family, render_family
+
+    check_output(args.output, option="-o", folder=True)
+    family = load_family(args.file)  # every set's scene checked before anything renders
+    ex = DaskExecutor(args.scheduler) if args.scheduler else None
+    try:
+        res = render_family(family, args.output, executor=ex, progress=not args.quiet, say=_stderr_line)
+    finally:
+        if ex is not None:
+            ex.close()
+    msg = f"{res.index}: {len(family.sets)} sets, {len(res.rendered)} rendered, {len(res.skipped)} already there"
+    Console(stderr=True).print(escape(msg), highlight=False) if not args.quiet else None
+    return 0
+
+
 def cmd_adjust(args: argparse.Namespace) -> int:
     from rich.console import Console
 
@@ -762,6 +781,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb with a GPU, else llvm_ad_rgb)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_render)
+    fm = sub.add_parser("family", help="a benchmark family: one image set per combination of a family file")
+    fm.add_argument("file", help="family .toml (docs/formats.md, Family files)")
+    fm.add_argument(
+        "-o", "--output", required=True, help="folder for the sets and index.csv (a rerun resumes)"
+    )
+    fm.add_argument(
+        "--scheduler",
+        help="Dask scheduler address (tcp://host:8786): render one task per station image there "
+        "(workers need the same install and must see the output folder)",
+    )
+    fm.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    fm.set_defaults(func=cmd_family)
     from facadebench.detect.cli import register as register_detect
 
     register_detect(sub)

@@ -748,6 +748,10 @@ def run_distortion_study(
     models, case = _check(config, base)
     network = calibration_network(base)
     truths = [(t, truth_scene(network, t)) for t in config.truths]  # every name checked before any render
+    own = executor is None
+    ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
+    # a cluster renders too (one task per image); here the renders stay in this process, on every core
+    render_ex = ex if ex.name == "dask" else None
     seconds = {"render": 0.0, "detect": 0.0}
     failures: list[dict] = []
     ready: list[tuple[str, Path]] = []
@@ -764,6 +768,7 @@ def run_distortion_study(
                 spp=config.spp,
                 resolution_scale=config.resolution_scale,
                 progress=progress,
+                executor=render_ex,
                 say=say,
             )
         except RenderError as e:
@@ -799,12 +804,10 @@ def run_distortion_study(
     for label, imageset in ready:
         jobs += distortion_jobs([(label, imageset)], fit_models[label], out, config, case=case)
     t0 = time.perf_counter()
-    own = executor is None
     if jobs:
         from facadebench.adjust.kernels import warm_up
 
         warm_up()
-    ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
     try:
         results = ex.map(distortion_job, jobs, label="fit", progress=progress) if jobs else []
     finally:

@@ -517,6 +517,10 @@ def run_paper_study(
     out = Path(out_dir).absolute()
     scene = load_scene(config.scene)
     check_config(config, scene)
+    own = executor is None
+    ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
+    # a cluster renders too (one task per image); here the renders stay in this process, on every core
+    render_ex = ex if ex.name == "dask" else None
     seconds = {"render": 0.0, "detect": 0.0}
     jobs = []
     resolved = None
@@ -531,6 +535,7 @@ def run_paper_study(
             spp=config.spp,
             resolution_scale=config.resolution_scale,
             progress=progress,
+            executor=render_ex,
             say=lambda line: print(f"facadebench: {line}", file=sys.stderr),
         )
         seconds["render"] += time.perf_counter() - t0
@@ -545,12 +550,10 @@ def run_paper_study(
         ):
             jobs.append(dict(job, replicate=k))
     t0 = time.perf_counter()
-    own = executor is None
     if jobs:
         from facadebench.adjust.kernels import warm_up
 
         warm_up()  # compiled once here (or loaded from the cache), not by every worker at once
-    ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
     try:
         rows = ex.map(adjust_job, jobs, label="adjust", progress=progress)
     finally:
