@@ -1,4 +1,5 @@
-"""Renders on a Dask cluster: one task per station image, the same image set as a local render."""
+"""Renders on a Dask cluster: one task per station image, the same image sets as a local render
+(an image set, and a family of them)."""
 
 import os
 
@@ -7,6 +8,7 @@ import pytest
 from facadebench.formats.manifest import read_manifest
 from facadebench.render.imageset import render_image_set
 from facadebench.scenes.scene import load_scene
+from facadebench.study.family import load_family, render_family
 
 
 @pytest.mark.slow
@@ -27,6 +29,19 @@ def test_a_render_on_two_dask_workers_is_the_local_render(tmp_path):
             dist = render_image_set(paper, tmp_path / "dask", executor=ex, **opts)
             # every image was a task on a worker process, not in this one
             assert dist.rendered == ("ST1", "ST3", "ST5")
+            fam_file = tmp_path / "fam.toml"
+            fam_file.write_text(
+                '[family]\nname = "f"\nbase = "paper"\nscale = 0.1\nspp = 2\nstations = ["ST2", "ST6"]\n'
+                "[vary]\nslope_deg = [65.0, 70.0]\n"
+            )
+            fam = load_family(fam_file)
+            on_cluster = render_family(fam, tmp_path / "fam_dask", executor=ex, progress=False)
+    here = render_family(fam, tmp_path / "fam_local", progress=False)
+    assert on_cluster.rendered == here.rendered == ("f-1", "f-2")
+    for s in ("f-1", "f-2"):  # every set's files bit for bit (the manifests differ only in timings)
+        ma = read_manifest(tmp_path / "fam_dask" / s / "manifest.json")
+        mb = read_manifest(tmp_path / "fam_local" / s / "manifest.json")
+        assert ma.files == mb.files and ma.images == mb.images
     a, b = (
         read_manifest(tmp_path / "local" / "manifest.json"),
         read_manifest(tmp_path / "dask" / "manifest.json"),

@@ -257,3 +257,16 @@ def test_generated_names_may_not_collide():
     )
     with pytest.raises(SceneError, match=r"stations\[1\]\.name: station 'S1' appears twice"):
         parse_scene(d, file="my.toml")
+
+
+def test_the_docs_example_network_loads_and_every_station_sees_the_wall():
+    from pathlib import Path
+
+    from facadebench.scenes.truth import image_points
+
+    path = Path(__file__).resolve().parents[2] / "docs" / "examples" / "network.toml"
+    scene = load_scene(str(path))
+    assert len(scene.station_names) == 16
+    for st in scene.stations:
+        # the example is meant to be rendered: every station images at least half the targets
+        assert image_points(scene, st).visible.sum() >= 10, st.name

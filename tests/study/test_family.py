@@ -140,3 +140,10 @@ def test_family_renders_every_set_indexes_it_and_resumes(tmp_path, capsys):
     # the re-rendered set's manifest (its timings are new) lists the same files, bit for bit
     assert new[1]["manifest_sha256"] == sha256_file(out / "fam-2" / "manifest.json")
     assert read_manifest(out / "fam-2" / "manifest.json").files == files_before
+
+
+def test_the_docs_example_family_loads():
+    from pathlib import Path
+
+    fam = load_family(Path(__file__).resolve().parents[2] / "docs" / "examples" / "family.toml")
+    assert len(fam.sets) == 3 * 2 * 2 * 2 and fam.resolution_scale == 0.5 and fam.spp == 16
