@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from facadebench.camera import Sensor
-from facadebench.formats.cameras import read_camera_file
+from facadebench.formats.cameras import read_camera_file, read_camera_set
 from facadebench.formats.control_points import ControlPoints, read_control_points
 from facadebench.formats.observations import ObservationTable, read_observations
 from facadebench.formats.points import PointSet, write_points
@@ -190,7 +190,7 @@ def _dot_radius_m(directory: Path) -> float:
 def check_inputs(
     directory: str | os.PathLike,
     *,
-    sensor: Sensor,
+    sensor: Sensor | Mapping[str, Sensor],
     images: list[str],
     control: str | None = None,
     control_points: str | os.PathLike | None = None,
@@ -203,7 +203,8 @@ def check_inputs(
     * observations measured in images other than the manifest's (their inputs record,
       ``observations.inputs.json``), unless ``accept_changed``;
     * an image (of ``images``) whose size (in the inputs record, else of ``images/<name>.png``)
-      is not the camera's (``sensor``: width_px x height_px), always.
+      is not the camera's (``sensor``: width_px x height_px, or by image name for a set of
+      several camera bodies), always.
 
     A folder without a manifest or observations without an inputs record promise nothing.
     """
@@ -228,7 +229,11 @@ def check_inputs(
         record = read_observation_inputs(d / "observations.csv")
     except FormatError as e:
         raise AdjustError(str(e)) from None
-    want = (int(sensor.width_px), int(sensor.height_px))
+
+    def want_of(name: str) -> tuple[int, int]:
+        sn = sensor[name] if isinstance(sensor, Mapping) else sensor
+        return (int(sn.width_px), int(sn.height_px))
+
     if record is not None:
         sizes = record.image_sizes()
         files = {k: v["file"] for k, v in record.images.items()}
@@ -236,6 +241,7 @@ def check_inputs(
         files = {n: f"images/{n}.png" for n in images}
         sizes = {n: png_size_px(d / f) for n, f in files.items()}
     for name in images:
+        want = want_of(name)
         if sizes.get(name) is not None and sizes[name] != want:
             w, h = sizes[name]
             raise AdjustError(
@@ -270,7 +276,10 @@ def build_problem(
     if not d.is_dir():
         raise AdjustError(f"{d}: no such folder")
     obs = _observations(d / "observations.csv")
-    cam = read_camera(Path(camera) if camera is not None else d / "camera_nominal.json")
+    try:  # one camera, or one per body of a set of several (each image names its own)
+        cam_set = read_camera_set(Path(camera) if camera is not None else d / "camera_nominal.json")
+    except ValueError as e:
+        raise AdjustError(str(e)) from None
     names = _split_names(images)
     all_names = list(dict.fromkeys(obs.image))
     if names is None:
@@ -284,6 +293,10 @@ def build_problem(
             )
         if len(set(names)) != len(names):
             raise AdjustError(f"images: an image is named twice: {','.join(names)}")
+    body_of = [cam_set.camera_of(n) for n in names]
+    bodies = [c for c in cam_set.cameras if c in body_of]  # the bodies of these images, file order
+    cam_of_image = np.array([bodies.index(c) for c in body_of], np.int64)
+    cams = [cam_set.cameras[c] for c in bodies]
     sel = np.isin(np.array(obs.image), names)
     img_index = {n: k for k, n in enumerate(names)}
     image = np.array([img_index[n] for n, s in zip(obs.image, sel) if s], np.int64)
@@ -299,7 +312,9 @@ def build_problem(
         cp = _control_points(cp_path)
     check_inputs(
         d,
-        sensor=cam["sensor"],
+        sensor=cams[0].sensor
+        if len(cams) == 1
+        else {n: cam_set.cameras[c].sensor for n, c in zip(names, body_of)},
         images=names,
         control=control,
         control_points=cp_path if cp is not None else None,
@@ -327,12 +342,14 @@ def build_problem(
     sigma_px = obs.sigma_px[sel]
     cov_px2 = obs.covariance_px2()[sel]  # NaN rows: isotropic sigma_px
 
-    # camera and its self-calibration choice
-    lens, sensor = cam["lens"], cam["sensor"]
+    # the cameras (one per body) and the self-calibration choice of each
     try:
-        sig = ap_sigma(lens, ap, weighted={**cam["sigma"], **(ap_prior or {})})
+        sigs = [ap_sigma(c.lens, ap, weighted={**c.sigma, **(ap_prior or {})}) for c in cams]
     except ValueError as e:
         raise AdjustError(f"ap: {e}") from None
+    cameras = tuple(
+        Camera(lens=c.lens, sensor=c.sensor, sigma=sig, name=c.name) for c, sig in zip(cams, sigs)
+    )
 
     # initial values
     try:
@@ -342,8 +359,8 @@ def build_problem(
             pixel=pixel,
             n_images=len(names),
             n_points=K,
-            lens_of_image=lambda m: lens,
-            sensor_of_image=lambda m: sensor,
+            lens_of_image=lambda m: cams[cam_of_image[m]].lens,
+            sensor_of_image=lambda m: cams[cam_of_image[m]].sensor,
             control_xyz=np.where(np.isfinite(psig).all(axis=1)[:, None], observed, np.nan),
             names=names,
             ids=ids,
@@ -357,11 +374,11 @@ def build_problem(
             observations=Observations(image, point, pixel, sigma_px, cov_px2),
             images=Images(
                 names=tuple(names),
-                camera=np.zeros(len(names), np.int64),
+                camera=cam_of_image,
                 X0=np.zeros((len(names), 3)),
                 opk=np.zeros((len(names), 3)),
             ),
-            cameras=(Camera(lens=lens, sensor=sensor, sigma=sig, name=cam["name"]),),
+            cameras=cameras,
             points=Points(
                 ids=ids, xyz=np.where(np.isfinite(observed), observed, 0.0), observed=observed, sigma=psig
             ),
@@ -376,10 +393,8 @@ def build_problem(
     xyz = np.where(unknown[:, None], np.nanmean(xyz, axis=0) if np.any(~unknown) else 0.0, xyz)
     problem = Problem(
         observations=Observations(image, point, pixel, sigma_px, cov_px2),
-        images=Images(
-            names=tuple(names), camera=np.zeros(len(names), np.int64), X0=iv.eo[:, :3], opk=iv.eo[:, 3:]
-        ),
-        cameras=(Camera(lens=lens, sensor=sensor, sigma=sig, name=cam["name"]),),
+        images=Images(names=tuple(names), camera=cam_of_image, X0=iv.eo[:, :3], opk=iv.eo[:, 3:]),
+        cameras=cameras,
         points=Points(ids=ids, xyz=xyz, observed=observed, sigma=psig),
         datum=datum,
     )
@@ -394,8 +409,10 @@ def build_problem(
         "ap_sigma": {k: float(v) for k, v in (ap_prior or {}).items()},
         "datum": datum,
         "initial_values": list(iv.log),
-        "camera": cam["name"],
+        "camera": "; ".join(c.name for c in cams),
     }
+    if len(cam_set.cameras) > 1:  # a set of several bodies: the ids of the adjusted cameras, in order
+        info["cameras"] = bodies
     return problem, info
 
 

@@ -325,7 +325,7 @@ def write_adjustment_plots(
     plot (else the prior camera the adjustment started from). Returns {file name: Plotted}."""
     import json
 
-    from facadebench.formats.cameras import read_camera_file
+    from facadebench.formats.cameras import read_camera_set
     from facadebench.formats.points import read_points
     from facadebench.formats.residuals import read_residuals
     from facadebench.formats.targets import read_targets
@@ -334,7 +334,9 @@ def write_adjustment_plots(
     out = Path(out) if out is not None else d
     res = read_residuals(d / "residuals.csv")
     pts = read_points(d / "points.csv")
-    cam = json.loads((d / "adjustment.json").read_text(encoding="utf-8"))["cameras"][0]
+    doc = json.loads((d / "adjustment.json").read_text(encoding="utf-8"))
+    cam = doc["cameras"][0]  # the first camera (of several bodies: its body, inputs.cameras[0])
+    body = ((doc.get("inputs") or {}).get("cameras") or [None])[0]
     est, sensor = _camera_lens(cam, "estimate", f"{d / 'adjustment.json'}: cameras[0]")
     truth_xyz = None
     lenses = {"estimated": est}
@@ -343,8 +345,8 @@ def write_adjustment_plots(
         by_id = {int(i): k for k, i in enumerate(t.target_id)}
         if all(int(i) in by_id for i in pts.ids):
             truth_xyz = np.asarray(t.xyz_m)[[by_id[int(i)] for i in pts.ids]]
-        true_cam = read_camera_file(Path(truth) / "truth" / "cameras.json")
-        lenses["truth"] = true_cam.lens
+        true_cams = read_camera_set(Path(truth) / "truth" / "cameras.json").cameras
+        lenses["truth"] = (true_cams[body] if body is not None else next(iter(true_cams.values()))).lens
     else:
         lenses["prior"] = _camera_lens(cam, "nominal", f"{d / 'adjustment.json'}: cameras[0]")[0]
     name = {f: f"{prefix}{f}" for f in PLOT_FILES}

@@ -245,17 +245,31 @@ def detect_image(
     return rows
 
 
-def nominal_focal_px(folder: str | os.PathLike) -> tuple[float, int] | None:
+def nominal_focal_px(folder: str | os.PathLike, *, image: str | None = None) -> tuple[float, int] | None:
     """``(focal length (px), image width (px))`` of an image set's ``camera_nominal.json``
-    (:func:`formats.cameras.read_camera_file`); None where the folder has no such file. A
+    (:func:`formats.cameras.read_camera_set`): of the camera body that took ``image`` (a set
+    of several bodies), else of its first camera; None where the folder has no such file. A
     file that does not read raises its one-line ``ValueError``."""
-    from facadebench.formats.cameras import read_camera_file
+    from facadebench.formats.cameras import read_camera_set
 
     path = Path(folder) / "camera_nominal.json"
     if not path.is_file():
         return None
-    cam = read_camera_file(path)
+    cams = read_camera_set(path)
+    cam = cams.cameras[cams.camera_of(image)] if image is not None else next(iter(cams.cameras.values()))
     return float(cam.lens.focal_px(cam.sensor)), int(cam.sensor.width_px)
+
+
+def _nominal_focal_by_image(folder: Path, images: list[str]) -> dict[str, tuple[float, int] | None]:
+    """:func:`nominal_focal_px` of every image, the camera file read once."""
+    from facadebench.formats.cameras import read_camera_set
+
+    path = folder / "camera_nominal.json"
+    if not path.is_file():
+        return dict.fromkeys(images)
+    cams = read_camera_set(path)
+    by_id = {c: (float(v.lens.focal_px(v.sensor)), int(v.sensor.width_px)) for c, v in cams.cameras.items()}
+    return {n: by_id[cams.camera_of(n)] for n in images}
 
 
 def list_images(folder: str | os.PathLike) -> list[Path]:
@@ -317,9 +331,9 @@ def detect_folder(
     files = list_images(folder)
     _checked_files(folder, files, accept_changed)
     family = family or image_set_family(folder)
-    nominal = None
+    nominal: dict[str, tuple[float, int] | None] | None = None  # by image (each its camera body's)
     if not any(options.get(k) is not None for k in ("lens", "sensor", "K", "focal_px")):
-        nominal = nominal_focal_px(folder)
+        nominal = _nominal_focal_by_image(folder, [p.stem for p in files])
     rows: list[Observation] = []
     measured: dict[str, tuple] = {}
 
@@ -336,8 +350,9 @@ def detect_folder(
             if options.get("sensor") is not None:
                 check_image_size(p, img, options["sensor"])
             measured[p.stem] = (p, img.shape[1], img.shape[0])
-            if nominal is not None:  # the camera file's focal length, at this image's width
-                options["focal_px"] = nominal[0] * img.shape[1] / nominal[1]
+            if nominal is not None and nominal[p.stem] is not None:  # its camera's, at this image's width
+                f_px, width_px = nominal[p.stem]
+                options["focal_px"] = f_px * img.shape[1] / width_px
             rows.extend(detect_image(img, family=family, name=p.stem, **options))
             if advance:
                 advance()

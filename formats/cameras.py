@@ -15,6 +15,9 @@ model's ``required_params`` are required (brown: ``c_mm``; opencv: ``fx_px``, ``
 parameters or groups for the adjustment.  ``nominal_focal_mm`` and ``param_order`` are
 informational (the truth files write them).  A file may instead hold ``{"cameras": {name:
 camera}}`` with exactly one camera (``truth/cameras.json``; its ``images`` are ignored).  Unknown keys are refused.
+An image set of several camera bodies holds several (``camera_nominal.json`` and
+``truth/cameras.json``, with ``images.<name>.camera`` naming each image's body): read them
+with :func:`read_camera_set`; :func:`read_camera_file` refuses them (one camera to use).
 
 A truth-only model described by its own table (``traced``: a real lens design) has no
 ``params``: its record sits under the model's table name (``"traced": {...}``, the lens's
@@ -40,7 +43,19 @@ from typing import Any
 from facadebench.camera import LENS_MODELS, LensModel, Sensor, lens_from_dict
 from facadebench.scenes.io import atomic_write_json
 
-__all__ = ["CameraFile", "read_camera_file", "parse_camera", "camera_entry", "write_camera_file"]
+__all__ = [
+    "CameraFile",
+    "CameraSet",
+    "SINGLE_CAMERA_ID",
+    "read_camera_file",
+    "read_camera_set",
+    "parse_camera",
+    "camera_entry",
+    "write_camera_file",
+]
+
+#: the id of the camera of a one-camera file (the default body of a scene, ``cam0``)
+SINGLE_CAMERA_ID = "cam0"
 
 _KEYS = (
     "name",
@@ -91,6 +106,57 @@ def read_camera_file(path: str | os.PathLike) -> CameraFile:
         ((name, cam),) = cams.items()
         return parse_camera(cam, where=f"{p}: cameras.{name}", default_name=name)
     return parse_camera(doc, where=str(p))
+
+
+@dataclass(frozen=True)
+class CameraSet:
+    """Every camera of a camera JSON file by id (file order) and the body of each image
+    (``images.<name>.camera``); an image not listed, and every image of a one-camera file,
+    takes the first camera."""
+
+    cameras: Mapping[str, CameraFile]
+    image_camera: Mapping[str, str]
+
+    def camera_of(self, image: str) -> str:
+        """The id of the camera that took ``image``."""
+        return self.image_camera.get(image, next(iter(self.cameras)))
+
+
+def read_camera_set(path: str | os.PathLike) -> CameraSet:
+    """Read a camera JSON file with one camera or several (an image set of several camera
+    bodies: ``{"cameras": {id: camera}, "images": {name: {"camera": id, ...}}}``, the
+    ``camera_nominal.json`` and ``truth/cameras.json`` of such a set). ``ValueError`` naming
+    file and field."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{p}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{p}: not valid JSON: {e}") from None
+    if not (isinstance(doc, dict) and "cameras" in doc):
+        return CameraSet(
+            cameras=MappingProxyType({SINGLE_CAMERA_ID: parse_camera(doc, where=str(p))}), image_camera={}
+        )
+    extra = sorted(set(doc) - {"cameras", "images"})
+    if extra:
+        raise ValueError(f"{p}: {extra[0]}: unknown key next to 'cameras'")
+    cams = doc["cameras"]
+    if not isinstance(cams, dict) or not cams:
+        raise ValueError(f"{p}: cameras: expected an object of at least one camera by id")
+    parsed = {n: parse_camera(c, where=f"{p}: cameras.{n}", default_name=n) for n, c in cams.items()}
+    images = doc.get("images", {})
+    if not isinstance(images, dict):
+        raise ValueError(f"{p}: images: expected an object of image: {{camera: id}}")
+    of = {}
+    for name, rec in images.items():
+        cid = rec.get("camera") if isinstance(rec, dict) else None
+        if cid not in parsed:
+            raise ValueError(
+                f"{p}: images.{name}.camera: {cid!r} is not one of the cameras ({', '.join(parsed)})"
+            )
+        of[str(name)] = cid
+    return CameraSet(cameras=MappingProxyType(parsed), image_camera=MappingProxyType(of))
 
 
 def parse_camera(doc: object, *, where: str, default_name: str = "camera") -> CameraFile:

@@ -95,10 +95,15 @@ def texture_texel_m(scene: Scene, *, max_side: int = 4096, texels_per_feature: i
     xs = np.linspace(-0.5 * slope.width_m, 0.5 * slope.width_m, 25)
     ss = np.linspace(0.0, slope.slant_height_m, 13)
     P = slope.world_from_slope(*np.meshgrid(xs, ss)).reshape(-1, 3)
-    cam = scene.camera
-    f_px = lens_sensor.lens_focal_mm(cam.lens, cam.sensor) / cam.pixel_pitch_mm
-    ranges = [np.linalg.norm(P - st.position, axis=1).min() for st in scene.stations]
-    footprint = (min(ranges) / f_px) if ranges else math.inf
+
+    def f_px(cam) -> float:
+        return lens_sensor.lens_focal_mm(cam.lens, cam.sensor) / cam.pixel_pitch_mm
+
+    # each station with its own camera body (one body: exactly min(range) / f_px)
+    footprints = [
+        np.linalg.norm(P - st.position, axis=1).min() / f_px(scene.camera_for(st)) for st in scene.stations
+    ]
+    footprint = min(footprints) if footprints else math.inf
     coarse = slope.texture_scale_m / texels_per_feature
     finest = max(slope.width_m, slope.slant_height_m) / max_side
     return float(min(coarse, max(footprint, finest)))
@@ -360,7 +365,7 @@ def mitsuba_scene_dict(
     ensure_variant(variant)
     st = scene.station(station) if isinstance(station, str) else station
     eo = scene.orientation(st)
-    cam = scene.camera
+    cam = scene.camera_for(st)
     scaled = cam.scaled(float(resolution_scale))
     lens, fmt = scaled.lens, scaled.sensor
     lt = scene.lighting

@@ -100,8 +100,8 @@ def resolve_scene(
     seed: int | None = None,
     resolution_scale: float = 1.0,
 ) -> Scene:
-    """The scene as rendered: only the chosen stations, the camera at the resolution scale,
-    spp and seed overrides applied. This is what ``scene.toml`` of the image set holds."""
+    """The scene as rendered: only the chosen stations, every camera body at the resolution
+    scale, spp and seed overrides applied. This is what ``scene.toml`` of the image set holds."""
     if stations:
         missing = [s for s in stations if s not in scene.station_names]
         if missing:
@@ -121,7 +121,13 @@ def resolve_scene(
         raise RenderError("spp: must be >= 1")
     if not (math.isfinite(resolution_scale) and resolution_scale > 0):
         raise RenderError(f"resolution scale: must be a finite number > 0, got {resolution_scale}")
-    return scene.replace(stations=sts, render=render, camera=scene.camera.scaled(float(resolution_scale)))
+    k = float(resolution_scale)
+    return scene.replace(
+        stations=sts,
+        render=render,
+        camera=scene.camera.scaled(k),
+        other_cameras=tuple((n, c.scaled(k)) for n, c in scene.other_cameras),
+    )
 
 
 def noise_seed(scene: Scene, station: str) -> int:
@@ -173,6 +179,8 @@ def _settings(resolved: Scene, variant: str) -> Settings:
         "survey_seed": d["render"].pop("survey_seed", None),
         "prior": d["camera"].pop("prior", None),
     }
+    if "cameras" in d:  # the other bodies' priors too (written only when there are)
+        survey["priors"] = {n: c.pop("prior", None) for n, c in d["cameras"].items()}
     return Settings(
         render_sha256=_sha256_json(d),
         survey_sha256=_sha256_json(survey),
@@ -265,7 +273,7 @@ def check_render_memory(resolved: Scene) -> None:
     exceeds what this machine has available, with the numbers and the fix."""
     from .memory import available_memory_bytes, estimate_render_bytes
 
-    cam = resolved.camera
+    cam = max(resolved.cameras.values(), key=lambda c: c.width_px * c.height_px)  # the largest body
     need = estimate_render_bytes(width_px=cam.width_px, height_px=cam.height_px)
     have = available_memory_bytes()
     if have is not None and need > have:
@@ -312,7 +320,9 @@ def render_station_image(task: StationTask) -> dict:
     r = render_station(scene, st, variant=task.variant)
     t0 = time.perf_counter()
     nseed = noise_seed(scene, st)
-    dn = imaging.form_image(r.image, imaging=scene.camera.imaging, lighting=scene.lighting, seed=nseed)
+    dn = imaging.form_image(
+        r.image, imaging=scene.camera_for(st).imaging, lighting=scene.lighting, seed=nseed
+    )
     png = Path(task.out) / "images" / f"{st}.png"
     _guard_disk(imaging.write_png, png, dn, what=str(png))
     return {

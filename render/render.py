@@ -53,7 +53,7 @@ class StationRender:
     variant: str
     spp: int  # samples per pixel Mitsuba used (the sampler's count: it may round the one asked for)
     seed: int  # sampler seed given to Mitsuba
-    camera: Camera  # the rendered camera (scene.camera.scaled(resolution_scale))
+    camera: Camera  # the rendered camera (the station's body, scaled to resolution_scale)
     lens: object  # its lens model
     sensor: object  # its facadebench.camera.Sensor (the image format)
     resolution_scale: float = 1.0
@@ -137,7 +137,7 @@ def render_station(
         img = mi.render(m, spp=n_spp, seed=mseed)
         rgb = np.array(img, dtype=np.float32)
     t2 = time.perf_counter()
-    cam = scene.camera.scaled(float(resolution_scale))
+    cam = scene.camera_for(st).scaled(float(resolution_scale))
     return StationRender(
         station=st.name,
         image=imaging.grey(rgb),

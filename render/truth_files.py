@@ -32,7 +32,7 @@ from facadebench.formats.control_points import ControlPoints, write_control_poin
 from facadebench.formats.image_points import ImagePoints, write_image_points
 from facadebench.formats.targets import Targets, write_targets
 from facadebench.scenes import frames
-from facadebench.scenes.scene import Camera, Scene
+from facadebench.scenes.scene import DEFAULT_CAMERA, Camera, Scene
 from facadebench.scenes.truth import ImagePoints as StationPoints
 from facadebench.scenes.truth import image_points
 
@@ -52,7 +52,7 @@ __all__ = [
     "ColmapCamera",
 ]
 
-CAMERA_ID = "cam0"
+CAMERA_ID = DEFAULT_CAMERA  # the default body's id; the others are named by their [cameras.NAME]
 
 
 def truth_targets(scene: Scene) -> Targets:
@@ -68,24 +68,25 @@ def truth_targets(scene: Scene) -> Targets:
 
 
 def cameras_document(scene: Scene, stations: Sequence[str]) -> dict[str, Any]:
-    """``truth/cameras.json``: the true camera (``cameras.cam0``) and each station's exterior
-    orientation (``images.<station>``)."""
-    cam = scene.camera
-    entry = camera_entry(
-        name=cam.name,
-        lens=cam.lens,
-        width_px=cam.width_px,
-        height_px=cam.height_px,
-        pixel_pitch_mm=cam.pixel_pitch_mm,
-        nominal_focal_mm=cam.nominal_focal_mm,
-        param_order=True,
-    )
-    doc = {"cameras": {CAMERA_ID: entry}, "images": {}}
+    """``truth/cameras.json``: the true camera bodies (``cameras.cam0``, the default
+    ``[camera]``, then each ``[cameras.NAME]`` as ``NAME``) and each station's exterior
+    orientation and body (``images.<station>``)."""
+    doc: dict[str, Any] = {"cameras": {}, "images": {}}
+    for cid, cam in scene.cameras.items():  # every body (one: cam0)
+        doc["cameras"][cid] = camera_entry(
+            name=cam.name,
+            lens=cam.lens,
+            width_px=cam.width_px,
+            height_px=cam.height_px,
+            pixel_pitch_mm=cam.pixel_pitch_mm,
+            nominal_focal_mm=cam.nominal_focal_mm,
+            param_order=True,
+        )
     for st in stations:
         eo = scene.orientation(st)
         o, p, k = eo.angles_deg
         doc["images"][st] = {
-            "camera": CAMERA_ID,
+            "camera": scene.camera_id(st),
             "file": f"images/{st}.png",
             "X0_m": [float(v) for v in eo.X0],
             "omega_deg": o,
@@ -109,7 +110,14 @@ def station_points(
     the energy centroid of each target centre's image (the lens's ``point_images``, every
     station's points at once; the dot's semi-axes and ``visible`` stay those of the outline's
     chief rays), NaN and not visible where the centre lies beyond the lens's coverage.  None
-    for a parametric lens."""
+    for a parametric lens. Each station with its own camera body."""
+    if scene.other_cameras:  # each body's stations on their own (the rest is per body)
+        parts: dict[str, tuple[StationPoints, np.ndarray | None]] = {}
+        for cid in scene.cameras:
+            mine = [st for st in stations if scene.camera_id(st) == cid]
+            if mine:
+                parts.update(station_points(scene.body_scene(cid), mine))
+        return {st: parts[st] for st in stations}
     out: dict[str, tuple[StationPoints, np.ndarray | None]] = {}
     ips = {st: image_points(scene, st) for st in stations}
     if not _truth_only(scene):
@@ -152,11 +160,14 @@ def truth_image_points(
     ray columns; ``points``: :func:`station_points`, computed when None)."""
     if points is None:
         points = station_points(scene, stations)
-    W, H = scene.camera.width_px, scene.camera.height_px
     cols: dict[str, list] = {k: [] for k in ImagePoints.__dataclass_fields__}
-    traced = _truth_only(scene)
+    traced = any(_truth_only(scene.body_scene(scene.camera_id(st))) for st in stations)
     for st in stations:
+        cam = scene.camera_for(st)
+        W, H = cam.width_px, cam.height_px
         ip, chief = points[st]
+        if chief is None:  # a parametric body beside a traced one: its image is its projection
+            chief = np.stack([ip.col_px, ip.row_px], axis=1)
         for i in range(len(ip.target_id)):
             c, r = ip.col_px[i], ip.row_px[i]
             if not (np.isfinite(c) and 0 <= c <= W and 0 <= r <= H):
@@ -292,30 +303,43 @@ def truth_colmap_model(
     *,
     fit: NominalFit | None = None,
     points: dict[str, tuple[StationPoints, np.ndarray | None]] | None = None,
-) -> tuple[ColmapModel, ColmapCamera]:
-    """The truth as a COLMAP text model (one camera, :func:`colmap_camera`; the
-    world-to-camera poses; the visible image points with their targets) and the camera fit.
-    For a traced lens the camera is its fitted nominal camera's export (``fit``) and the
-    image points are the energy centroids (``points``: :func:`station_points`, computed when None)."""
-    cam = scene.camera
+    fits: dict[str, NominalFit | None] | None = None,
+) -> tuple[ColmapModel, dict[str, ColmapCamera]]:
+    """The truth as a COLMAP text model (one camera per body, :func:`colmap_camera`, numbered
+    from 1 in :attr:`Scene.cameras` order; the world-to-camera poses; the visible image points
+    with their targets) and each body's camera fit by body id. For a traced lens the camera
+    is its fitted nominal camera's export (``fits`` by body id, or ``fit`` for ``cam0``) and
+    the image points are the energy centroids (``points``: :func:`station_points`, computed
+    when None)."""
     if points is None:
         points = station_points(scene, stations)
-    if fit is None and _truth_only(scene):
-        fit = nominal_fit(cam)
-    cc = colmap_camera(scene, fit=fit)
+    fits = dict(fits or {})
     if fit is not None:
-        f = fit.fit
-        note = (
-            f"{cc.model} fitted to the {f.model} nominal camera (preset {f.ap}), itself fitted to the "
-            f"traced lens {cam.lens.design.name} (RMS {f.rms_px:.4f} px, max {f.max_px:.4f} px); "
-            f"COLMAP fit max error {cc.max_error_px:.4f} px"
-        )
-    else:
-        note = (
-            "exact"
-            if cc.exact
-            else f"{cc.model} fitted to the {cam.lens.name} lens, max error {cc.max_error_px:.4f} px"
-        )
+        fits.setdefault(CAMERA_ID, fit)
+    notes, model_cameras, ccs, camera_number = [], [], {}, {}
+    for k, (cid, cam) in enumerate(scene.cameras.items(), start=1):
+        body = scene.body_scene(cid)
+        bfit = fits.get(cid)
+        if bfit is None and _truth_only(body):
+            bfit = nominal_fit(cam)
+        cc = colmap_camera(body, fit=bfit)
+        if bfit is not None:
+            f = bfit.fit
+            note = (
+                f"{cc.model} fitted to the {f.model} nominal camera (preset {f.ap}), itself fitted to the "
+                f"traced lens {cam.lens.design.name} (RMS {f.rms_px:.4f} px, max {f.max_px:.4f} px); "
+                f"COLMAP fit max error {cc.max_error_px:.4f} px"
+            )
+        else:
+            note = (
+                "exact"
+                if cc.exact
+                else f"{cc.model} fitted to the {cam.lens.name} lens, max error {cc.max_error_px:.4f} px"
+            )
+        notes.append(note if len(scene.cameras) == 1 else f"camera {k} ({cid}): {note}")
+        model_cameras.append(ColmapModelCamera(k, cc.model, cam.width_px, cam.height_px, cc.params))
+        ccs[cid], camera_number[cid] = cc, k
+    note = "; ".join(notes)
     X = scene.target_points()
     ids = [int(i) for i in scene.targets.ids]
     tracks: dict[int, list[tuple[int, int]]] = {i: [] for i in ids}
@@ -336,14 +360,14 @@ def truth_colmap_model(
                 image_id=k,
                 qvec=np.asarray(q, float),
                 tvec=np.asarray(t, float),
-                camera_id=1,
+                camera_id=camera_number[scene.camera_id(st)],
                 name=f"{st}.png",
                 xy_px=np.array(xy, float).reshape(-1, 2),
                 point3d_id=np.array(pid, np.int64),
             )
         )
     model = ColmapModel(
-        cameras=(ColmapModelCamera(1, cc.model, cam.width_px, cam.height_px, cc.params),),
+        cameras=tuple(model_cameras),
         images=tuple(images),
         point_id=np.array(ids, np.int64),
         xyz_m=np.asarray(X, float).reshape(-1, 3),
@@ -352,7 +376,7 @@ def truth_colmap_model(
         tracks=tuple(tuple(tracks[i]) for i in ids),
         comment=f"facadebench truth: {note}",
     )
-    return model, cc
+    return model, ccs
 
 
 def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLike) -> dict[str, Any]:
@@ -363,14 +387,21 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     Returns facts for the manifest (a traced lens: ``nominal_fit``, the fit's record).
     """
     out = Path(out_dir)
-    fit = nominal_fit(scene.camera)
+    fits = {cid: nominal_fit(cam) for cid, cam in scene.cameras.items()}
+    fit = fits[CAMERA_ID]
     targets = truth_targets(scene)
     cameras = cameras_document(scene, stations)
     per_station = station_points(scene, stations)
     points = truth_image_points(scene, stations, points=per_station)
     control = survey_control_points(scene)
-    nominal = nominal_camera(scene, fit=fit)
-    model, cc = truth_colmap_model(scene, stations, fit=fit, points=per_station)
+    if scene.other_cameras:  # one prior per body, and which body took which image
+        nominal: dict[str, Any] = {
+            "cameras": {cid: nominal_camera(scene.body_scene(cid), fit=fits[cid]) for cid in scene.cameras},
+            "images": {st: {"camera": scene.camera_id(st)} for st in stations},
+        }
+    else:
+        nominal = nominal_camera(scene, fit=fit)
+    model, ccs = truth_colmap_model(scene, stations, fits=fits, points=per_station)
     write_targets(out / "truth" / "targets.csv", targets)
     write_camera_file(out / "truth" / "cameras.json", cameras)
     write_image_points(out / "truth" / "image_points.csv", points)
@@ -378,10 +409,13 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     write_camera_file(out / "camera_nominal.json", nominal)
     write_colmap_model(out / "colmap", model)
     facts = {
-        "colmap_camera_exact": cc.exact,
-        "colmap_camera_max_error_px": cc.max_error_px,
+        "colmap_camera_exact": all(cc.exact for cc in ccs.values()),
+        "colmap_camera_max_error_px": max(cc.max_error_px for cc in ccs.values()),
         "survey_seed": scene.render.survey_seed,
     }
     if fit is not None:
         facts["nominal_fit"] = fit.record()
+    others = {cid: f.record() for cid, f in fits.items() if cid != CAMERA_ID and f is not None}
+    if others:
+        facts["nominal_fit_cameras"] = others
     return facts

@@ -39,6 +39,7 @@ __all__ = [
     "Imaging",
     "PriorCalibration",
     "PRIOR_KINDS",
+    "DEFAULT_CAMERA",
     "Camera",
     "Station",
     "ControlCase",
@@ -185,6 +186,8 @@ class PriorCalibration:
         )
 
 
+#: the id of the default camera body (``[camera]``) in :attr:`Scene.cameras` and the truth files
+DEFAULT_CAMERA = "cam0"
 #: Kinds of :class:`PriorCalibration`.
 PRIOR_KINDS = ("printed", "calibrated")
 #: the largest sensor side a scene may give (a 100 000 px side is ten times today's largest
@@ -341,6 +344,37 @@ class Scene:
     lighting: Lighting
     render: RenderSettings
     source: str = ""  # file it was loaded from
+    #: the other camera bodies, ``[cameras.NAME]``, by name (the default body is ``camera``)
+    other_cameras: tuple[tuple[str, Camera], ...] = ()
+
+    @property
+    def cameras(self) -> dict[str, Camera]:
+        """Every camera body by its id: :data:`DEFAULT_CAMERA` for ``[camera]``, then the
+        ``[cameras.NAME]`` bodies by NAME (the ids of ``truth/cameras.json``)."""
+        return {DEFAULT_CAMERA: self.camera, **dict(self.other_cameras)}
+
+    def camera_id(self, station: str | Station) -> str:
+        """The id (:attr:`cameras`) of the body a station uses."""
+        st = self.station(station) if isinstance(station, str) else station
+        return DEFAULT_CAMERA if st.camera is None else st.camera
+
+    def camera_for(self, station: str | Station) -> Camera:
+        """The camera body a station uses (``Station.camera``; None: the default ``camera``)."""
+        return self.cameras[self.camera_id(station)]
+
+    def body_scene(self, camera_id: str) -> Scene:
+        """The scene as one body sees it: that body as its only camera and only the stations
+        that use it (their ``camera`` cleared). Single-camera code runs on it unchanged."""
+        sts = tuple(
+            dataclasses.replace(s, camera=None) for s in self.stations if self.camera_id(s) == camera_id
+        )
+        return dataclasses.replace(self, camera=self.cameras[camera_id], other_cameras=(), stations=sts)
+
+    @property
+    def camera_ids_used(self) -> tuple[str, ...]:
+        """The ids of the bodies the stations use, in :attr:`cameras` order."""
+        used = {self.camera_id(s) for s in self.stations}
+        return tuple(c for c in self.cameras if c in used)
 
     def station(self, name: str) -> Station:
         for s in self.stations:
@@ -439,7 +473,36 @@ def scene_to_dict(scene: Scene) -> dict:
         }
     else:
         targets["points"] = [{"id": t.id, "x_m": t.x_m, "s_m": t.s_m} for t in tg.items]
-    camera = {
+    camera = _camera_dict(cam)
+    from .network import station_to_dict
+
+    stations = [station_to_dict(st) for st in scene.stations]
+    control = {}
+    for c in scene.control_cases:
+        d = {"description": c.description, "rule": c.rule, "sigma_m": list(c.sigma_m)}
+        if c.rule == "ids":
+            d["target_ids"] = list(c.target_ids)
+        else:
+            d["count"] = c.count
+        control[c.name] = d
+    doc = {
+        "scene": {"name": scene.name, "description": scene.description},
+        "slope": dataclasses.asdict(sl),
+        "targets": targets,
+        "camera": camera,
+        "stations": stations,
+        "control": control,
+        "lighting": dataclasses.asdict(scene.lighting),
+        "render": dataclasses.asdict(scene.render),
+    }
+    if scene.other_cameras:  # written only when there are: a one-body scene's file is unchanged
+        doc["cameras"] = {n: _camera_dict(c) for n, c in scene.other_cameras}
+    return doc
+
+
+def _camera_dict(cam: Camera) -> dict:
+    """The ``[camera]`` (or ``[cameras.NAME]``) table of a camera body."""
+    return {
         "name": cam.name,
         "width_px": cam.width_px,
         "height_px": cam.height_px,
@@ -456,27 +519,6 @@ def scene_to_dict(scene: Scene) -> dict:
             "principal_point_error_mm": list(cam.prior.principal_point_error_mm),
             "distortion_error": cam.prior.distortion_error,
         },
-    }
-    from .network import station_to_dict
-
-    stations = [station_to_dict(st) for st in scene.stations]
-    control = {}
-    for c in scene.control_cases:
-        d = {"description": c.description, "rule": c.rule, "sigma_m": list(c.sigma_m)}
-        if c.rule == "ids":
-            d["target_ids"] = list(c.target_ids)
-        else:
-            d["count"] = c.count
-        control[c.name] = d
-    return {
-        "scene": {"name": scene.name, "description": scene.description},
-        "slope": dataclasses.asdict(sl),
-        "targets": targets,
-        "camera": camera,
-        "stations": stations,
-        "control": control,
-        "lighting": dataclasses.asdict(scene.lighting),
-        "render": dataclasses.asdict(scene.render),
     }
 
 
@@ -552,7 +594,8 @@ def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
     slope = _parse_slope(top.table("slope"))
     targets = _parse_targets(top.table("targets"), slope)
     camera = _parse_camera(top.table("camera"))
-    stations = _parse_stations(top, slope)
+    others = _parse_other_cameras(top.table("cameras", {}))
+    stations = _parse_stations(top, slope, tuple(n for n, _ in others))
     cases = _parse_control(top.table("control"), targets)
     lighting = _parse_lighting(top.table("lighting", {}), slope)
     render = _parse_render(top.table("render", {}))
@@ -568,7 +611,19 @@ def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
         lighting=lighting,
         render=render,
         source=file,
+        other_cameras=others,
     )
+
+
+def _parse_other_cameras(t: Table) -> tuple[tuple[str, Camera], ...]:
+    """``[cameras.NAME]``: further camera bodies, each a table like ``[camera]``."""
+    out = []
+    for name in t.keys():
+        if name == DEFAULT_CAMERA or not all(c.isalnum() or c in "-_." for c in name):
+            raise t.error(name, f"{name!r}: use letters, digits, '-', '_' or '.', not {DEFAULT_CAMERA!r}")
+        out.append((name, _parse_camera(t.table(name))))
+    t.done()
+    return tuple(out)
 
 
 def _parse_slope(t: Table) -> Slope:

@@ -52,11 +52,12 @@ def _circle_points(scene: Scene, n: int) -> np.ndarray:
 def dot_outline_px(scene: Scene, station: str | Station, *, n: int = 32) -> np.ndarray:
     """Image (N, n, 2) px of n points on each target's dot outline (NaN behind the camera)."""
     eo = scene.orientation(station)
+    cam = scene.camera_for(station)
     p = frames.camera_from_world(_circle_points(scene, n), X0=eo.X0, R_wc=eo.R_wc)
     out = np.full(p.shape[:-1] + (2,), np.nan)
     front = p[..., 2] < 0
     if front.any():
-        out[front] = scene.camera.lens.project(p[front], sensor=scene.camera.sensor, on_failure="nan")
+        out[front] = cam.lens.project(p[front], sensor=cam.sensor, on_failure="nan")
     return out
 
 
@@ -64,7 +65,7 @@ def image_points(scene: Scene, station: str | Station) -> ImagePoints:
     """Truth image points of every target of ``scene`` seen from ``station``."""
     st = scene.station(station) if isinstance(station, str) else station
     eo = scene.orientation(st)
-    cam = scene.camera
+    cam = scene.camera_for(st)
     X = scene.target_points()
     p = frames.camera_from_world(X, X0=eo.X0, R_wc=eo.R_wc)
     n_t = len(X)

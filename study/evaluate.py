@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from facadebench.formats import colmap as colmap_format
-from facadebench.formats.cameras import read_camera_file
+from facadebench.formats.cameras import read_camera_set
 from facadebench.formats.image_points import read_image_points
 from facadebench.formats.manifest import check_image_set
 from facadebench.formats.observations import read_observations
@@ -385,11 +385,16 @@ class CameraComparison:
 
 
 def evaluate_camera(
-    adjustment_dir: str | os.PathLike, image_set: str | os.PathLike, *, accept_changed: bool = False
+    adjustment_dir: str | os.PathLike,
+    image_set: str | os.PathLike,
+    *,
+    accept_changed: bool = False,
+    camera: int = 0,
 ) -> CameraComparison | None:
-    """The adjustment's camera (``adjustment.json``) against ``truth/cameras.json``
-    (:func:`formats.cameras.read_camera_file`; checked against the manifest,
-    :func:`check_truth_file`).
+    """The adjustment's camera ``camera`` (index into ``adjustment.json``'s ``cameras``)
+    against its body in ``truth/cameras.json`` (:func:`formats.cameras.read_camera_set`; the
+    body's id is the adjustment's ``inputs.cameras[camera]`` for a set of several bodies, else
+    the one camera; checked against the manifest, :func:`check_truth_file`).
 
     None when the adjustment's lens model differs from the truth's (no like-for-like
     comparison exists; compare projections instead).
@@ -397,15 +402,20 @@ def evaluate_camera(
     import json
 
     try:
-        est = json.loads((Path(adjustment_dir) / "adjustment.json").read_text())["cameras"][0]
+        doc = json.loads((Path(adjustment_dir) / "adjustment.json").read_text())
+        est = doc["cameras"][camera]
+        body = (doc.get("inputs") or {}).get("cameras", [None] * (camera + 1))[camera]
     except (OSError, ValueError, KeyError, IndexError):
-        raise EvaluateError(f"{adjustment_dir}: no adjustment.json with a camera") from None
+        raise EvaluateError(f"{adjustment_dir}: no adjustment.json with a camera {camera}") from None
     tpath = _truth_dir(image_set) / "cameras.json"
     check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
     try:
-        truth = read_camera_file(tpath).lens
+        truths = read_camera_set(tpath).cameras
     except ValueError as e:
         raise EvaluateError(str(e)) from None
+    if body is None and len(truths) != 1:
+        raise EvaluateError(f"{adjustment_dir}: adjustment.json names no camera body; {tpath} has several")
+    truth = (truths[body] if body is not None else next(iter(truths.values()))).lens
     if est.get("model") != truth.name:
         return None
     true_params = truth.to_dict()
