@@ -56,6 +56,8 @@ AXES = (
 )
 _NAMED = {"lens": "lenses", "network": "networks", "effects": "effects"}  # axis -> its tables
 _INTEGER = ("seed", "noise_seed")
+#: the lens model of a ``lens_design`` value (a real lens design, traced: docs/lenses.md)
+DESIGN_MODEL = "traced"
 #: the value of a named axis that leaves the base scene as it is
 BASE = "base"
 
@@ -124,14 +126,18 @@ def _merge(dst: dict, src: dict) -> None:
             dst[k] = copy.deepcopy(v)
 
 
-_LENS_KEYS = ("lens", "params", "traced")
+def _own_table(model: object) -> str | None:
+    """The table a lens model is described by (a traced design: ``traced``), else None."""
+    from facadebench.camera import LENS_MODELS
+
+    return LENS_MODELS[model].scene_table if model in LENS_MODELS else None
 
 
 def _set_lens(d: dict, camera: dict) -> None:
     cam = d["camera"]
-    for k in _LENS_KEYS:
+    for k in ("lens", "params", _own_table(cam.get("lens"))):
         cam.pop(k, None)
-    if camera.get("lens") == "traced":  # a traced design has its own stop and focus
+    if _own_table(camera.get("lens")):  # a lens design has its own stop and focus
         cam["f_number"], cam["focus_distance_m"] = 0.0, 0.0
     _merge(cam, camera)
 
@@ -144,9 +150,12 @@ def _apply(d: dict, axis: str, value: Any, tables: dict[str, dict]) -> None:
     elif axis == "lens" and value != BASE:
         _set_lens(d, tables["lenses"][value])
     elif axis == "lens_design":  # scaled to the base camera's focal length: the same field of view
-        _set_lens(d, {"lens": "traced", "traced": {"design": value, "focal_mm": cam["nominal_focal_mm"]}})
+        _set_lens(
+            d, {"lens": DESIGN_MODEL, DESIGN_MODEL: {"design": value, "focal_mm": cam["nominal_focal_mm"]}}
+        )
     elif axis in ("f_number", "focus_distance_m"):
-        (cam["traced"] if cam.get("lens") == "traced" else cam)[axis] = value
+        own = _own_table(cam.get("lens"))
+        (cam.setdefault(own, {}) if own else cam)[axis] = value
     elif axis == "network" and value != BASE:
         d["stations"] = copy.deepcopy(tables["networks"][value])
     elif axis == "effects" and value != BASE:
