@@ -267,6 +267,7 @@ def test_the_docs_example_network_loads_and_every_station_sees_the_wall():
     path = Path(__file__).resolve().parents[2] / "docs" / "examples" / "network.toml"
     scene = load_scene(str(path))
     assert len(scene.station_names) == 16
+    assert scene.camera_id("G1") == "tele" and scene.camera_id("S1") == "cam0"  # two bodies
     for st in scene.stations:
         # the example is meant to be rendered: every station images at least half the targets
         assert image_points(scene, st).visible.sum() >= 10, st.name
