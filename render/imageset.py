@@ -20,6 +20,10 @@ resolved scene holds the sample count the sampler uses (multijitter rounds 32 up
 Station lists that could not be read back (a name twice, a name starting with ``.``) are
 refused before rendering. ``manifest.json`` is written last: a folder without it is
 unfinished.
+
+Each station image is one :class:`StationTask` (:func:`render_station_image` renders it with
+the station's camera body and writes its PNG): here, one after another, or on an executor
+(``render_image_set(executor=...)``, e.g. a Dask cluster), with the same bits.
 """
 
 from __future__ import annotations

@@ -208,7 +208,7 @@ def load_family(path: str | os.PathLike) -> Family:
         raise fam.error("name", f"{name!r}: use letters, digits, '-', '_' or '.' (it names folders)")
     base = fam.string("base")
     scale = fam.number("scale", 1.0, min=0, min_open=True)
-    spp = fam.integer("spp", 0, min=0) or None
+    spp = fam.integer("spp", min=1) if fam.has("spp") else None
     stations = tuple(_strings(fam, "stations")) if fam.has("stations") else None
     variant = fam.string("variant", "") or None
     fam.done()
