@@ -67,8 +67,13 @@ def _common(t: Table, camera_names: Collection[str]) -> dict:
     cam = t.string("camera", "")
     if cam:
         if cam not in camera_names:
+            have = (
+                f"the scene's bodies are {', '.join(sorted(camera_names))}"
+                if camera_names
+                else "the scene has none"
+            )
             raise t.error(
-                "camera", f"unknown camera {cam!r}; the scene has {', '.join(sorted(camera_names))}"
+                "camera", f"unknown camera {cam!r} (a [cameras.NAME] body; {have}); add [cameras.{cam}]"
             )
         out["camera"] = cam
     return out

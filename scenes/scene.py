@@ -370,12 +370,6 @@ class Scene:
         )
         return dataclasses.replace(self, camera=self.cameras[camera_id], other_cameras=(), stations=sts)
 
-    @property
-    def camera_ids_used(self) -> tuple[str, ...]:
-        """The ids of the bodies the stations use, in :attr:`cameras` order."""
-        used = {self.camera_id(s) for s in self.stations}
-        return tuple(c for c in self.cameras if c in used)
-
     def station(self, name: str) -> Station:
         for s in self.stations:
             if s.name == name:
