@@ -58,6 +58,12 @@ def two_body_scene():
             "roll_deg": 90.0,
         },
         {"name": "T3", "azimuth_deg": 60.0, "distance_m": 7.7, "height_m": 2.5, "camera": "tele"},
+        # a pose, high and to the left, tilted down and turned by -8° (not aimed at the centre)
+        {
+            "name": "T4",
+            "pose": {"X0_m": [-2.0, 3.2, 7.2], "omega_deg": -10.0, "phi_deg": -17.0, "kappa_deg": -8.0},
+            "camera": "tele",
+        },
     ]
     return parse_scene(d)
 
@@ -76,7 +82,7 @@ def test_stations_name_their_body_and_the_scene_file_round_trips():
         parse_scene(d, file="my.toml")
 
 
-@pytest.mark.slow  # renders six 1000-1200 x 800 images at 8 spp, detects, adjusts (~30 s)
+@pytest.mark.slow  # renders seven 1000-1200 x 800 images at 8 spp, detects, adjusts (~30 s)
 def test_two_bodies_render_detect_adjust_and_evaluate(tmp_path):
     scene = two_body_scene()
     out = tmp_path / "set"
@@ -94,6 +100,7 @@ def test_two_bodies_render_detect_adjust_and_evaluate(tmp_path):
         "T1": "tele",
         "T2": "tele",
         "T3": "tele",
+        "T4": "tele",
     }
     nominal = read_camera_set(out / "camera_nominal.json")
     assert nominal.camera_of("T3") == "tele" and nominal.cameras["tele"].lens.c_mm == 28.0  # printed prior
@@ -103,10 +110,14 @@ def test_two_bodies_render_detect_adjust_and_evaluate(tmp_path):
     detect_folder(out, progress=False)
     ev = evaluate_observations(out / "observations.csv", out)
     assert ev.n_wrong_id == 0 and ev.detection_rate > 0.95
+    # every image, the pose's included, rendered where its body's truth says: the detected
+    # centres on the exact image points to the detector's own limit (~0.05 px at 16 spp,
+    # tests/study/test_end_to_end.py; 8 spp here adds sampling noise: 0.1 px)
+    assert ev.rms_px < 0.1, ev.rms_px
 
     res = run_adjustment(out, control="case1", ap="brown", out=tmp_path / "adj")
     assert len(res.problem.cameras) == 2
-    assert res.problem.images.camera.tolist() == [0, 0, 0, 1, 1, 1]
+    assert res.problem.images.camera.tolist() == [0, 0, 0, 1, 1, 1, 1]
     e = evaluate_points(read_points_csv(tmp_path / "adj" / "points.csv"), read_truth_targets(out))
     assert e.n_check == 12
     # check-point NEES (3 dof per point) against the a-posteriori covariance: 3 when the
