@@ -74,6 +74,7 @@ __all__ = [
     "StationTask",
     "resolve_scene",
     "render_image_set",
+    "render_image_sets",
     "render_station_image",
     "noise_seed",
 ]
@@ -337,24 +338,59 @@ def render_station_image(task: StationTask) -> dict:
     }
 
 
-def render_image_set(
+@dataclass
+class _Plan:
+    """An image set between its preparation (settings, scene, truth written; the images to
+    render known) and its manifest."""
+
+    out: Path
+    scene: Scene
+    resolved: Scene
+    resolution_scale: float
+    variant: str
+    settings: Settings
+    visible: dict
+    truth_facts: dict
+    todo: list[str]
+    skipped: tuple[str, ...]
+    replaced: tuple[str, ...]
+    survey_updated: bool
+    log: dict
+    seconds: dict = dataclasses.field(default_factory=dict)
+    manifest_images: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def tasks(self) -> list[StationTask]:
+        return [
+            StationTask(scene=self.resolved, station=st, out=str(self.out), variant=self.variant)
+            for st in self.todo
+        ]
+
+    def record(self, done: dict) -> None:
+        """Take one finished :func:`render_station_image` (the render log is written after)."""
+        st = done["station"]
+        self.seconds[st] = done["seconds"]
+        self.manifest_images[st] = ImageRecord(**done["record"])
+        self.log[st] = {**done["record"], "sha256": done["sha256"]}
+
+    def write_log(self) -> None:
+        _guard_disk(write_render_log, self.out, self.log, what=str(self.out / RENDER_LOG))
+
+
+def _prepare(
     scene: Scene,
     out_dir: str | os.PathLike,
     *,
-    stations: Sequence[str] | None = None,
-    spp: int | None = None,
-    seed: int | None = None,
-    resolution_scale: float = 1.0,
-    variant: str | None = None,
-    progress: bool = True,
-    say: Callable[[str], None] | None = None,
-    executor: Executor | None = None,
-) -> ImageSetResult:
-    """Render ``scene`` into the image set folder ``out_dir`` (module docstring). ``say``:
-    called with one line for each image found changed and rendered again. ``executor``
-    (:mod:`facadebench.study.executor`; None: here, one image after another): runs one
-    :func:`render_station_image` task per image to render, e.g. on a Dask cluster whose
-    workers have the same install and see ``out_dir``; the images are the same bits."""
+    stations: Sequence[str] | None,
+    spp: int | None,
+    seed: int | None,
+    resolution_scale: float,
+    variant: str | None,
+    progress: bool,
+    say: Callable[[str], None] | None,
+) -> _Plan:
+    """Everything of :func:`render_image_set` before the images: checks, settings, scene,
+    truth and survey files, and which images to render."""
     from . import build
     from .render import sample_count
 
@@ -364,10 +400,9 @@ def render_image_set(
     visible = _check_views(resolved)
     check_render_memory(resolved)
     var = build.ensure_variant(variant)
-    # Mitsuba's own warnings: one line on stderr (above the bar), none without progress (-q)
-    mitsuba_log = MitsubaLog(mitsuba_warning_line if progress else None)
-    # the scene as rendered holds the sample count the sampler uses (it may round: 32 -> 35)
-    with mitsuba_log:
+    # the scene as rendered holds the sample count the sampler uses (it may round: 32 -> 35);
+    # Mitsuba's own warnings: one line on stderr, none without progress (-q)
+    with MitsubaLog(mitsuba_warning_line if progress else None):
         n_spp = sample_count(resolved.render.spp, variant=var)
     resolved = resolved.replace(render=dataclasses.replace(resolved.render, spp=n_spp))
     _check_reads_back(resolved, out)
@@ -411,56 +446,35 @@ def render_image_set(
         warn_small_targets(resolved, resolution_scale=float(resolution_scale))
     skipped = tuple(s for s in resolved.station_names if s not in todo)
     log = {s: r for s, r in read_render_log(out).items() if s in skipped}
-    seconds: dict = {}
-    manifest_images = {}
-    bar = None
-    if progress and todo and executor is None:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    return _Plan(
+        out=out,
+        scene=scene,
+        resolved=resolved,
+        resolution_scale=float(resolution_scale),
+        variant=var,
+        settings=settings,
+        visible=visible,
+        truth_facts=truth_facts,
+        todo=todo,
+        skipped=skipped,
+        replaced=replaced,
+        survey_updated=survey_updated,
+        log=log,
+    )
 
-        bar = Progress(
-            TextColumn("render {task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            transient=False,
-        )
-        bar.start()
-        bar_task = bar.add_task(resolved.name, total=len(todo))
-    tasks = [StationTask(scene=resolved, station=st, out=str(out), variant=var) for st in todo]
 
-    def record(done: dict) -> None:
-        st = done["station"]
-        seconds[st] = done["seconds"]
-        manifest_images[st] = ImageRecord(**done["record"])
-        log[st] = {**done["record"], "sha256": done["sha256"]}
+def _finish(plan: _Plan) -> ImageSetResult:
+    """Everything of :func:`render_image_set` after the images: the manifest, written last."""
+    from . import build
 
-    if executor is not None and tasks:  # one task per station image, wherever the executor runs
-        for done in executor.map(
-            render_station_image, tasks, label=f"render {resolved.name}", progress=progress
-        ):
-            record(done)
-        _guard_disk(write_render_log, out, log, what=str(out / RENDER_LOG))
-    mitsuba_log.start()
-    try:
-        for task in tasks if executor is None else ():
-            if bar is not None:
-                bar.update(bar_task, description=f"{resolved.name}: {task.station}")
-            record(render_station_image(task))
-            _guard_disk(write_render_log, out, log, what=str(out / RENDER_LOG))
-            if bar is not None:
-                bar.advance(bar_task)
-    finally:
-        mitsuba_log.stop()
-        if bar is not None:
-            bar.stop()
-
+    out, resolved, manifest_images, log = plan.out, plan.resolved, plan.manifest_images, plan.log
     old_images: dict = {}
     if (out / "manifest.json").exists():
         try:
             old_images = read_manifest(out / "manifest.json").images
         except FormatError:
             old_images = {}
-    for st in skipped:
+    for st in plan.skipped:
         if st in old_images:
             manifest_images[st] = old_images[st]
         elif st in log:
@@ -471,11 +485,11 @@ def render_image_set(
         else:
             manifest_images[st] = ImageRecord(noise_seed=noise_seed(resolved, st))
     manifest = Manifest(
-        format=settings.format,
+        format=plan.settings.format,
         versions=_versions(),
-        variant=var,
+        variant=plan.variant,
         scene=resolved.name,
-        source=str(scene.source),
+        source=str(plan.scene.source),
         settings={
             "stations": list(resolved.station_names),
             "spp": resolved.render.spp,
@@ -485,25 +499,119 @@ def render_image_set(
             "survey_seed": resolved.render.survey_seed,
             "width_px": resolved.camera.width_px,
             "height_px": resolved.camera.height_px,
-            "resolution_scale": float(resolution_scale),
+            "resolution_scale": plan.resolution_scale,
             "rfilter": "box",
             "sampler": build.DEFAULT_SAMPLER,
         },
-        visible_targets=visible,
+        visible_targets=plan.visible,
         images={s: manifest_images[s] for s in resolved.station_names},
-        timings_s=seconds,
-        truth=truth_facts,
+        timings_s=plan.seconds,
+        truth=plan.truth_facts,
         files=hash_files(out, _render_files(out, resolved.station_names)),
     )
     _guard_disk(write_manifest, out / "manifest.json", manifest, what=str(out / "manifest.json"))
     return ImageSetResult(
         folder=out,
         stations=resolved.station_names,
-        rendered=tuple(todo),
-        skipped=skipped,
-        survey_updated=survey_updated,
-        variant=var,
-        seconds=seconds,
+        rendered=tuple(plan.todo),
+        skipped=plan.skipped,
+        survey_updated=plan.survey_updated,
+        variant=plan.variant,
+        seconds=plan.seconds,
         manifest=manifest.to_dict(),
-        replaced=replaced,
+        replaced=plan.replaced,
     )
+
+
+def render_image_set(
+    scene: Scene,
+    out_dir: str | os.PathLike,
+    *,
+    stations: Sequence[str] | None = None,
+    spp: int | None = None,
+    seed: int | None = None,
+    resolution_scale: float = 1.0,
+    variant: str | None = None,
+    progress: bool = True,
+    say: Callable[[str], None] | None = None,
+    executor: Executor | None = None,
+) -> ImageSetResult:
+    """Render ``scene`` into the image set folder ``out_dir`` (module docstring). ``say``:
+    called with one line for each image found changed and rendered again. ``executor``
+    (:mod:`facadebench.study.executor`; None: here, one image after another): runs one
+    :func:`render_station_image` task per image to render, e.g. on a Dask cluster whose
+    workers have the same install and see ``out_dir``; the images are the same bits."""
+    if executor is not None:
+        job = dict(stations=stations, spp=spp, seed=seed, resolution_scale=resolution_scale, variant=variant)
+        return render_image_sets([(scene, out_dir, job)], executor=executor, progress=progress, say=say)[0]
+    plan = _prepare(
+        scene,
+        out_dir,
+        stations=stations,
+        spp=spp,
+        seed=seed,
+        resolution_scale=resolution_scale,
+        variant=variant,
+        progress=progress,
+        say=say,
+    )
+    bar = None
+    if progress and plan.todo:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        bar = Progress(
+            TextColumn("render {task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            transient=False,
+        )
+        bar.start()
+        bar_task = bar.add_task(plan.resolved.name, total=len(plan.todo))
+    # Mitsuba's own warnings: one line on stderr (above the bar), none without progress (-q)
+    mitsuba_log = MitsubaLog(mitsuba_warning_line if progress else None)
+    mitsuba_log.start()
+    try:
+        for task in plan.tasks:
+            if bar is not None:
+                bar.update(bar_task, description=f"{plan.resolved.name}: {task.station}")
+            plan.record(render_station_image(task))
+            plan.write_log()  # after every image: an interrupted render knows its images
+            if bar is not None:
+                bar.advance(bar_task)
+    finally:
+        mitsuba_log.stop()
+        if bar is not None:
+            bar.stop()
+    return _finish(plan)
+
+
+def render_image_sets(
+    jobs: Sequence[tuple[Scene, str | os.PathLike, dict]],
+    *,
+    executor: Executor,
+    progress: bool = True,
+    say: Callable[[str], None] | None = None,
+) -> list[ImageSetResult]:
+    """Render several image sets at once on ``executor``: every set prepared here (settings,
+    scene, truth), then every station image of every set one task (:func:`render_station_image`,
+    all given to the executor together), then every manifest. ``jobs``: ``(scene, out_dir,
+    options)`` with the options of :func:`render_image_set` (``stations``, ``spp``, ``seed``,
+    ``resolution_scale``, ``variant``). Returns one :class:`ImageSetResult` per job, in order."""
+    plans = [
+        _prepare(scene, out, **{**_JOB_DEFAULTS, **opts}, progress=progress, say=say)
+        for scene, out, opts in jobs
+    ]
+    tasks = [(k, t) for k, plan in enumerate(plans) for t in plan.tasks]
+    if tasks:
+        label = f"render {plans[0].resolved.name}" + (f" (+{len(plans) - 1} sets)" if len(plans) > 1 else "")
+        done = executor.map(render_station_image, [t for _, t in tasks], label=label, progress=progress)
+        for (k, _), d in zip(tasks, done):
+            plans[k].record(d)
+        for plan in plans:
+            if plan.todo:
+                plan.write_log()
+    return [_finish(plan) for plan in plans]
+
+
+_JOB_DEFAULTS = {"stations": None, "spp": None, "seed": None, "resolution_scale": 1.0, "variant": None}

@@ -10,9 +10,10 @@ Cartesian product of the axes, in that order; set ``k`` (from 1) is ``NAME-k`` (
 Every set's scene is built and checked (the scene loader's one-line errors, naming the set)
 before anything is rendered.
 
-:func:`render_family` renders every set into ``DIR/<set>/`` (:func:`render_image_set`, on an
-executor when given: one task per station image) and writes ``DIR/index.csv`` after each set
-(:mod:`facadebench.formats.family_index`). A rerun skips a set whose index row has the same
+:func:`render_family` renders every set into ``DIR/<set>/`` (:func:`render_image_set`, one set
+after another, ``DIR/index.csv`` written after each (:mod:`facadebench.formats.family_index`);
+on an executor :func:`render_image_sets`: every station image of every set one task, all at
+once, the index after them). A rerun skips a set whose index row has the same
 settings and whose ``manifest.json`` has the hash recorded and verifies (every file it
 lists); any other set is rendered (resuming its images) or refused when its folder holds
 other settings.
@@ -291,7 +292,7 @@ def render_family(
     """Render every set of ``family`` into ``out_dir/<set>/`` and write ``out_dir/index.csv``
     (module docstring). ``executor``: where the station images render (one task each; a Dask
     executor's workers must see ``out_dir``). Raises RenderError for a set that cannot render."""
-    from facadebench.render.imageset import render_image_set
+    from facadebench.render.imageset import render_image_set, render_image_sets
 
     out = Path(out_dir).absolute()  # a Dask worker runs in another folder
     index = out / FAMILY_INDEX
@@ -302,35 +303,41 @@ def render_family(
         except FormatError:
             old = {}  # unreadable: every set is checked by its render
     rows: dict[str, dict] = {}
-    rendered, skipped = [], []
+    todo, skipped = [], []
     for s in family.sets:
-        folder = out / s.name
-        cells = _cells(s)
         prev = old.get(s.name)
+        cells = _cells(s)
         if (
             prev is not None
             and all(prev.get(a) == cells[a] for a in family.axes)
-            and _verifies(folder, prev.get("manifest_sha256", ""))
+            and _verifies(out / s.name, prev.get("manifest_sha256", ""))
         ):
             skipped.append(s.name)
         else:
-            render_image_set(
-                s.scene,
-                folder,
-                stations=family.stations,
-                spp=family.spp,
-                resolution_scale=family.resolution_scale,
-                variant=family.variant,
-                progress=progress,
-                say=say,
-                executor=executor,
-            )
-            rendered.append(s.name)
-        rows[s.name] = {**cells, "manifest_sha256": sha256_file(folder / "manifest.json")}
-        # after every set: a rerun after a crash skips what is done
-        header = {"set", *family.axes, "manifest_sha256"}
-        later = [
-            old[x.name] for x in family.sets if x.name not in rows and header <= old.get(x.name, {}).keys()
-        ]
-        write_family_index(index, family.axes, [*rows.values(), *later])
-    return FamilyResult(folder=out, rendered=tuple(rendered), skipped=tuple(skipped), index=index)
+            todo.append(s)
+    header = {"set", *family.axes, "manifest_sha256"}
+
+    def write_index(done: list[FamilySet]) -> None:
+        for s in done:
+            rows[s.name] = {**_cells(s), "manifest_sha256": sha256_file(out / s.name / "manifest.json")}
+        listed = [rows.get(x.name, old.get(x.name)) for x in family.sets]
+        write_family_index(index, family.axes, [r for r in listed if r is not None and header <= r.keys()])
+
+    opts = dict(
+        stations=family.stations,
+        spp=family.spp,
+        resolution_scale=family.resolution_scale,
+        variant=family.variant,
+    )
+    if executor is not None:  # every station image of every set to render: one task each, all at once
+        render_image_sets(
+            [(s.scene, out / s.name, opts) for s in todo], executor=executor, progress=progress, say=say
+        )
+        write_index(todo)
+    else:
+        for s in todo:
+            render_image_set(s.scene, out / s.name, progress=progress, say=say, **opts)
+            write_index([s])  # after every set: a rerun after a crash skips what is done
+    if not todo:
+        write_index([])
+    return FamilyResult(folder=out, rendered=tuple(s.name for s in todo), skipped=tuple(skipped), index=index)
