@@ -1,7 +1,8 @@
 """The scene model: typed, immutable objects loaded from TOML, and the geometry they imply.
 
 A scene is a sloped plane (the facade) carrying coded targets, a camera (sensor + lens
-model), stations on an arc around the foot of the slope, named control-point cases, lighting
+model; further bodies in ``[cameras.NAME]``), stations (on an arc around the foot of the
+slope, at explicit poses or generated: :mod:`.network`), named control-point cases, lighting
 and render settings. :func:`load_scene` reads a preset name or a TOML path; every invalid
 value is refused with ``file: field: what is wrong`` (:class:`~scenes.loader.SceneError`).
 
