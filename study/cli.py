@@ -928,7 +928,10 @@ def build_parser() -> argparse.ArgumentParser:
         "adjustment and adjust again)",
     )
     st.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
-    st.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786): run the sweep there")
+    st.add_argument(
+        "--scheduler",
+        help="Dask scheduler address (tcp://host:8786): run the renders (one task per image) and the sweep there",
+    )
     st.add_argument(
         "--reference",
         metavar="STUDY_DIR",

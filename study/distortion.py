@@ -740,7 +740,7 @@ def run_distortion_study(
     from facadebench.render.imageset import RenderError, render_image_set
     from facadebench.study.distortion_network import calibration_network
     from facadebench.study.distortion_report import write_distortion_report
-    from facadebench.study.executor import make_executor
+    from facadebench.study.executor import DaskExecutor, make_executor
     from facadebench.study.paper import observations_current
 
     out = Path(out_dir).absolute()
@@ -751,7 +751,7 @@ def run_distortion_study(
     own = executor is None
     ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
     # a cluster renders too (one task per image); here the renders stay in this process, on every core
-    render_ex = ex if ex.name == "dask" else None
+    render_ex = ex if isinstance(ex, DaskExecutor) else None
     seconds = {"render": 0.0, "detect": 0.0}
     failures: list[dict] = []
     ready: list[tuple[str, Path]] = []

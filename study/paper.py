@@ -509,7 +509,7 @@ def run_paper_study(
     report shows beside this run's."""
     from facadebench.detect.observations import detect_folder
     from facadebench.render.imageset import render_image_set
-    from facadebench.study.executor import make_executor
+    from facadebench.study.executor import DaskExecutor, make_executor
     from facadebench.study.report import write_report
 
     # absolute: the jobs' paths must name the same files on every worker (a Dask worker runs
@@ -520,7 +520,7 @@ def run_paper_study(
     own = executor is None
     ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
     # a cluster renders too (one task per image); here the renders stay in this process, on every core
-    render_ex = ex if ex.name == "dask" else None
+    render_ex = ex if isinstance(ex, DaskExecutor) else None
     seconds = {"render": 0.0, "detect": 0.0}
     jobs = []
     resolved = None
