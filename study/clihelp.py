@@ -13,6 +13,7 @@ EXAMPLES: dict[str, str] = {
     "scene": "facadebench scene paper --min-partners 3",
     "targets": "facadebench targets -o sheet.svg --scene quick",
     "render": "facadebench render quick -o out/quick --scale 0.5 --spp 8",
+    "family": "facadebench family docs/examples/family.toml -o out/family",
     "detect": "facadebench detect out/quick",
     "adjust": "facadebench adjust out/quick --control case1 --ap brown -o out/quick/adj",
     "evaluate": "facadebench evaluate out/quick/adj",
