@@ -402,4 +402,8 @@ def mitsuba_scene_dict(
             "sampling_weight": 0.0 if lt.sun_irradiance > 0 else 1.0,
             "radiance": {"type": "rgb", "value": float(lt.sky_radiance)},
         }
+    if scene.site is not None:  # ground, surroundings, wall body, caster, colour, sunsky
+        from . import site as _site
+
+        _site.add_site(d, scene)
     return d

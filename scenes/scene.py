@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike
 
 from . import frames
 from .loader import SceneError, Table
+from .site import Site, check_lighting_table, parse_site, site_to_dict
 
 if TYPE_CHECKING:  # facadebench.camera imports facadebench.scenes.frames
     from facadebench.camera import LensModel, Sensor
@@ -303,6 +304,7 @@ class Scene:
     lighting: Lighting
     render: RenderSettings
     source: str = ""  # file it was loaded from
+    site: Site | None = None  # [site] (scenes/site.py); None: the lab target field of the paper
 
     def station(self, name: str) -> Station:
         for s in self.stations:
@@ -436,16 +438,22 @@ def scene_to_dict(scene: Scene) -> dict:
         else:
             d["count"] = c.count
         control[c.name] = d
-    return {
+    lighting = dataclasses.asdict(scene.lighting)
+    if scene.site is not None and scene.site.sun is not None:  # the site sets the sun's angles
+        del lighting["sun_azimuth_deg"], lighting["sun_elevation_deg"]
+    out = {
         "scene": {"name": scene.name, "description": scene.description},
         "slope": dataclasses.asdict(sl),
         "targets": targets,
         "camera": camera,
         "stations": stations,
         "control": control,
-        "lighting": dataclasses.asdict(scene.lighting),
+        "lighting": lighting,
         "render": dataclasses.asdict(scene.render),
     }
+    if scene.site is not None:
+        out["site"] = site_to_dict(scene.site)
+    return out
 
 
 def scene_to_toml(scene: Scene) -> str:
@@ -522,7 +530,8 @@ def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
     camera = _parse_camera(top.table("camera"))
     stations = _parse_stations(top, slope)
     cases = _parse_control(top.table("control"), targets)
-    lighting = _parse_lighting(top.table("lighting", {}), slope)
+    site = parse_site(top.table("site"), slope) if top.has("site") else None
+    lighting = _parse_lighting(top.table("lighting", {}), slope, site=site)
     render = _parse_render(top.table("render", {}))
     top.done()
     return Scene(
@@ -536,6 +545,7 @@ def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
         lighting=lighting,
         render=render,
         source=file,
+        site=site,
     )
 
 
@@ -880,10 +890,11 @@ def _parse_control(t: Table, targets: Targets) -> tuple[ControlCase, ...]:
     return tuple(out)
 
 
-def _parse_lighting(t: Table, slope: Slope) -> Lighting:
+def _parse_lighting(t: Table, slope: Slope, *, site: Site | None = None) -> Lighting:
+    sun = check_lighting_table(t, site)  # the site's sun angles, if it sets them
     lt = Lighting(
-        sun_azimuth_deg=t.number("sun_azimuth_deg", 70.0, min=0, max=360),
-        sun_elevation_deg=t.number("sun_elevation_deg", 40.0, min=0, max=90),
+        sun_azimuth_deg=sun[0] if sun else t.number("sun_azimuth_deg", 70.0, min=0, max=360),
+        sun_elevation_deg=sun[1] if sun else t.number("sun_elevation_deg", 40.0, min=0, max=90),
         sun_irradiance=t.number("sun_irradiance", 3.0, min=0),
         sky_radiance=t.number("sky_radiance", 0.3, min=0),
     )
