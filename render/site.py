@@ -36,7 +36,7 @@ from facadebench.scenes.site import Site, caster_box, wall_back_m
 
 from . import build
 
-__all__ = ["add_site", "site_facts", "sunsky_scales", "wall_albedo_rgb"]
+__all__ = ["add_site", "sunsky_scales", "wall_albedo_rgb", "wall_body"]
 
 #: the wall's body lies this far behind the nominal plane, behind the textured face (m)
 BODY_OFFSET_M = 2e-3
@@ -370,25 +370,3 @@ def add_site(d: dict[str, Any], scene: Scene) -> dict[str, Any]:
         k = sunsky_scales(site, scene.lighting)
         d["sunsky"] = _sunsky_dict(site, scene.lighting, sun_scale=k["sun_scale"], sky_scale=k["sky_scale"])
     return d
-
-
-def site_facts(scene: Scene) -> dict[str, Any]:
-    """What the manifest records of the site (``truth.site``): the sun's position (scene frame
-    and, where the site has a compass, compass azimuth), the caster box, the sky."""
-    site = scene.site
-    lt = scene.lighting
-    out: dict[str, Any] = {
-        "sky": site.sky,
-        "sun_azimuth_deg": float(lt.sun_azimuth_deg),
-        "sun_elevation_deg": float(lt.sun_elevation_deg),
-        "sun_direction": [float(c) for c in lt.sun_direction],
-    }
-    if site.sun is not None:
-        a, e = site.sun.compass()
-        out["sun_compass_azimuth_deg"] = float(a)
-        out["sun_from"] = "date" if site.sun.from_date else "angles"
-        out["sun_algorithm"] = "NOAA solar position (Meeus), no refraction" if site.sun.from_date else "given"
-    box = caster_box(scene)
-    if box is not None:
-        out["caster_box_m"] = {"lo": [float(v) for v in box[0]], "hi": [float(v) for v in box[1]]}
-    return out

@@ -33,6 +33,7 @@ from facadebench.formats.image_points import ImagePoints, write_image_points
 from facadebench.formats.targets import Targets, write_targets
 from facadebench.scenes import frames
 from facadebench.scenes.scene import Camera, Scene
+from facadebench.scenes.site import site_facts, target_shadows
 from facadebench.scenes.truth import ImagePoints as StationPoints
 from facadebench.scenes.truth import image_points
 
@@ -58,12 +59,16 @@ CAMERA_ID = "cam0"
 def truth_targets(scene: Scene) -> Targets:
     """``truth/targets.csv``: every target's id, code, dot centre, normal and dot radius."""
     items = scene.targets.items
+    sh = target_shadows(scene) if scene.site is not None else None  # a site: the shadow state too
     return Targets(
         target_id=np.array([t.id for t in items], np.int64),
         code=np.array([t.code for t in items], np.int64),
         xyz_m=np.asarray(scene.target_points(), float).reshape(-1, 3),
         normal=np.asarray(scene.target_normals(), float).reshape(-1, 3),
         dot_radius_m=np.full(len(items), float(scene.targets.dot_radius_m)),
+        shadow=None if sh is None else sh.state,
+        shadow_fraction=None if sh is None else sh.fraction,
+        centre_shadowed=None if sh is None else sh.centre,
     )
 
 
@@ -384,4 +389,6 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     }
     if fit is not None:
         facts["nominal_fit"] = fit.record()
+    if scene.site is not None:  # the sun's position the site computed, the caster, the sky
+        facts["site"] = site_facts(scene)
     return facts

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .loader import SceneError, Table
+from .loader import Table
 
 if TYPE_CHECKING:
     from .scene import Scene, Slope
@@ -47,9 +47,12 @@ __all__ = [
     "TargetShadows",
     "WallTexture",
     "caster_box",
+    "check_lighting_table",
+    "wall_back_m",
     "parse_site",
     "scene_azimuth_deg",
     "shadowed",
+    "site_facts",
     "site_to_dict",
     "solar_position",
     "target_shadows",
@@ -529,4 +532,25 @@ def check_lighting_table(t: Table, site: Site | None) -> tuple[float, float] | N
     return site.sun.angles()
 
 
-__all__ += ["check_lighting_table", "wall_back_m", "SceneError"]
+def site_facts(scene: Scene) -> dict[str, Any]:
+    """What the manifest records of the site (``truth.site``): the sun's position (scene frame
+    and, where the site has a compass, compass azimuth), the caster box, the sky."""
+    site = scene.site
+    lt = scene.lighting
+    out: dict[str, Any] = {
+        "sky": site.sky,
+        "sun_azimuth_deg": float(lt.sun_azimuth_deg),
+        "sun_elevation_deg": float(lt.sun_elevation_deg),
+        "sun_direction": [float(c) for c in lt.sun_direction],
+    }
+    if site.sun is not None:
+        a, e = site.sun.compass()
+        out["sun_compass_azimuth_deg"] = float(a)
+        out["sun_from"] = "date" if site.sun.from_date else "angles"
+        out["sun_algorithm"] = "NOAA solar position (Meeus), no refraction" if site.sun.from_date else "given"
+    box = caster_box(scene)
+    if box is not None:
+        out["caster_box_m"] = {"lo": [float(v) for v in box[0]], "hi": [float(v) for v in box[1]]}
+    states = target_shadows(scene).state
+    out["target_shadow_counts"] = {k: int((states == k).sum()) for k in SHADOW_STATES}
+    return out
