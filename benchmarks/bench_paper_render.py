@@ -1,9 +1,12 @@
 """Time and peak memory of rendering the `paper` preset's image set, and the share of the
 wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG, hashes).
 
-``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]``
+``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
+[--site docs/examples/site.toml]``
 
-Prints one line per image and a summary; the figures go to docs/benchmarks.md.
+Prints one line per image and a summary; the figures go to docs/benchmarks.md.  ``--site FILE``:
+renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
+sun's angles then come from the site), in the same run, and prints the ratio of their times.
 """
 
 from __future__ import annotations
@@ -15,11 +18,26 @@ import tempfile
 import time
 
 
-def run(scale=1.0, spp=None, stations=None, out=None):
+def paper_with_site(site_file: str):
+    """The paper preset with the ``[site]`` table of ``site_file`` (its [lighting] sun angles
+    dropped: the site sets the sun)."""
+    import tomllib
+
+    from facadebench.scenes.scene import load_scene, parse_scene, scene_to_dict
+
+    d = scene_to_dict(load_scene("paper"))
+    with open(site_file, "rb") as f:
+        d["site"] = tomllib.load(f)["site"]
+    if "sun" in d["site"]:
+        del d["lighting"]["sun_azimuth_deg"], d["lighting"]["sun_elevation_deg"]
+    return parse_scene(d, file=f"paper + [site] of {site_file}")
+
+
+def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
     from facadebench.render.imageset import render_image_set
     from facadebench.scenes.scene import load_scene
 
-    scene = load_scene("paper")
+    scene = scene if scene is not None else load_scene("paper")
     folder = out or tempfile.mkdtemp(prefix="facadebench-bench-")
     t0 = time.perf_counter()
     res = render_image_set(scene, folder, stations=stations, spp=spp, resolution_scale=scale, progress=False)
@@ -28,7 +46,7 @@ def run(scale=1.0, spp=None, stations=None, out=None):
     in_render = sum(s["render_s"] for s in res.seconds.values())
     m = res.manifest["settings"]
     print(
-        f"paper: {len(res.stations)} images {m['width_px']} x {m['height_px']} px, "
+        f"{'paper + site' if scene.site is not None else 'paper'}: {len(res.stations)} images {m['width_px']} x {m['height_px']} px, "
         f"{m['spp']} spp, {res.variant}"
     )
     for st, s in res.seconds.items():
@@ -48,8 +66,16 @@ def main(argv=None):
     p.add_argument("--scale", type=float, default=1.0)
     p.add_argument("--spp", type=int, default=None)
     p.add_argument("--stations", default=None)
+    p.add_argument("--site", default=None, help="also render the paper preset with this file's [site]")
     a = p.parse_args(argv)
-    run(a.scale, a.spp, a.stations.split(",") if a.stations else None)
+    stations = a.stations.split(",") if a.stations else None
+    plain = run(a.scale, a.spp, stations)
+    if a.site:
+        site = run(a.scale, a.spp, stations, scene=paper_with_site(a.site))
+        print(
+            f"site / plain: wall {site[0] / plain[0]:.2f}x, inside mi.render {site[1] / plain[1]:.2f}x, "
+            f"peak RSS {site[2]:.0f} MiB (the process's peak over both)"
+        )
     return 0
 
 
