@@ -346,6 +346,32 @@ def _rgb(t: Table, key: str, default: Any) -> tuple[float, float, float] | None:
     return tuple(v)
 
 
+def _date(t: Table) -> _dt.date:
+    """``date``: a TOML local date (``2026-06-21``) or the same as a string."""
+    v = t.raw("date")
+    if isinstance(v, str):
+        try:
+            v = _dt.date.fromisoformat(v)
+        except ValueError:
+            pass
+    if not isinstance(v, _dt.date) or isinstance(v, _dt.datetime):
+        raise t.error("date", f"must be a local date like 2026-06-21, got {v!r}")
+    return v
+
+
+def _time(t: Table) -> _dt.time:
+    """``time``: a TOML local time (``10:30:00``) or the same as a string (``"10:30"``)."""
+    v = t.raw("time")
+    if isinstance(v, str):
+        try:
+            v = _dt.time.fromisoformat(v)
+        except ValueError:
+            pass
+    if not isinstance(v, _dt.time) or v.tzinfo is not None:
+        raise t.error("time", f"must be a local time like 10:30:00 (in the zone of utc_offset_h), got {v!r}")
+    return v
+
+
 def _parse_sun(t: Table, slope: Slope) -> SiteSun:
     angle_keys = ("azimuth_deg", "elevation_deg")
     date_keys = ("date", "time", "latitude_deg", "longitude_deg", "utc_offset_h", "facing_azimuth_deg")
@@ -360,11 +386,7 @@ def _parse_sun(t: Table, slope: Slope) -> SiteSun:
         )
         what = "azimuth_deg"
     else:
-        date, time = t.raw("date"), t.raw("time")
-        if not isinstance(date, _dt.date) or isinstance(date, _dt.datetime):
-            raise t.error("date", f"must be a TOML local date like 2026-06-21, got {date!r}")
-        if not isinstance(time, _dt.time):
-            raise t.error("time", f"must be a TOML local time like 10:30:00 (local time), got {time!r}")
+        date, time = _date(t), _time(t)
         sun = SiteSun(
             date=date,
             time=time,
@@ -499,8 +521,8 @@ def site_to_dict(site: Site) -> dict:
         s = site.sun
         if s.from_date:
             d["sun"] = {
-                "date": s.date,
-                "time": s.time,
+                "date": s.date.isoformat(),  # strings: the settings' JSON fingerprint takes them
+                "time": s.time.isoformat(),
                 "latitude_deg": s.latitude_deg,
                 "longitude_deg": s.longitude_deg,
                 "utc_offset_h": s.utc_offset_h,

@@ -219,3 +219,25 @@ def test_detector_with_half_shadowed_targets_no_wrong_id(half_shadow_detections)
 def test_detector_on_the_site_identifies_half_shadowed_targets(half_shadow_detections):
     s, found, truth = half_shadow_detections
     assert set(truth) <= set(found)
+
+
+@pytest.mark.slow
+def test_site_image_set_truth_and_manifest(tmp_path):
+    from facadebench.formats.targets import read_targets
+    from facadebench.render.imageset import render_image_set
+
+    s = load_scene(str(EXAMPLE))
+    res = render_image_set(s, tmp_path, stations=["ST3"], spp=4, resolution_scale=0.2, progress=False)
+    t = read_targets(tmp_path / "truth" / "targets.csv")
+    assert t.shadow.tolist() == target_shadows(s).state.tolist()
+    site = res.manifest["truth"]["site"]
+    assert site["sun_from"] == "date" and site["target_shadow_counts"] == {
+        "lit": 15,
+        "partly": 0,
+        "shadowed": 5,
+    }
+    assert (site["sun_azimuth_deg"], site["sun_elevation_deg"]) == pytest.approx(s.site.sun.angles())
+    # the set's scene.toml reads back to the same site, and a rerun resumes (nothing rendered)
+    assert load_scene(str(tmp_path / "scene.toml")).site == s.site
+    again = render_image_set(s, tmp_path, stations=["ST3"], spp=4, resolution_scale=0.2, progress=False)
+    assert again.rendered == ()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import datetime as dt
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -42,6 +43,10 @@ def test_example_site_loads_and_round_trips():
     assert (s.lighting.sun_azimuth_deg, s.lighting.sun_elevation_deg) == s.site.sun.angles()
     again = parse_scene(tomllib.loads(scene_to_toml(s)), file=s.source)
     assert again == s
+    json.dumps(scene_to_dict(s))  # the image set's settings fingerprint is JSON of it
+    d = _doc()
+    d["site"]["sun"].update(date="2026-06-21", time="10:30")  # strings read as the TOML types
+    assert parse_scene(d).site.sun == s.site.sun
 
 
 def test_presets_have_no_site():
@@ -59,7 +64,8 @@ def test_presets_have_no_site():
         (lambda d: d["site"]["caster"].update(gap_m=0.2), "site.caster.gap_m"),
         (lambda d: d["site"]["sun"].update(azimuth_deg=90.0), "site.sun.date"),
         (lambda d: d["site"]["sun"].update(time=dt.time(2, 0)), "site.sun.time"),
-        (lambda d: d["site"]["sun"].update(time="10:30"), "site.sun.time"),
+        (lambda d: d["site"]["sun"].update(time="half past ten"), "site.sun.time"),
+        (lambda d: d["site"]["sun"].update(date="2026-13-01"), "site.sun.date"),
         (lambda d: d["site"]["sun"].update(facing_azimuth_deg=340.0), "site.sun.time"),
         (lambda d: d["site"].update(wall_albedo_rgb=[0.4, 0.4]), "site.wall_albedo_rgb"),
         (lambda d: d["site"].update(wall_albedo_rgb=[0.4, 1.4, 0.4]), "site.wall_albedo_rgb"),
