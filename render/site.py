@@ -3,22 +3,27 @@
 :func:`add_site` turns the lab dict of :func:`render.build.mitsuba_scene_dict` into a site
 (object space, metres; docs/conventions.md):
 
-* **slope**: the same rectangle (1 mm behind the nominal plane), its albedo an RGB bitmap
+* **slope**: the lab's rectangle as two triangles (1 mm behind the nominal plane), its albedo an RGB bitmap
   (:func:`wall_albedo_rgb`: the noise texture of ``[slope]`` as a relative factor, times the
   wall's RGB albedo, times the mortar joints and the weathering of ``[site.texture]``);
 * **wall**: the wall's body behind the face, a prism from the face back ``wall_thickness_m``
   (along the normal; horizontal top and bottom), its top and ends visible (no front face);
 * **targets**: the decals of :func:`render.build.decal_geometry` with RGB white and black;
-* **ground**: a ``disk`` at Y = 0 of radius ``ground.radius_m`` (the horizon);
-  **surroundings**: a vertical ``rectangle`` behind the wall, facing the cameras;
+* **ground**: a 64-gon at Y = 0 of circumradius ``ground.radius_m`` (the horizon);
+  **surroundings**: a vertical rectangle behind the wall, facing the cameras;
   **caster**: a ``cube`` over :func:`scenes.site.caster_box`. All two-sided diffuse.
 * **sky**: ``uniform`` keeps the lab's ``directional`` sun and ``constant`` sky; ``sunsky``
-  replaces both by Mitsuba's ``sunsky`` emitter (Hosek-Wilkie sky, sun disc of 0.5358 deg)
-  with its up axis on +Y, the sun at ``lighting.sun_direction``, the ground's albedo as the
-  sky model's ground albedo, and the two scales of :func:`sunsky_scales`, so that the sun's
-  irradiance normal to it is ``lighting.sun_irradiance`` and the sky's cosine-weighted mean
-  radiance over the upper hemisphere (horizontal sky irradiance / pi) is
-  ``lighting.sky_radiance`` (luminance): the exposure of :mod:`render.imaging` holds as it is.
+  puts Mitsuba's sunsky model (Hosek-Wilkie sky, sun disc of 0.5358 deg; its up axis on +Y,
+  the sun at ``lighting.sun_direction``, the ground's albedo as the model's ground albedo)
+  in their place, scaled (:func:`sunsky_scales`) so that the sun's irradiance normal to it
+  is ``lighting.sun_irradiance`` and the sky's cosine-weighted mean radiance over the upper
+  hemisphere (horizontal sky irradiance / pi) is ``lighting.sky_radiance`` (luminance): the
+  exposure of :mod:`render.imaging` holds as it is. ``sunsky_mode = "baked"`` (default)
+  renders the model's sky from an ``envmap`` of 256 x 512 texels evaluated from the
+  ``sunsky`` emitter at load (:func:`baked_sunsky`) and the sun as a ``directional`` light of
+  the model's sun colour (a point sun: the shadow's edge as sharp as the geometric truth);
+  ``"emitter"`` renders with the ``sunsky`` emitter itself (a sun disc with its penumbra;
+  about twice the render time, docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -36,7 +41,15 @@ from facadebench.scenes.site import Site, caster_box, wall_back_m
 
 from . import build
 
-__all__ = ["add_site", "sunsky_scales", "wall_albedo_rgb", "wall_body"]
+__all__ = [
+    "add_site",
+    "baked_sunsky",
+    "envmap_directions",
+    "ground_disc",
+    "sunsky_scales",
+    "wall_albedo_rgb",
+    "wall_body",
+]
 
 #: the wall's body lies this far behind the nominal plane, behind the textured face (m)
 BODY_OFFSET_M = 2e-3
@@ -67,16 +80,21 @@ def _wall_albedo_cached(scene_slope, site: Site, texel_m: float | None) -> np.nd
     if tx.weathering > 0:
         rng = np.random.default_rng([int(tx.weathering_seed), 0x57EA])
         # run-off streaks: a smooth random profile along x (correlation ~0.15 m), its positive
-        # part, each streak fading down the face over a random length of 0.3-2 m
-        n = rng.standard_normal(cols)
+        # part, fading down the face over a length that varies smoothly along x (0.3-2 m)
         sig = max(1.0, 0.15 / (w / cols))
         k = np.exp(-0.5 * (np.arange(-int(4 * sig), int(4 * sig) + 1) / sig) ** 2)
-        prof = np.convolve(n, k / np.sqrt((k**2).sum()), mode="same")
-        streak = np.clip(prof, 0.0, None) / (np.clip(prof, 0.0, None).max() or 1.0)
-        length = 0.3 + 1.7 * rng.random()
-        fade = np.exp(-(h - s) / length)
+
+        def smooth():
+            p = np.convolve(rng.standard_normal(cols), k, mode="same")
+            return (p - p.mean()) / (p.std() or 1.0)
+
+        prof = np.clip(smooth(), 0.0, None)
+        streak = prof / (prof.max() or 1.0)
+        q = smooth()
+        length = 0.3 + 1.7 * (q - q.min()) / (np.ptp(q) or 1.0)
+        fade = np.exp(-(h - s)[:, None] / length[None, :])
         grime = np.exp(-s / 0.25)  # splash grime at the foot
-        dark = tx.weathering * (0.6 * fade[:, None] * streak[None, :] + 0.3 * grime[:, None])
+        dark = tx.weathering * (0.6 * fade * streak[None, :] + 0.3 * grime[:, None])
         f = f * (1.0 - np.clip(dark, 0.0, 0.9))
     rgb = f[:, :, None] * np.asarray(site.wall_rgb(slope), float)[None, None, :]
     a = np.clip(rgb, 0.02, 0.98).astype(np.float32)
@@ -104,18 +122,18 @@ def _twosided(rgb) -> dict:
     }
 
 
-def _slope_face(scene: Scene, texel_m: float) -> dict:
+def _slope_face(scene: Scene, texel_m: float):
+    """The face as a two-triangle mesh (the lab's rectangle, 1 mm behind the nominal plane)
+    with texture coordinates (0, 0) at (x = -w/2, s = 0) and (1, 1) at (w/2, slant height)."""
     import mitsuba as mi
 
     slope = scene.slope
-    M = np.eye(4)
-    M[:3, 0] = np.array([1.0, 0.0, 0.0]) * 0.5 * slope.width_m
-    M[:3, 1] = slope.up_slope * 0.5 * slope.slant_height_m
-    M[:3, 2] = slope.normal
-    M[:3, 3] = slope.centre - build.SLOPE_OFFSET_M * slope.normal
+    w2, h = 0.5 * slope.width_m, slope.slant_height_m
+    xs, ss = np.array([-w2, w2, w2, -w2]), np.array([0.0, 0.0, h, h])
+    pos = slope.world_from_slope(xs, ss) - build.SLOPE_OFFSET_M * slope.normal
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     a = wall_albedo_rgb(scene, texel_m)
-    # rectangle uv (0,0) at (x=-w/2, s=0); bitmap row 0 at uv.y = 0
-    data = np.ascontiguousarray(a[::-1, :, :])
+    data = np.ascontiguousarray(a[::-1, :, :])  # bitmap row 0 at uv.y = 0 (s = 0)
     refl = {
         "type": "bitmap",
         "bitmap": mi.Bitmap(data, mi.Bitmap.PixelFormat.RGB),
@@ -123,27 +141,44 @@ def _slope_face(scene: Scene, texel_m: float) -> dict:
         "wrap_mode": "clamp",
         "raw": True,
     }
-    return {
-        "type": "rectangle",
-        "to_world": mi.ScalarTransform4d(M),
-        "bsdf": {"type": "diffuse", "reflectance": refl},
-    }
+    faces = np.array([[0, 1, 2], [0, 2, 3]])  # counter-clockwise seen from the front: normal +n
+    return _mesh("slope", pos, faces, {"type": "diffuse", "reflectance": refl}, uv=uv)
 
 
-def _mesh(name: str, pos: np.ndarray, faces: np.ndarray, bsdf: dict):
+def _mesh(name: str, pos: np.ndarray, faces: np.ndarray, bsdf: dict, *, uv: np.ndarray | None = None):
+    """A triangle mesh (flat shaded): vertices (n, 3) m, triangles (k, 3), optional uv (n, 2).
+
+    Meshes, not Mitsuba's analytic ``disk`` / ``rectangle``: on the LLVM backend an analytic
+    shape is an Embree user geometry called back into the kernel, which made a ground disc
+    cost 1.5 x as much as the same disc of 64 triangles (docs/benchmarks.md)."""
     import drjit as dr
     import mitsuba as mi
 
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(bsdf)
-    mesh = mi.Mesh(name, vertex_count=len(pos), face_count=len(faces), has_vertex_normals=False, props=props)
+    mesh = mi.Mesh(
+        name, vertex_count=len(pos), face_count=len(faces), has_vertex_normals=False,
+        has_vertex_texcoords=uv is not None, props=props,
+    )  # fmt: skip
     params = mi.traverse(mesh)
     params["vertex_positions"] = dr.ravel(
         mi.Point3f(*[mi.Float(pos[:, i].astype(np.float32)) for i in range(3)])
     )
     params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
+    if uv is not None:
+        params["vertex_texcoords"] = mi.Float(np.asarray(uv, np.float32).ravel())
     params.update()
     return mesh
+
+
+def ground_disc(radius_m: float, *, sides: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """The ground: a regular ``sides``-gon of circumradius ``radius_m`` at Y = 0 centred on O,
+    as a triangle fan (vertices (sides + 1, 3), triangles (sides, 3), facing +Y)."""
+    a = np.arange(sides) * (2 * math.pi / sides)
+    ring = np.stack([radius_m * np.cos(a), np.zeros(sides), radius_m * np.sin(a)], -1)
+    pos = np.vstack([[0.0, 0.0, 0.0], ring])
+    faces = np.array([[0, 1 + (i + 1) % sides, 1 + i] for i in range(sides)])
+    return pos, faces
 
 
 def wall_body(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
@@ -222,22 +257,8 @@ def _target_mesh(scene: Scene):
         white_rgb=site.target_white_rgb,
         black_rgb=site.target_black_rgb,
     )
-    import drjit as dr
-
     pos, faces, uv = build.decal_geometry(scene)
-    props = mi.Properties()
-    props["bsdf"] = mi.load_dict({"type": "diffuse", "reflectance": tex})
-    mesh = mi.Mesh(
-        "targets", vertex_count=len(pos), face_count=len(faces), has_vertex_normals=False,
-        has_vertex_texcoords=True, props=props,
-    )  # fmt: skip
-    params = mi.traverse(mesh)
-    params["vertex_positions"] = dr.ravel(
-        mi.Point3f(*[mi.Float(pos[:, i].astype(np.float32)) for i in range(3)])
-    )
-    params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
-    params["vertex_texcoords"] = mi.Float(uv.astype(np.float32).ravel())
-    params.update()
+    mesh = _mesh("targets", pos, faces, {"type": "diffuse", "reflectance": tex}, uv=uv)
     return mesh, tex
 
 
@@ -259,8 +280,9 @@ def _sunsky_dict(site: Site, lighting: Lighting, *, sun_scale: float, sky_scale:
     }
 
 
-def _eval_luminance(emitter_dict: dict, dirs: np.ndarray) -> np.ndarray:
-    """Luminance of an emitter's radiance arriving from directions ``dirs`` (n, 3)."""
+def _eval_rgb(emitter_dict: dict, dirs: np.ndarray) -> np.ndarray:
+    """Linear RGB (n, 3) of an emitter's radiance arriving from directions ``dirs`` (n, 3)
+    (a mono variant: its value in every channel)."""
     import drjit as dr
     import mitsuba as mi
 
@@ -269,7 +291,50 @@ def _eval_luminance(emitter_dict: dict, dirs: np.ndarray) -> np.ndarray:
     si.wi = mi.Vector3f(*[mi.Float(-dirs[:, i].astype(np.float32)) for i in range(3)])
     v = np.array(em.eval(si), dtype=np.float64)
     v = v.reshape(-1, len(dirs)).T if v.shape[0] != len(dirs) else v.reshape(len(dirs), -1)
-    return v[:, 0] if v.shape[1] == 1 else v[:, :3] @ _LUMA
+    return np.repeat(v[:, :1], 3, axis=1) if v.shape[1] == 1 else v[:, :3]
+
+
+def _eval_luminance(emitter_dict: dict, dirs: np.ndarray) -> np.ndarray:
+    """Luminance (n,) of an emitter's radiance arriving from directions ``dirs`` (n, 3)."""
+    return _eval_rgb(emitter_dict, dirs) @ _LUMA
+
+
+def envmap_directions(rows: int) -> np.ndarray:
+    """Directions (rows, 2 rows, 3) of the texel centres of a Mitsuba ``envmap`` (its frame:
+    ``u = atan2(x, -z) / 2 pi``, ``v = acos(y) / pi``; row 0 at the zenith +Y)."""
+    cols = 2 * rows
+    th = (np.arange(rows) + 0.5) * (math.pi / rows)
+    ph = (np.arange(cols) + 0.5) * (2 * math.pi / cols)
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    return np.stack([np.sin(T) * np.sin(P), np.cos(T), -np.sin(T) * np.cos(P)], axis=-1)
+
+
+@functools.lru_cache(maxsize=4)
+def _baked(variant: str, site: Site, lighting: Lighting, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    k = sunsky_scales(site, lighting)
+    dirs = envmap_directions(rows)
+    sky = _eval_rgb(
+        _sunsky_dict(site, lighting, sun_scale=0.0, sky_scale=k["sky_scale"]), dirs.reshape(-1, 3)
+    )
+    sky = sky.reshape(rows, 2 * rows, 3).astype(np.float32)
+    sky.setflags(write=False)
+    sun = _eval_rgb(
+        _sunsky_dict(site, lighting, sun_scale=1.0, sky_scale=0.0),
+        np.asarray(lighting.sun_direction)[None, :],
+    )[0]
+    colour = sun / float(sun @ _LUMA)  # the sun's colour, luminance 1
+    colour.setflags(write=False)
+    return sky, colour
+
+
+def baked_sunsky(site: Site, lighting: Lighting, *, rows: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """The sunsky as ``sunsky_mode = "baked"`` renders it: the sky alone (the sun's disc left
+    out), scaled by :func:`sunsky_scales`, at the texel centres of an ``envmap`` of ``rows`` x
+    ``2 rows`` (:func:`envmap_directions`; float32 (rows, 2 rows, 3), read-only), and the sun's
+    colour (RGB (3,) of luminance 1: the sunsky's sun radiance at the disc's centre)."""
+    import mitsuba as mi
+
+    return _baked(mi.variant(), site, lighting, int(rows))
 
 
 @functools.lru_cache(maxsize=8)
@@ -338,21 +403,15 @@ def add_site(d: dict[str, Any], scene: Scene) -> dict[str, Any]:
         pos, faces = wall_body(scene)
         d["wall"] = _mesh("wall", pos, faces, _twosided(site.wall_rgb(scene.slope)))
     if site.ground is not None:
-        R = site.ground.radius_m
-        d["ground"] = {
-            "type": "disk",
-            "to_world": mi.ScalarTransform4f().rotate([1.0, 0.0, 0.0], -90.0).scale([R, R, 1.0]),
-            "bsdf": _twosided(site.ground.albedo_rgb),
-        }
+        pos, faces = ground_disc(site.ground.radius_m)
+        d["ground"] = _mesh("ground", pos, faces, _twosided(site.ground.albedo_rgb))
     if site.surroundings is not None:
         s = site.surroundings
-        d["surroundings"] = {
-            "type": "rectangle",
-            "to_world": mi.ScalarTransform4f()
-            .translate([0.0, 0.5 * s.height_m, -s.distance_m])
-            .scale([0.5 * s.width_m, 0.5 * s.height_m, 1.0]),
-            "bsdf": _twosided(s.albedo_rgb),
-        }
+        w2, z = 0.5 * s.width_m, -s.distance_m
+        pos = np.array([[-w2, 0.0, z], [w2, 0.0, z], [w2, s.height_m, z], [-w2, s.height_m, z]])
+        d["surroundings"] = _mesh(
+            "surroundings", pos, np.array([[0, 1, 2], [0, 2, 3]]), _twosided(s.albedo_rgb)
+        )
     box = caster_box(scene)
     if box is not None:
         lo, hi = box
@@ -367,6 +426,25 @@ def add_site(d: dict[str, Any], scene: Scene) -> dict[str, Any]:
     if site.sky == "sunsky":
         d.pop("sun", None)
         d.pop("sky", None)
-        k = sunsky_scales(site, scene.lighting)
-        d["sunsky"] = _sunsky_dict(site, scene.lighting, sun_scale=k["sun_scale"], sky_scale=k["sky_scale"])
+        lt = scene.lighting
+        if site.sunsky_mode == "emitter":
+            k = sunsky_scales(site, lt)
+            d["sunsky"] = _sunsky_dict(site, lt, sun_scale=k["sun_scale"], sky_scale=k["sky_scale"])
+        else:
+            sky, colour = baked_sunsky(site, lt)
+            if lt.sky_radiance > 0:
+                # as the lab's constant sky: reached by BSDF sampling only (the smooth sky, the
+                # sun's disc left out, needs no emitter sampling), the sun the only sampled
+                # emitter (no emitter-selection noise); with no sun the sky must stay sampled
+                d["sky"] = {
+                    "type": "envmap",
+                    "bitmap": mi.Bitmap(np.ascontiguousarray(sky)),
+                    "sampling_weight": 0.0 if lt.sun_irradiance > 0 else 1.0,
+                }
+            if lt.sun_irradiance > 0:
+                d["sun"] = {
+                    "type": "directional",
+                    "direction": [float(c) for c in -np.asarray(lt.sun_direction)],
+                    "irradiance": {"type": "rgb", "value": [float(lt.sun_irradiance * c) for c in colour]},
+                }
     return d

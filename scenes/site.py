@@ -39,6 +39,7 @@ __all__ = [
     "JOINTS",
     "SHADOW_STATES",
     "SKIES",
+    "SUNSKY_MODES",
     "Caster",
     "Ground",
     "Site",
@@ -59,6 +60,9 @@ __all__ = [
 ]
 
 SKIES = ("uniform", "sunsky")
+#: how the sunsky is rendered: its sky baked into an environment map and its sun a directional
+#: light of the sun's colour, or Mitsuba's sunsky emitter itself (sun disc: penumbrae; slower)
+SUNSKY_MODES = ("baked", "emitter")
 CASTER_KINDS = ("parapet", "overhang")
 JOINTS = ("none", "blocks")
 #: per-target shadow states of the truth (``truth/targets.csv``, column ``shadow``)
@@ -170,6 +174,7 @@ class Site:
 
     sky: str = "uniform"
     turbidity: float = 3.0
+    sunsky_mode: str = "baked"
     wall_thickness_m: float = 0.3
     wall_albedo_rgb: tuple[float, float, float] | None = None  # None: the slope's grey albedo
     target_white_rgb: tuple[float, float, float] = (TARGET_WHITE,) * 3
@@ -418,8 +423,10 @@ def parse_site(t: Table, slope: Slope) -> Site:
     """Read a ``[site]`` table (docs/formats.md); unknown keys refused, one-line SceneErrors."""
     sky = t.string("sky", "uniform", choices=SKIES)
     turbidity = t.number("turbidity", 3.0, min=1, max=10)
-    if sky != "sunsky" and t.has("turbidity"):
-        raise t.error("turbidity", 'only the sunsky has a turbidity; set sky = "sunsky" or remove it')
+    sunsky_mode = t.string("sunsky_mode", "baked", choices=SUNSKY_MODES)
+    for key in ("turbidity", "sunsky_mode"):
+        if sky != "sunsky" and t.has(key):
+            raise t.error(key, f'only the sunsky has a {key}; set sky = "sunsky" or remove it')
     ground = surroundings = caster = sun = None
     if t.has("ground"):
         g = t.table("ground")
@@ -476,6 +483,7 @@ def parse_site(t: Table, slope: Slope) -> Site:
     site = Site(
         sky=sky,
         turbidity=turbidity,
+        sunsky_mode=sunsky_mode,
         wall_thickness_m=thickness,
         wall_albedo_rgb=_rgb(t, "wall_albedo_rgb", None),
         target_white_rgb=_rgb(t, "target_white_rgb", [TARGET_WHITE] * 3),
@@ -497,6 +505,7 @@ def site_to_dict(site: Site) -> dict:
     d: dict = {"sky": site.sky}
     if site.sky == "sunsky":
         d["turbidity"] = site.turbidity
+        d["sunsky_mode"] = site.sunsky_mode
     d["wall_thickness_m"] = site.wall_thickness_m
     if site.wall_albedo_rgb is not None:
         d["wall_albedo_rgb"] = list(site.wall_albedo_rgb)

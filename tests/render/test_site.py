@@ -33,7 +33,12 @@ def test_lab_scene_dict_has_no_site_parts():
     d = build.mitsuba_scene_dict(load_scene("quick"), "ST3", resolution_scale=0.05)
     assert set(d) == {"type", "integrator", "camera", "slope", "targets", "sun", "sky"}
     s = build.mitsuba_scene_dict(load_scene(str(EXAMPLE)), "ST3", resolution_scale=0.05)
-    assert {"ground", "surroundings", "wall", "caster", "sunsky"} <= set(s) and not {"sun", "sky"} & set(s)
+    assert {"ground", "surroundings", "wall", "caster", "sun", "sky"} <= set(s)  # the sunsky baked
+    assert s["sky"]["type"] == "envmap" and s["sun"]["type"] == "directional"
+    d = _doc()
+    d["site"]["sunsky_mode"] = "emitter"
+    e = build.mitsuba_scene_dict(parse_scene(d), "ST3", resolution_scale=0.05)
+    assert e["sunsky"]["type"] == "sunsky" and not {"sun", "sky"} & set(e)
 
 
 def test_solar_position_matches_mitsubas_sunsky():
@@ -77,6 +82,32 @@ def test_sunsky_scales_give_the_lightings_irradiance():
     disc = math.pi * math.radians(0.5 * 0.5358) ** 2
     # 5 %: the model's sun has limb darkening (its centre is brighter than its mean)
     assert k["model_sun_irradiance"] == pytest.approx(L_sun * disc, rel=0.05)
+
+
+def test_baked_sky_is_the_sunsky_and_the_sun_its_colour():
+    # the envmap of sunsky_mode = "baked" holds the sunsky's sky (sun left out) in Mitsuba's
+    # envmap frame: its emitter returns the sunsky's radiance in directions between texel
+    # centres (bilinear on a smooth sky: 3 %), away from the sun's glow and the horizon
+    import mitsuba as mi
+
+    s = load_scene(str(EXAMPLE))
+    build.ensure_variant()
+    sky, colour = render_site.baked_sunsky(s.site, s.lighting)
+    k = render_site.sunsky_scales(s.site, s.lighting)
+    rng = np.random.default_rng(4)
+    v = rng.normal(size=(400, 3))
+    v[:, 1] = np.abs(v[:, 1])
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    keep = (v[:, 1] > 0.1) & (v @ s.lighting.sun_direction < math.cos(math.radians(20)))
+    v = v[keep]
+    ref = render_site._eval_rgb(
+        render_site._sunsky_dict(s.site, s.lighting, sun_scale=0.0, sky_scale=k["sky_scale"]), v
+    )
+    env = render_site._eval_rgb({"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(sky))}, v)
+    assert np.allclose(env, ref, rtol=0.03)
+    # the sun's colour has luminance 1 and is warmer than the sky (R/B above the sky's)
+    assert float(colour @ np.array([0.2126, 0.7152, 0.0722])) == pytest.approx(1.0)
+    assert colour[0] / colour[2] > float(np.median(ref[:, 0] / ref[:, 2]))
 
 
 @pytest.fixture(scope="module")
@@ -222,6 +253,7 @@ def test_detector_on_the_site_identifies_half_shadowed_targets(half_shadow_detec
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::facadebench.render.checks.SmallTargetWarning")  # truth files only
 def test_site_image_set_truth_and_manifest(tmp_path):
     from facadebench.formats.targets import read_targets
     from facadebench.render.imageset import render_image_set
@@ -241,3 +273,41 @@ def test_site_image_set_truth_and_manifest(tmp_path):
     assert load_scene(str(tmp_path / "scene.toml")).site == s.site
     again = render_image_set(s, tmp_path, stations=["ST3"], spp=4, resolution_scale=0.2, progress=False)
     assert again.rendered == ()
+
+
+def _plain_wall(**texture):
+    d = _doc()
+    d["slope"]["texture"] = "uniform"
+    d["site"]["texture"] = {"joints": "none", "weathering": 0.0, **texture}
+    return parse_scene(d)
+
+
+def test_wall_albedo_colour_joints_and_weathering():
+    s = _plain_wall()
+    rgb = np.asarray(s.site.wall_albedo_rgb)
+    a = render_site.wall_albedo_rgb(s, 0.01)
+    assert a.shape[2] == 3 and np.allclose(a, rgb[None, None, :], atol=1e-6)  # plain: the RGB albedo
+    # joints: the joint texels are the wall's x (1 - darkening), on the running bond's area share
+    j = _plain_wall(joints="blocks", block_width_m=1.0, block_height_m=0.5, joint_width_m=0.04)
+    b = render_site.wall_albedo_rgb(j, 0.01)
+    dark = b[..., 0] < rgb[0] - 1e-6
+    assert np.allclose(b[dark], rgb * 0.6, atol=1e-6)
+    share = 0.04 / 0.5 + 0.04 / 1.0 - 0.04**2 / 0.5
+    # 1 texel (1 cm) of rounding on each side of a 4 cm joint: +-25 % of the share
+    assert dark.mean() == pytest.approx(share, rel=0.25)
+    # a course is shifted by half a block: the vertical joints of two courses do not line up
+    rows = b.shape[0]
+    r1, r2 = int(rows * (1 - 0.25 / 3.0)), int(rows * (1 - 0.75 / 3.0))  # s = 0.25 m, 0.75 m
+    assert not np.array_equal(dark[r1], dark[r2])
+    # weathering: darker near the top edge (streaks) and the foot (grime) than mid-height,
+    # reproducible by seed, different for another seed
+    w = render_site.wall_albedo_rgb(_plain_wall(weathering=0.8), 0.01)[..., 1]
+    top, mid, foot = (
+        w[: rows // 20].mean(),
+        w[rows // 2 - 10 : rows // 2 + 10].mean(),
+        w[-rows // 40 :].mean(),
+    )
+    assert top < mid - 0.01 and foot < mid - 0.01 and mid == pytest.approx(rgb[1], rel=0.05)
+    again = render_site.wall_albedo_rgb(_plain_wall(weathering=0.8), 0.01)[..., 1]
+    other = render_site.wall_albedo_rgb(_plain_wall(weathering=0.8, weathering_seed=1), 0.01)[..., 1]
+    assert np.array_equal(w, again) and not np.array_equal(w, other)
