@@ -2,11 +2,12 @@
 wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG, hashes).
 
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
-[--site docs/examples/site.toml]``
+[--site docs/examples/site.toml] [--site-max-depth 2]``
 
 Prints one line per image and a summary; the figures go to docs/benchmarks.md.  ``--site FILE``:
 renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
-sun's angles then come from the site), in the same run, and prints the ratio of their times.
+sun's angles then come from the site), in the same run, and prints the ratio of their times;
+``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import tempfile
 import time
 
 
-def paper_with_site(site_file: str):
+def paper_with_site(site_file: str, max_depth: int | None = None):
     """The paper preset with the ``[site]`` table of ``site_file`` (its [lighting] sun angles
     dropped: the site sets the sun)."""
     import tomllib
@@ -30,6 +31,8 @@ def paper_with_site(site_file: str):
         d["site"] = tomllib.load(f)["site"]
     if "sun" in d["site"]:
         del d["lighting"]["sun_azimuth_deg"], d["lighting"]["sun_elevation_deg"]
+    if max_depth is not None:
+        d["render"]["max_depth"] = int(max_depth)
     return parse_scene(d, file=f"paper + [site] of {site_file}")
 
 
@@ -67,11 +70,12 @@ def main(argv=None):
     p.add_argument("--spp", type=int, default=None)
     p.add_argument("--stations", default=None)
     p.add_argument("--site", default=None, help="also render the paper preset with this file's [site]")
+    p.add_argument("--site-max-depth", type=int, default=None, help="path depth of the site scene")
     a = p.parse_args(argv)
     stations = a.stations.split(",") if a.stations else None
     plain = run(a.scale, a.spp, stations)
     if a.site:
-        site = run(a.scale, a.spp, stations, scene=paper_with_site(a.site))
+        site = run(a.scale, a.spp, stations, scene=paper_with_site(a.site, a.site_max_depth))
         print(
             f"site / plain: wall {site[0] / plain[0]:.2f}x, inside mi.render {site[1] / plain[1]:.2f}x, "
             f"peak RSS {site[2]:.0f} MiB (the process's peak over both)"
