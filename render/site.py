@@ -9,7 +9,7 @@
 * **wall**: the wall's body behind the face, a prism from the face back ``wall_thickness_m``
   (along the normal; horizontal top and bottom), its top and ends visible (no front face);
 * **targets**: the decals of :func:`render.build.decal_geometry` with RGB white and black;
-* **ground**: a 64-gon at Y = 0 of circumradius ``ground.radius_m`` (the horizon);
+* **ground**: a square at Y = 0 of half-side ``ground.radius_m`` (to the horizon);
   **surroundings**: a vertical rectangle behind the wall, facing the cameras;
   **caster**: a ``cube`` over :func:`scenes.site.caster_box`. All two-sided diffuse.
 * **sky**: ``uniform`` keeps the lab's ``directional`` sun and ``constant`` sky; ``sunsky``
@@ -45,7 +45,7 @@ __all__ = [
     "add_site",
     "baked_sunsky",
     "envmap_directions",
-    "ground_disc",
+    "ground_square",
     "sunsky_scales",
     "wall_albedo_rgb",
     "wall_body",
@@ -149,8 +149,8 @@ def _mesh(name: str, pos: np.ndarray, faces: np.ndarray, bsdf: dict, *, uv: np.n
     """A triangle mesh (flat shaded): vertices (n, 3) m, triangles (k, 3), optional uv (n, 2).
 
     Meshes, not Mitsuba's analytic ``disk`` / ``rectangle``: on the LLVM backend an analytic
-    shape is an Embree user geometry called back into the kernel, which made a ground disc
-    cost 1.5 x as much as the same disc of 64 triangles (docs/benchmarks.md)."""
+    shape is an Embree user geometry called back into the kernel: a ground ``disk`` cost 1.5 x
+    the render time of the same disc in triangles (docs/benchmarks.md)."""
     import drjit as dr
     import mitsuba as mi
 
@@ -171,14 +171,16 @@ def _mesh(name: str, pos: np.ndarray, faces: np.ndarray, bsdf: dict, *, uv: np.n
     return mesh
 
 
-def ground_disc(radius_m: float, *, sides: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """The ground: a regular ``sides``-gon of circumradius ``radius_m`` at Y = 0 centred on O,
-    as a triangle fan (vertices (sides + 1, 3), triangles (sides, 3), facing +Y)."""
-    a = np.arange(sides) * (2 * math.pi / sides)
-    ring = np.stack([radius_m * np.cos(a), np.zeros(sides), radius_m * np.sin(a)], -1)
-    pos = np.vstack([[0.0, 0.0, 0.0], ring])
-    faces = np.array([[0, 1 + (i + 1) % sides, 1 + i] for i in range(sides)])
-    return pos, faces
+def ground_square(half_side_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ground: a square of half-side ``half_side_m`` at Y = 0 centred on O, two triangles
+    facing +Y (vertices (4, 3), triangles (2, 3)).
+
+    Two triangles, not a fan of thin ones around O: the fan's triangles all meet at the wall's
+    foot, where their bounding boxes overlap, and every ray near the wall tested most of
+    them (a 64-gon doubled the render time of the quick scene)."""
+    r = float(half_side_m)
+    pos = np.array([[-r, 0.0, -r], [r, 0.0, -r], [r, 0.0, r], [-r, 0.0, r]])
+    return pos, np.array([[0, 2, 1], [0, 3, 2]])
 
 
 def wall_body(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
@@ -403,7 +405,7 @@ def add_site(d: dict[str, Any], scene: Scene) -> dict[str, Any]:
         pos, faces = wall_body(scene)
         d["wall"] = _mesh("wall", pos, faces, _twosided(site.wall_rgb(scene.slope)))
     if site.ground is not None:
-        pos, faces = ground_disc(site.ground.radius_m)
+        pos, faces = ground_square(site.ground.radius_m)
         d["ground"] = _mesh("ground", pos, faces, _twosided(site.ground.albedo_rgb))
     if site.surroundings is not None:
         s = site.surroundings

@@ -3,7 +3,7 @@ shadow caster, colours and the wall's texture options, and the shadow geometry t
 
 A scene without ``[site]`` is the lab target field of the paper (``Scene.site is None``): a
 textured plane under a constant sky. With ``[site]`` the renderer (:mod:`render.site`) adds
-a ground disc reaching the horizon, a second surface behind the wall, the wall's body
+a ground reaching the horizon, a second surface behind the wall, the wall's body
 (thickness, top edge and ends), a parapet or an overhang that casts a shadow onto the upper
 part of the face, RGB albedos and, with ``sky = "sunsky"``, Mitsuba's Hosek-Wilkie sun and
 sky. Frames and units as in :mod:`scenes.scene` (object space X along AB, Y up, Z toward the
@@ -74,7 +74,8 @@ TARGET_BLACK = 0.03
 
 @dataclass(frozen=True)
 class Ground:
-    """A horizontal disc at Y = 0 (the foot of the slope), centred on O, reaching the horizon."""
+    """The ground at Y = 0 (the foot of the slope), centred on O, reaching the horizon (rendered
+    as a square of half-side ``radius_m``)."""
 
     albedo_rgb: tuple[float, float, float] = (0.22, 0.21, 0.19)
     radius_m: float = 5000.0
@@ -129,7 +130,8 @@ class SiteSun:
 
     def compass(self) -> tuple[float, float]:
         """The sun's compass azimuth (deg from north, clockwise) and elevation (deg): computed
-        for a date, or from the scene-frame angles and the face's compass azimuth."""
+        for a date, or from the scene-frame angles and ``facing_azimuth_deg`` (its default, 180,
+        for the angles form, which has no compass)."""
         if self.from_date:
             return solar_position(
                 date=self.date,
@@ -317,7 +319,8 @@ class TargetShadows:
 
 def target_shadows(scene: Scene) -> TargetShadows:
     """The geometric shadow state of every target (module docstring; the sun's centre, no
-    penumbra: the sun's disc of 0.53 deg blurs the edge by about 9 mm per metre from the caster)."""
+    penumbra: exact for the point suns of ``sunsky_mode = "baked"`` and ``sky = "uniform"``; the
+    sunsky emitter's disc of 0.53 deg blurs the edge by about 9 mm per metre from the caster)."""
     from .codebook import get_family
 
     n = len(scene.targets.items)
@@ -575,10 +578,10 @@ def site_facts(scene: Scene) -> dict[str, Any]:
         "sun_direction": [float(c) for c in lt.sun_direction],
     }
     if site.sun is not None:
-        a, e = site.sun.compass()
-        out["sun_compass_azimuth_deg"] = float(a)
         out["sun_from"] = "date" if site.sun.from_date else "angles"
-        out["sun_algorithm"] = "NOAA solar position (Meeus), no refraction" if site.sun.from_date else "given"
+        if site.sun.from_date:  # only a date has a compass (facing_azimuth_deg)
+            out["sun_compass_azimuth_deg"] = float(site.sun.compass()[0])
+            out["sun_algorithm"] = "NOAA solar position (after Meeus), geometric (no refraction)"
     box = caster_box(scene)
     if box is not None:
         out["caster_box_m"] = {"lo": [float(v) for v in box[0]], "hi": [float(v) for v in box[1]]}

@@ -157,7 +157,7 @@ def test_shadow_boundary_in_the_image_is_the_geometric_one(shade_render):
     xs, ss = np.meshgrid(np.linspace(-2.9, 2.9, 240), np.linspace(0.05, sl.slant_height_m - 0.02, 160))
     P = sl.world_from_slope(xs, ss)
     # away from the targets (their squares) and from the edge: 2 px of footprint (11 mm per px
-    # at 5.5 m here) plus the sun disc's penumbra (0.0094 x the 0.9 m to the caster's edge)
+    # at 5.5 m here), room for a penumbra (0.0094 x the 0.9 m to the caster: the emitter mode)
     tc = s.target_points()
     far = np.min(np.linalg.norm(P[..., None, :] - tc[None, None, :, :], axis=-1), axis=-1) > 0.22
     margin = 0.03
@@ -243,9 +243,10 @@ def test_detector_with_half_shadowed_targets_no_wrong_id(half_shadow_detections)
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="detect/: a target half in shadow (the edge across its code ring) is not identified: the "
-    "candidate passes the quick checks, the measurement (levels of the dot, read against the ring "
-    "the edge splits) refuses it; all five of the row at ST3; reported to the lead",
+    reason="detect/: a target half in shadow (the edge across its code ring) is not identified: "
+    "detect.ring._decode normalises the ring by the shadowed dot's levels and the lit sectors read "
+    "2.7-3.3 x its white ('ring levels 0.25..2.70 inconsistent with the dot's 0..1', the hi > 1.6 "
+    "check), the fifth is refused by the quick checks; all five of the row at ST3; reported to the lead",
 )
 def test_detector_on_the_site_identifies_half_shadowed_targets(half_shadow_detections):
     s, found, truth = half_shadow_detections
