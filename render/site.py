@@ -175,9 +175,9 @@ def ground_square(half_side_m: float) -> tuple[np.ndarray, np.ndarray]:
     """The ground: a square of half-side ``half_side_m`` at Y = 0 centred on O, two triangles
     facing +Y (vertices (4, 3), triangles (2, 3)).
 
-    Two triangles, not a fan of thin ones around O: the fan's triangles all meet at the wall's
-    foot, where their bounding boxes overlap, and every ray near the wall tested most of
-    them (a 64-gon doubled the render time of the quick scene)."""
+    Two triangles, the fewest: a fan of thin ones around O would put all their (overlapping)
+    bounding boxes at the wall's foot, where most rays pass. The horizon lies 5-7 km away
+    by direction at the default size, all of it below 0.03 deg from a camera 2 m up."""
     r = float(half_side_m)
     pos = np.array([[-r, 0.0, -r], [r, 0.0, -r], [r, 0.0, r], [-r, 0.0, r]])
     return pos, np.array([[0, 2, 1], [0, 3, 2]])
