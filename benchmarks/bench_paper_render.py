@@ -2,18 +2,20 @@
 wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG, hashes).
 
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
-[--site docs/examples/site.toml] [--site-max-depth 2]``
+[--site docs/examples/site.toml] [--site-max-depth 2] [--repeat 3]``
 
 Prints one line per image and a summary; the figures go to docs/benchmarks.md.  ``--site FILE``:
 renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
 sun's angles then come from the site), in the same run, and prints the ratio of their times;
-``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3).
+``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3);
+``--repeat N`` alternates the two N times and takes the medians (the machines are shared).
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
+import statistics
 import sys
 import tempfile
 import time
@@ -71,15 +73,24 @@ def main(argv=None):
     p.add_argument("--stations", default=None)
     p.add_argument("--site", default=None, help="also render the paper preset with this file's [site]")
     p.add_argument("--site-max-depth", type=int, default=None, help="path depth of the site scene")
+    p.add_argument("--repeat", type=int, default=1, help="with --site: alternate plain and site this often")
     a = p.parse_args(argv)
     stations = a.stations.split(",") if a.stations else None
-    plain = run(a.scale, a.spp, stations)
-    if a.site:
-        site = run(a.scale, a.spp, stations, scene=paper_with_site(a.site, a.site_max_depth))
-        print(
-            f"site / plain: wall {site[0] / plain[0]:.2f}x, inside mi.render {site[1] / plain[1]:.2f}x, "
-            f"peak RSS {site[2]:.0f} MiB (the process's peak over both)"
-        )
+    if not a.site:
+        run(a.scale, a.spp, stations)
+        return 0
+    # plain and site image sets alternately, each into a fresh folder; medians of --repeat
+    site_scene = paper_with_site(a.site, a.site_max_depth)
+    plain, site = [], []
+    for _ in range(a.repeat):
+        plain.append(run(a.scale, a.spp, stations))
+        site.append(run(a.scale, a.spp, stations, scene=site_scene))
+    pw, pr = (statistics.median(x[i] for x in plain) for i in (0, 1))
+    sw, sr = (statistics.median(x[i] for x in site) for i in (0, 1))
+    print(
+        f"site / plain (medians of {a.repeat}, alternating): wall {sw / pw:.2f}x, inside mi.render "
+        f"{sr / pr:.2f}x; per run: " + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site))
+    )
     return 0
 
 

@@ -175,11 +175,9 @@ def ground_square(half_side_m: float) -> tuple[np.ndarray, np.ndarray]:
     """The ground: a square of half-side ``half_side_m`` at Y = 0 centred on O, two triangles
     facing +Y (vertices (4, 3), triangles (2, 3)).
 
-    Two triangles, the fewest: a fan of 64 thin ones around O put all their (overlapping)
-    bounding boxes at the wall's foot, where most rays pass, and the whole site rendered at
-    4.4 x the lab's time against 2.4 x with the square (paper, half resolution,
-    docs/benchmarks.md). The horizon lies 5-7 km away by direction at the default size, below
-    0.03 deg from a camera 2 m up."""
+    Two triangles, the fewest (a fan of 64 thin ones around O rendered the whole site 4 %
+    slower, within the noise). The horizon lies 5-7 km away by direction at the default size,
+    below 0.03 deg from a camera 2 m up."""
     r = float(half_side_m)
     pos = np.array([[-r, 0.0, -r], [r, 0.0, -r], [r, 0.0, r], [-r, 0.0, r]])
     return pos, np.array([[0, 2, 1], [0, 3, 2]])
