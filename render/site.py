@@ -23,7 +23,11 @@
   ``sunsky`` emitter at load (:func:`baked_sunsky`) and the sun as a ``directional`` light of
   the model's sun colour (a point sun: the shadow's edge as sharp as the geometric truth);
   ``"emitter"`` renders with the ``sunsky`` emitter itself (a sun disc with its penumbra;
-  about twice the render time, docs/benchmarks.md).
+  about 1.5 x the render time of "baked", docs/benchmarks.md).
+
+Mitsuba 3.9.1's ``sunsky`` plugin loads in ``llvm_ad_rgb`` and ``scalar_rgb`` alike (the
+renderer itself runs the JIT variants only, :mod:`render.variant`); the site was rendered and
+tested in ``llvm_ad_rgb`` (the mono and CUDA variants are untested here).
 """
 
 from __future__ import annotations

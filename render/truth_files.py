@@ -57,7 +57,8 @@ CAMERA_ID = "cam0"
 
 
 def truth_targets(scene: Scene) -> Targets:
-    """``truth/targets.csv``: every target's id, code, dot centre, normal and dot radius."""
+    """``truth/targets.csv``: every target's id, code, dot centre, normal and dot radius; with a
+    site also its shadow state (:func:`scenes.site.target_shadows`)."""
     items = scene.targets.items
     sh = target_shadows(scene) if scene.site is not None else None  # a site: the shadow state too
     return Targets(
