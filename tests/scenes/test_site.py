@@ -202,3 +202,22 @@ def test_target_colour_defaults_match_the_renderer():
     from facadebench.render import build
 
     assert (TARGET_WHITE, TARGET_BLACK) == (build.DECAL_WHITE, build.DECAL_BLACK)
+
+
+def test_shadow_columns_are_read_strictly(tmp_path):
+    from facadebench.formats.table import FormatError
+
+    p = write_targets(tmp_path / "t.csv", truth_targets(load_scene(str(EXAMPLE))))
+    lines = p.read_text().splitlines()
+    bad_state = [lines[0]] + [lines[1].replace(",lit,", ",dim,")] + lines[2:]
+    (tmp_path / "a.csv").write_text("\n".join(bad_state) + "\n")
+    with pytest.raises(FormatError, match=r"line 2: shadow 'dim'"):
+        read_targets(tmp_path / "a.csv")
+    cut = [",".join(r.split(",")[:-1]) for r in lines]  # centre_shadowed missing
+    (tmp_path / "b.csv").write_text("\n".join(cut) + "\n")
+    with pytest.raises(FormatError, match="centre_shadowed missing"):
+        read_targets(tmp_path / "b.csv")
+    frac = [lines[0]] + [lines[1].replace(",lit,0.0,", ",lit,1.5,")] + lines[2:]
+    (tmp_path / "c.csv").write_text("\n".join(frac) + "\n")
+    with pytest.raises(FormatError, match="shadow_fraction"):
+        read_targets(tmp_path / "c.csv")
