@@ -221,3 +221,20 @@ def test_shadow_columns_are_read_strictly(tmp_path):
     (tmp_path / "c.csv").write_text("\n".join(frac) + "\n")
     with pytest.raises(FormatError, match="shadow_fraction"):
         read_targets(tmp_path / "c.csv")
+
+
+def test_shadow_of_an_overhang_starts_at_its_underside():
+    # an overhang gap g above the top edge, depth D: with the sun straight in front at
+    # elevation e the shadow on a vertical face reaches down to H + g - D tan e
+    d = _doc()
+    d["slope"]["slope_deg"] = 90.0
+    d["site"]["caster"] = {"kind": "overhang", "depth_m": 1.2, "gap_m": 0.3, "height_m": 0.15}
+    d["site"]["sun"] = {"azimuth_deg": 90.0, "elevation_deg": 45.0}
+    s = parse_scene(d)
+    H = s.slope.slant_height_m
+    edge = H + 0.3 - 1.2 * math.tan(math.radians(45.0))  # 0.9 m below the top edge
+    ss = np.array([edge - 0.01, edge + 0.01, H - 0.01])
+    P = s.slope.world_from_slope(np.zeros_like(ss), ss)
+    assert shadowed(P, s.lighting.sun_direction, caster_box(s)).tolist() == [False, True, True]
+    lo, hi = caster_box(s)
+    assert hi[1] - lo[1] == pytest.approx(0.15) and lo[1] == pytest.approx(H + 0.3)
