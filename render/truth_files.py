@@ -34,6 +34,7 @@ from facadebench.formats.image_points import ImagePoints, write_image_points
 from facadebench.formats.targets import Targets, write_targets
 from facadebench.scenes import frames
 from facadebench.scenes.scene import DEFAULT_CAMERA, Camera, Scene
+from facadebench.scenes.site import site_facts, target_shadows
 from facadebench.scenes.truth import ImagePoints as StationPoints
 from facadebench.scenes.truth import image_points
 
@@ -59,14 +60,19 @@ CAMERA_ID = DEFAULT_CAMERA  # the default body's id; the others are named by the
 
 
 def truth_targets(scene: Scene) -> Targets:
-    """``truth/targets.csv``: every target's id, code, dot centre, normal and dot radius."""
+    """``truth/targets.csv``: every target's id, code, dot centre, normal and dot radius; with a
+    site also its shadow state (:func:`scenes.site.target_shadows`)."""
     items = scene.targets.items
+    sh = target_shadows(scene) if scene.site is not None else None  # a site: the shadow state too
     return Targets(
         target_id=np.array([t.id for t in items], np.int64),
         code=np.array([t.code for t in items], np.int64),
         xyz_m=np.asarray(scene.target_points(), float).reshape(-1, 3),
         normal=np.asarray(scene.target_normals(), float).reshape(-1, 3),
         dot_radius_m=np.full(len(items), float(scene.targets.dot_radius_m)),
+        shadow=None if sh is None else sh.state,
+        shadow_fraction=None if sh is None else sh.fraction,
+        centre_shadowed=None if sh is None else sh.centre,
     )
 
 
@@ -428,4 +434,6 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     others = {cid: f.record() for cid, f in fits.items() if cid != CAMERA_ID and f is not None}
     if others:
         facts["nominal_fit_cameras"] = others
+    if scene.site is not None:  # the sun's position the site computed, the caster, the sky
+        facts["site"] = site_facts(scene)
     return facts

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 
 from . import frames
 from .loader import SceneError, Table
+from .site import Site, check_lighting_table, parse_site, site_to_dict
 
 if TYPE_CHECKING:  # facadebench.camera imports facadebench.scenes.frames
     from facadebench.camera import LensModel, Sensor
@@ -345,6 +346,7 @@ class Scene:
     lighting: Lighting
     render: RenderSettings
     source: str = ""  # file it was loaded from
+    site: Site | None = None  # [site] (scenes/site.py); None: the lab target field of the paper
     #: the other camera bodies, ``[cameras.NAME]``, by name (the default body is ``camera``)
     other_cameras: tuple[tuple[str, Camera], ...] = ()
 
@@ -480,6 +482,9 @@ def scene_to_dict(scene: Scene) -> dict:
         else:
             d["count"] = c.count
         control[c.name] = d
+    lighting = dataclasses.asdict(scene.lighting)
+    if scene.site is not None and scene.site.sun is not None:  # the site sets the sun's angles
+        del lighting["sun_azimuth_deg"], lighting["sun_elevation_deg"]
     doc = {
         "scene": {"name": scene.name, "description": scene.description},
         "slope": dataclasses.asdict(sl),
@@ -487,9 +492,11 @@ def scene_to_dict(scene: Scene) -> dict:
         "camera": camera,
         "stations": stations,
         "control": control,
-        "lighting": dataclasses.asdict(scene.lighting),
+        "lighting": lighting,
         "render": dataclasses.asdict(scene.render),
     }
+    if scene.site is not None:
+        doc["site"] = site_to_dict(scene.site)
     if scene.other_cameras:  # written only when there are: a one-body scene's file is unchanged
         doc["cameras"] = {n: _camera_dict(c) for n, c in scene.other_cameras}
     return doc
@@ -592,7 +599,8 @@ def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
     others = _parse_other_cameras(top.table("cameras", {}))
     stations = _parse_stations(top, slope, tuple(n for n, _ in others))
     cases = _parse_control(top.table("control"), targets)
-    lighting = _parse_lighting(top.table("lighting", {}), slope)
+    site = parse_site(top.table("site"), slope) if top.has("site") else None
+    lighting = _parse_lighting(top.table("lighting", {}), slope, site=site)
     render = _parse_render(top.table("render", {}))
     top.done()
     return Scene(
@@ -607,6 +615,7 @@ def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
         render=render,
         source=file,
         other_cameras=others,
+        site=site,
     )
 
 
@@ -943,10 +952,11 @@ def _parse_control(t: Table, targets: Targets) -> tuple[ControlCase, ...]:
     return tuple(out)
 
 
-def _parse_lighting(t: Table, slope: Slope) -> Lighting:
+def _parse_lighting(t: Table, slope: Slope, *, site: Site | None = None) -> Lighting:
+    sun = check_lighting_table(t, site)  # the site's sun angles, if it sets them
     lt = Lighting(
-        sun_azimuth_deg=t.number("sun_azimuth_deg", 70.0, min=0, max=360),
-        sun_elevation_deg=t.number("sun_elevation_deg", 40.0, min=0, max=90),
+        sun_azimuth_deg=sun[0] if sun else t.number("sun_azimuth_deg", 70.0, min=0, max=360),
+        sun_elevation_deg=sun[1] if sun else t.number("sun_elevation_deg", 40.0, min=0, max=90),
         sun_irradiance=t.number("sun_irradiance", 3.0, min=0),
         sky_radiance=t.number("sky_radiance", 0.3, min=0),
     )
