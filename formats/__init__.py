@@ -12,6 +12,10 @@ file                       module                          record
 camera JSON                :mod:`.cameras`                 :class:`CameraFile`
 COLMAP model (text, bin)   :mod:`.colmap`                  :class:`ColmapModel`
 ``evaluation.json``        :mod:`.evaluation`              a JSON object (its keys checked)
+OpenCV camera YAML         :mod:`.opencv_yaml`             :class:`OpenCVCameraFile`
+Metashape calibration XML  :mod:`.metashape_xml`           :class:`MetashapeCalibration`
+Metashape marker CSV       :mod:`.metashape_markers`       :class:`ControlPoints`
+``export/targets.ply``     :mod:`.ply`                     :class:`TargetCloud`
 ``manifest.json``          :mod:`.manifest`                :class:`Manifest`
 ``settings.json``          :mod:`.manifest`                :class:`Settings`
 ``*.inputs.json``          :mod:`.manifest`                :class:`ObservationInputs`

@@ -3,7 +3,8 @@
 The folder holds ``images/<station>.png`` (16-bit grey by default; ``.jpg`` for JPEG output,
 ``[camera.imaging]``), an 8-bit preview ``previews/<station>.jpg`` of each, the resolved ``scene.toml``, the
 exact truth (``truth/``), the surveyor's control coordinates (``survey/``), the nominal camera
-(``camera_nominal.json``), the truth as a COLMAP text model (``colmap/``) and
+(``camera_nominal.json``), the truth as a COLMAP text model (``colmap/``), what other tools
+read (``export/``: OpenCV and Metashape cameras, Metashape markers, a PLY of the targets) and
 ``manifest.json`` (versions, variant, seeds, settings, a hash of every file).
 
 Every file is written atomically, ``manifest.json`` and ``settings.json`` by
@@ -21,6 +22,10 @@ resolved scene holds the sample count the sampler uses (multijitter rounds 32 up
 Station lists that could not be read back (a name twice, a name starting with ``.``) are
 refused before rendering. ``manifest.json`` is written last: a folder without it is
 unfinished.
+
+Each station image is one :class:`StationTask` (:func:`render_station_image` renders it with
+the station's camera body and writes its PNG): here, one after another, or on an executor
+(``render_image_set(executor=...)``, e.g. a Dask cluster), with the same bits.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from facadebench.formats import FormatError
 from facadebench.formats.manifest import (
@@ -61,7 +67,20 @@ from . import imaging
 from .mitsuba_log import MitsubaLog, mitsuba_warning_line
 from .truth_files import write_truth
 
-__all__ = ["RenderError", "ImageSetResult", "resolve_scene", "render_image_set", "noise_seed"]
+if TYPE_CHECKING:
+    from facadebench.study.executor import Executor
+
+__all__ = [
+    "RenderError",
+    "ImageSetResult",
+    "StationTask",
+    "resolve_scene",
+    "render_image_set",
+    "render_image_sets",
+    "render_station_image",
+    "noise_seed",
+    "image_relpath",
+]
 
 
 class RenderError(RuntimeError):
@@ -89,8 +108,8 @@ def resolve_scene(
     seed: int | None = None,
     resolution_scale: float = 1.0,
 ) -> Scene:
-    """The scene as rendered: only the chosen stations, the camera at the resolution scale,
-    spp and seed overrides applied. This is what ``scene.toml`` of the image set holds."""
+    """The scene as rendered: only the chosen stations, every camera body at the resolution
+    scale, spp and seed overrides applied. This is what ``scene.toml`` of the image set holds."""
     if stations:
         missing = [s for s in stations if s not in scene.station_names]
         if missing:
@@ -110,7 +129,13 @@ def resolve_scene(
         raise RenderError("spp: must be >= 1")
     if not (math.isfinite(resolution_scale) and resolution_scale > 0):
         raise RenderError(f"resolution scale: must be a finite number > 0, got {resolution_scale}")
-    return scene.replace(stations=sts, render=render, camera=scene.camera.scaled(float(resolution_scale)))
+    k = float(resolution_scale)
+    return scene.replace(
+        stations=sts,
+        render=render,
+        camera=scene.camera.scaled(k),
+        other_cameras=tuple((n, c.scaled(k)) for n, c in scene.other_cameras),
+    )
 
 
 def noise_seed(scene: Scene, station: str) -> int:
@@ -162,6 +187,8 @@ def _settings(resolved: Scene, variant: str) -> Settings:
         "survey_seed": d["render"].pop("survey_seed", None),
         "prior": d["camera"].pop("prior", None),
     }
+    if "cameras" in d:  # the other bodies' priors too (written only when there are)
+        survey["priors"] = {n: c.pop("prior", None) for n, c in d["cameras"].items()}
     return Settings(
         render_sha256=_sha256_json(d),
         survey_sha256=_sha256_json(survey),
@@ -217,6 +244,12 @@ def _has_images(out: Path) -> bool:
     return (out / "images").is_dir() and any(p.suffix in (".png", ".jpg") for p in (out / "images").iterdir())
 
 
+def image_relpath(scene: Scene, station: str) -> str:
+    """A station's image file, relative to the image set: ``images/<station>.png``, or ``.jpg``
+    where its camera body's output is JPEG (:func:`render.imaging.image_extension`)."""
+    return f"images/{station}{imaging.image_extension(scene.camera_for(station).imaging)}"
+
+
 def _recorded_images(out: Path) -> dict[str, str]:
     """Station -> the SHA-256 its image had when it was written (the render log of an
     unfinished set, else the manifest of a finished one)."""
@@ -235,13 +268,13 @@ def _recorded_images(out: Path) -> dict[str, str]:
     return known
 
 
-def _render_files(out: Path, stations: Sequence[str], ext: str = ".png") -> list[str]:
+def _render_files(out: Path, scene: Scene, stations: Sequence[str]) -> list[str]:
     """The files render wrote, relative to ``out`` (what the manifest hashes): not what a
-    later stage put into the folder (observations, adjustments). ``ext``: the images'."""
+    later stage put into the folder (observations, adjustments)."""
     rels = ["settings.json", "scene.toml", "camera_nominal.json"]
-    rels += [f"images/{s}{ext}" for s in stations]
+    rels += [image_relpath(scene, s) for s in stations]
     rels += [f"previews/{s}.jpg" for s in stations]
-    for sub in ("truth", "survey", "colmap"):
+    for sub in ("truth", "survey", "colmap", "export"):
         rels += [
             p.relative_to(out).as_posix()
             for p in (out / sub).rglob("*")
@@ -255,7 +288,7 @@ def check_render_memory(resolved: Scene) -> None:
     exceeds what this machine has available, with the numbers and the fix."""
     from .memory import available_memory_bytes, estimate_render_bytes
 
-    cam = resolved.camera
+    cam = max(resolved.cameras.values(), key=lambda c: c.width_px * c.height_px)  # the largest body
     need = estimate_render_bytes(width_px=cam.width_px, height_px=cam.height_px)
     have = available_memory_bytes()
     if have is not None and need > have:
@@ -279,22 +312,106 @@ def _guard_disk(fn, *args, what: str, **kw):
         raise
 
 
-def render_image_set(
+@dataclass(frozen=True)
+class StationTask:
+    """One station image to render: the resolved scene (:func:`resolve_scene`, its spp the
+    sampler's count), the station's name, the image set folder and the Mitsuba variant."""
+
+    scene: Scene
+    station: str
+    out: str
+    variant: str
+
+
+def render_station_image(task: StationTask) -> dict:
+    """Render one station of an image set and write its image (``images/<station>.png``, or
+    ``.jpg``: :func:`image_relpath`) and its preview ``previews/<station>.jpg`` (atomically).
+
+    A top-level, picklable function: an executor may run it in another process or on a Dask
+    worker (which must see ``task.out``). Returns ``{"station", "seconds": {render_s, load_s,
+    write_s}, "record": ImageRecord fields, "sha256": of the PNG}``."""
+    from .render import render_station
+
+    scene, st = task.scene, task.station
+    r = render_station(scene, st, variant=task.variant)
+    t0 = time.perf_counter()
+    nseed = noise_seed(scene, st)
+    im = scene.camera_for(st).imaging
+    dev = imaging.develop(
+        r.image if r.rgb is None or not (im.colour or any(im.chromatic_aberration)) else r.rgb,
+        imaging=im,
+        lighting=scene.lighting,
+        lens=r.lens,
+        sensor=r.sensor,
+        seed=nseed,
+    )
+    png = Path(task.out) / image_relpath(scene, st)
+    _guard_disk(imaging.write_image, png, dev, imaging=im, what=str(png))
+    preview = Path(task.out) / "previews" / f"{st}.jpg"
+    _guard_disk(atomic_write_bytes, preview, imaging.preview_jpeg(dev), what=str(preview))
+    return {
+        "station": st,
+        "seconds": {"render_s": r.render_s, "load_s": r.load_s, "write_s": time.perf_counter() - t0},
+        "record": ImageRecord(noise_seed=nseed, sampler_seed=r.seed, spp=r.spp).to_dict(),
+        "sha256": sha256_file(png),
+    }
+
+
+@dataclass
+class _Plan:
+    """An image set between its preparation (settings, scene, truth written; the images to
+    render known) and its manifest."""
+
+    out: Path
+    scene: Scene
+    resolved: Scene
+    resolution_scale: float
+    variant: str
+    settings: Settings
+    visible: dict
+    truth_facts: dict
+    todo: list[str]
+    skipped: tuple[str, ...]
+    replaced: tuple[str, ...]
+    survey_updated: bool
+    log: dict
+    seconds: dict = dataclasses.field(default_factory=dict)
+    manifest_images: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def tasks(self) -> list[StationTask]:
+        return [
+            StationTask(scene=self.resolved, station=st, out=str(self.out), variant=self.variant)
+            for st in self.todo
+        ]
+
+    def record(self, done: dict) -> None:
+        """Take one finished :func:`render_station_image` (the render log is written after)."""
+        st = done["station"]
+        self.seconds[st] = done["seconds"]
+        self.manifest_images[st] = ImageRecord(**done["record"])
+        self.log[st] = {**done["record"], "sha256": done["sha256"]}
+
+    def write_log(self) -> None:
+        _guard_disk(write_render_log, self.out, self.log, what=str(self.out / RENDER_LOG))
+
+
+def _prepare(
     scene: Scene,
     out_dir: str | os.PathLike,
     *,
-    stations: Sequence[str] | None = None,
-    spp: int | None = None,
-    seed: int | None = None,
-    resolution_scale: float = 1.0,
-    variant: str | None = None,
-    progress: bool = True,
-    say: Callable[[str], None] | None = None,
-) -> ImageSetResult:
-    """Render ``scene`` into the image set folder ``out_dir`` (module docstring). ``say``:
-    called with one line for each image found changed and rendered again."""
+    stations: Sequence[str] | None,
+    spp: int | None,
+    seed: int | None,
+    resolution_scale: float,
+    variant: str | None,
+    progress: bool,
+    say: Callable[[str], None] | None,
+) -> _Plan:
+    """Everything of :func:`render_image_set` before the images: checks, settings, scene,
+    truth and survey files, and which images to render."""
     from . import build
-    from .render import render_station, sample_count
+    from .render import sample_count
 
     out = Path(out_dir)
     _check_station_names(scene, stations)
@@ -302,10 +419,9 @@ def render_image_set(
     visible = _check_views(resolved)
     check_render_memory(resolved)
     var = build.ensure_variant(variant)
-    # Mitsuba's own warnings: one line on stderr (above the bar), none without progress (-q)
-    mitsuba_log = MitsubaLog(mitsuba_warning_line if progress else None)
-    # the scene as rendered holds the sample count the sampler uses (it may round: 32 -> 35)
-    with mitsuba_log:
+    # the scene as rendered holds the sample count the sampler uses (it may round: 32 -> 35);
+    # Mitsuba's own warnings: one line on stderr, none without progress (-q)
+    with MitsubaLog(mitsuba_warning_line if progress else None):
         n_spp = sample_count(resolved.render.spp, variant=var)
     resolved = resolved.replace(render=dataclasses.replace(resolved.render, spp=n_spp))
     _check_reads_back(resolved, out)
@@ -333,14 +449,13 @@ def render_image_set(
     truth_facts = _guard_disk(write_truth, resolved, resolved.station_names, out, what=str(out / "truth"))
 
     recorded = _recorded_images(out)
-    ext = imaging.image_extension(resolved.camera.imaging)
-    present = [s for s in resolved.station_names if (out / "images" / f"{s}{ext}").is_file()]
+    present = [s for s in resolved.station_names if (out / image_relpath(resolved, s)).is_file()]
     # an image is kept only when it is the one written (edited or truncated: rendered again)
-    replaced = tuple(s for s in present if sha256_file(out / "images" / f"{s}{ext}") != recorded.get(s))
+    replaced = tuple(s for s in present if sha256_file(out / image_relpath(resolved, s)) != recorded.get(s))
     for st in replaced:
         if say is not None:
             say(
-                f"{out / 'images' / (st + ext)}: differs from the image rendered (SHA-256); "
+                f"{out / image_relpath(resolved, st)}: differs from the image rendered (SHA-256); "
                 "rendering it again"
             )
     todo = [s for s in resolved.station_names if s not in present or s in replaced]
@@ -350,60 +465,35 @@ def render_image_set(
         warn_small_targets(resolved, resolution_scale=float(resolution_scale))
     skipped = tuple(s for s in resolved.station_names if s not in todo)
     log = {s: r for s, r in read_render_log(out).items() if s in skipped}
-    seconds: dict = {}
-    manifest_images = {}
-    bar = None
-    if progress and todo:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    return _Plan(
+        out=out,
+        scene=scene,
+        resolved=resolved,
+        resolution_scale=float(resolution_scale),
+        variant=var,
+        settings=settings,
+        visible=visible,
+        truth_facts=truth_facts,
+        todo=todo,
+        skipped=skipped,
+        replaced=replaced,
+        survey_updated=survey_updated,
+        log=log,
+    )
 
-        bar = Progress(
-            TextColumn("render {task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            transient=False,
-        )
-        bar.start()
-        task = bar.add_task(resolved.name, total=len(todo))
-    mitsuba_log.start()
-    try:
-        for st in todo:
-            if bar is not None:
-                bar.update(task, description=f"{resolved.name}: {st}")
-            r = render_station(resolved, st, variant=var)
-            t0 = time.perf_counter()
-            nseed = noise_seed(resolved, st)
-            im = resolved.camera.imaging
-            dev = imaging.develop(
-                r.image if r.rgb is None or not (im.colour or any(im.chromatic_aberration)) else r.rgb,
-                imaging=im,
-                lighting=resolved.lighting,
-                lens=r.lens,
-                sensor=r.sensor,
-                seed=nseed,
-            )
-            png = out / "images" / f"{st}{ext}"
-            _guard_disk(imaging.write_image, png, dev, imaging=im, what=str(png))
-            preview = out / "previews" / f"{st}.jpg"
-            _guard_disk(atomic_write_bytes, preview, imaging.preview_jpeg(dev), what=str(preview))
-            seconds[st] = {"render_s": r.render_s, "load_s": r.load_s, "write_s": time.perf_counter() - t0}
-            manifest_images[st] = ImageRecord(noise_seed=nseed, sampler_seed=r.seed, spp=r.spp)
-            log[st] = {**manifest_images[st].to_dict(), "sha256": sha256_file(png)}
-            _guard_disk(write_render_log, out, log, what=str(out / RENDER_LOG))
-            if bar is not None:
-                bar.advance(task)
-    finally:
-        mitsuba_log.stop()
-        if bar is not None:
-            bar.stop()
 
+def _finish(plan: _Plan) -> ImageSetResult:
+    """Everything of :func:`render_image_set` after the images: the manifest, written last."""
+    from . import build
+
+    out, resolved, manifest_images, log = plan.out, plan.resolved, plan.manifest_images, plan.log
     old_images: dict = {}
     if (out / "manifest.json").exists():
         try:
             old_images = read_manifest(out / "manifest.json").images
         except FormatError:
             old_images = {}
-    for st in skipped:
+    for st in plan.skipped:
         if st in old_images:
             manifest_images[st] = old_images[st]
         elif st in log:
@@ -414,11 +504,11 @@ def render_image_set(
         else:
             manifest_images[st] = ImageRecord(noise_seed=noise_seed(resolved, st))
     manifest = Manifest(
-        format=settings.format,
+        format=plan.settings.format,
         versions=_versions(),
-        variant=var,
+        variant=plan.variant,
         scene=resolved.name,
-        source=str(scene.source),
+        source=str(plan.scene.source),
         settings={
             "stations": list(resolved.station_names),
             "spp": resolved.render.spp,
@@ -428,27 +518,126 @@ def render_image_set(
             "survey_seed": resolved.render.survey_seed,
             "width_px": resolved.camera.width_px,
             "height_px": resolved.camera.height_px,
-            "resolution_scale": float(resolution_scale),
+            "resolution_scale": plan.resolution_scale,
             "rfilter": "box",
             "sampler": build.DEFAULT_SAMPLER,
             "imaging": dataclasses.asdict(resolved.camera.imaging),
             "imaging_effects": list(resolved.camera.imaging.effects),
+            **(
+                {"imaging_by_camera": {k: dataclasses.asdict(c.imaging) for k, c in resolved.cameras.items()}}
+                if len(resolved.cameras) > 1
+                else {}
+            ),
         },
-        visible_targets=visible,
+        visible_targets=plan.visible,
         images={s: manifest_images[s] for s in resolved.station_names},
-        timings_s=seconds,
-        truth=truth_facts,
-        files=hash_files(out, _render_files(out, resolved.station_names, ext)),
+        timings_s=plan.seconds,
+        truth=plan.truth_facts,
+        files=hash_files(out, _render_files(out, resolved, resolved.station_names)),
     )
     _guard_disk(write_manifest, out / "manifest.json", manifest, what=str(out / "manifest.json"))
     return ImageSetResult(
         folder=out,
         stations=resolved.station_names,
-        rendered=tuple(todo),
-        skipped=skipped,
-        survey_updated=survey_updated,
-        variant=var,
-        seconds=seconds,
+        rendered=tuple(plan.todo),
+        skipped=plan.skipped,
+        survey_updated=plan.survey_updated,
+        variant=plan.variant,
+        seconds=plan.seconds,
         manifest=manifest.to_dict(),
-        replaced=replaced,
+        replaced=plan.replaced,
     )
+
+
+def render_image_set(
+    scene: Scene,
+    out_dir: str | os.PathLike,
+    *,
+    stations: Sequence[str] | None = None,
+    spp: int | None = None,
+    seed: int | None = None,
+    resolution_scale: float = 1.0,
+    variant: str | None = None,
+    progress: bool = True,
+    say: Callable[[str], None] | None = None,
+    executor: Executor | None = None,
+) -> ImageSetResult:
+    """Render ``scene`` into the image set folder ``out_dir`` (module docstring). ``say``:
+    called with one line for each image found changed and rendered again. ``executor``
+    (:mod:`facadebench.study.executor`; None: here, one image after another): runs one
+    :func:`render_station_image` task per image to render, e.g. on a Dask cluster whose
+    workers have the same install and see ``out_dir``; the images are the same bits."""
+    if executor is not None:
+        job = dict(stations=stations, spp=spp, seed=seed, resolution_scale=resolution_scale, variant=variant)
+        return render_image_sets([(scene, out_dir, job)], executor=executor, progress=progress, say=say)[0]
+    plan = _prepare(
+        scene,
+        out_dir,
+        stations=stations,
+        spp=spp,
+        seed=seed,
+        resolution_scale=resolution_scale,
+        variant=variant,
+        progress=progress,
+        say=say,
+    )
+    bar = None
+    if progress and plan.todo:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        bar = Progress(
+            TextColumn("render {task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            transient=False,
+        )
+        bar.start()
+        bar_task = bar.add_task(plan.resolved.name, total=len(plan.todo))
+    # Mitsuba's own warnings: one line on stderr (above the bar), none without progress (-q)
+    mitsuba_log = MitsubaLog(mitsuba_warning_line if progress else None)
+    mitsuba_log.start()
+    try:
+        for task in plan.tasks:
+            if bar is not None:
+                bar.update(bar_task, description=f"{plan.resolved.name}: {task.station}")
+            plan.record(render_station_image(task))
+            plan.write_log()  # after every image: an interrupted render knows its images
+            if bar is not None:
+                bar.advance(bar_task)
+    finally:
+        mitsuba_log.stop()
+        if bar is not None:
+            bar.stop()
+    return _finish(plan)
+
+
+def render_image_sets(
+    jobs: Sequence[tuple[Scene, str | os.PathLike, dict]],
+    *,
+    executor: Executor,
+    progress: bool = True,
+    say: Callable[[str], None] | None = None,
+) -> list[ImageSetResult]:
+    """Render several image sets at once on ``executor``: every set prepared here (settings,
+    scene, truth), then every station image of every set one task (:func:`render_station_image`,
+    all given to the executor together), then every manifest. ``jobs``: ``(scene, out_dir,
+    options)`` with the options of :func:`render_image_set` (``stations``, ``spp``, ``seed``,
+    ``resolution_scale``, ``variant``). Returns one :class:`ImageSetResult` per job, in order."""
+    plans = [
+        _prepare(scene, out, **{**_JOB_DEFAULTS, **opts}, progress=progress, say=say)
+        for scene, out, opts in jobs
+    ]
+    tasks = [(k, t) for k, plan in enumerate(plans) for t in plan.tasks]
+    if tasks:
+        label = f"render {plans[0].resolved.name}" + (f" (+{len(plans) - 1} sets)" if len(plans) > 1 else "")
+        done = executor.map(render_station_image, [t for _, t in tasks], label=label, progress=progress)
+        for (k, _), d in zip(tasks, done):
+            plans[k].record(d)
+        for plan in plans:
+            if plan.todo:
+                plan.write_log()
+    return [_finish(plan) for plan in plans]
+
+
+_JOB_DEFAULTS = {"stations": None, "spp": None, "seed": None, "resolution_scale": 1.0, "variant": None}

@@ -1,7 +1,8 @@
 """The scene model: typed, immutable objects loaded from TOML, and the geometry they imply.
 
 A scene is a sloped plane (the facade) carrying coded targets, a camera (sensor + lens
-model), stations on an arc around the foot of the slope, named control-point cases, lighting
+model; further bodies in ``[cameras.NAME]``), stations (on an arc around the foot of the
+slope, at explicit poses or generated: :mod:`.network`), named control-point cases, lighting
 and render settings. :func:`load_scene` reads a preset name or a TOML path; every invalid
 value is refused with ``file: field: what is wrong`` (:class:`~scenes.loader.SceneError`).
 
@@ -28,6 +29,7 @@ from numpy.typing import ArrayLike
 
 from . import frames
 from .loader import SceneError, Table
+from .site import Site, check_lighting_table, parse_site, site_to_dict
 
 if TYPE_CHECKING:  # facadebench.camera imports facadebench.scenes.frames
     from facadebench.camera import LensModel, Sensor
@@ -44,6 +46,7 @@ __all__ = [
     "VIGNETTING_MODELS",
     "PriorCalibration",
     "PRIOR_KINDS",
+    "DEFAULT_CAMERA",
     "Camera",
     "Station",
     "ControlCase",
@@ -231,6 +234,8 @@ class PriorCalibration:
         )
 
 
+#: the id of the default camera body (``[camera]``) in :attr:`Scene.cameras` and the truth files
+DEFAULT_CAMERA = "cam0"
 #: Kinds of :class:`PriorCalibration`.
 PRIOR_KINDS = ("printed", "calibrated")
 #: the largest sensor side a scene may give (a 100 000 px side is ten times today's largest
@@ -283,9 +288,15 @@ class Camera:
 
 @dataclass(frozen=True)
 class Station:
-    """A camera station: azimuth (deg, at O from +X toward +Z), horizontal distance, height,
-    and the roll ``roll_deg`` about the viewing direction (docs/conventions.md, Stations:
-    positive turns the camera's x axis toward its y axis, the image content clockwise)."""
+    """A camera station (docs/conventions.md, Stations; the forms in :mod:`.network`).
+
+    Arc form: azimuth (deg, at O from +X toward +Z), horizontal distance and height. Look-at
+    and pose forms give the projection centre ``X0_m`` (m, object space; azimuth, distance and
+    height are then derived from it, for reports); a pose also gives ``opk_deg`` (ω, φ, κ in
+    deg, ``frames.rotation_from_opk``), else the camera aims at ``aim`` (default: the slope's
+    centre) with its image x horizontal. ``roll_deg`` turns the camera about its viewing
+    direction (positive turns the camera's x axis toward its y axis, the image content
+    clockwise). ``camera``: the body it uses (``None``: the scene's default ``[camera]``)."""
 
     name: str
     azimuth_deg: float
@@ -293,9 +304,41 @@ class Station:
     height_m: float
     aim: tuple[float, float, float] | None = None  # object coordinates; None: slope centre
     roll_deg: float = 0.0
+    X0_m: tuple[float, float, float] | None = None  # look-at and pose forms
+    opk_deg: tuple[float, float, float] | None = None  # pose form
+    camera: str | None = None
+
+    @classmethod
+    def at(
+        cls,
+        *,
+        name: str,
+        X0_m: tuple[float, float, float],
+        aim: tuple[float, float, float] | None = None,
+        opk_deg: tuple[float, float, float] | None = None,
+        roll_deg: float = 0.0,
+        camera: str | None = None,
+    ) -> Station:
+        """A look-at (``opk_deg`` None) or pose station at ``X0_m`` (m); azimuth, distance and
+        height derived from it."""
+        x, y, z = (float(v) for v in X0_m)
+        return cls(
+            name=name,
+            azimuth_deg=math.degrees(math.atan2(z, x)),
+            distance_m=math.hypot(x, z),
+            height_m=y,
+            aim=None if aim is None else tuple(float(v) for v in aim),
+            roll_deg=float(roll_deg),
+            X0_m=(x, y, z),
+            opk_deg=None if opk_deg is None else tuple(float(v) for v in opk_deg),
+            camera=camera,
+        )
 
     @property
     def position(self) -> np.ndarray:
+        """Projection centre (3,) m in object space."""
+        if self.X0_m is not None:
+            return np.array(self.X0_m, dtype=float)
         a = math.radians(self.azimuth_deg)
         return np.array([self.distance_m * math.cos(a), self.height_m, self.distance_m * math.sin(a)])
 
@@ -349,6 +392,32 @@ class Scene:
     lighting: Lighting
     render: RenderSettings
     source: str = ""  # file it was loaded from
+    site: Site | None = None  # [site] (scenes/site.py); None: the lab target field of the paper
+    #: the other camera bodies, ``[cameras.NAME]``, by name (the default body is ``camera``)
+    other_cameras: tuple[tuple[str, Camera], ...] = ()
+
+    @property
+    def cameras(self) -> dict[str, Camera]:
+        """Every camera body by its id: :data:`DEFAULT_CAMERA` for ``[camera]``, then the
+        ``[cameras.NAME]`` bodies by NAME (the ids of ``truth/cameras.json``)."""
+        return {DEFAULT_CAMERA: self.camera, **dict(self.other_cameras)}
+
+    def camera_id(self, station: str | Station) -> str:
+        """The id (:attr:`cameras`) of the body a station uses."""
+        st = self.station(station) if isinstance(station, str) else station
+        return DEFAULT_CAMERA if st.camera is None else st.camera
+
+    def camera_for(self, station: str | Station) -> Camera:
+        """The camera body a station uses (``Station.camera``; None: the default ``camera``)."""
+        return self.cameras[self.camera_id(station)]
+
+    def body_scene(self, camera_id: str) -> Scene:
+        """The scene as one body sees it: that body as its only camera and only the stations
+        that use it (their ``camera`` cleared). Single-camera code runs on it unchanged."""
+        sts = tuple(
+            dataclasses.replace(s, camera=None) for s in self.stations if self.camera_id(s) == camera_id
+        )
+        return dataclasses.replace(self, camera=self.cameras[camera_id], other_cameras=(), stations=sts)
 
     def station(self, name: str) -> Station:
         for s in self.stations:
@@ -409,12 +478,16 @@ class ExteriorOrientation:
 
 
 def station_orientation(station: Station, slope: Slope) -> ExteriorOrientation:
-    """Exterior orientation of a station aimed at its aim point with the image x horizontal,
-    then rolled by ``station.roll_deg`` about the viewing direction: ``R_wc = R_look · R_z(roll)``
-    (a roll of 0 leaves the rotation bit for bit as it is)."""
+    """Exterior orientation of a station: a pose's rotation ``R_x(ω) R_y(φ) R_z(κ)``, else the
+    camera aimed at its aim point with the image x horizontal (``R_look``); then rolled by
+    ``station.roll_deg`` about the viewing direction: ``R_wc = R · R_z(roll)`` (a roll of 0
+    leaves the rotation bit for bit as it is)."""
     X0 = station.position
-    aim = np.asarray(station.aim, float) if station.aim is not None else slope.centre
-    R = frames.look_at_rotation(X0, aim)
+    if station.opk_deg is not None:  # a pose: its rotation as given
+        R = frames.rotation_from_opk(*(math.radians(a) for a in station.opk_deg))
+    else:
+        aim = np.asarray(station.aim, float) if station.aim is not None else slope.centre
+        R = frames.look_at_rotation(X0, aim)
     if station.roll_deg != 0.0:
         R = R @ frames.rotation_from_opk(0.0, 0.0, math.radians(station.roll_deg))
     omega, phi, kappa = frames.opk_from_rotation(R)
@@ -443,7 +516,41 @@ def scene_to_dict(scene: Scene) -> dict:
         }
     else:
         targets["points"] = [{"id": t.id, "x_m": t.x_m, "s_m": t.s_m} for t in tg.items]
-    camera = {
+    camera = _camera_dict(cam)
+    from .network import station_to_dict
+
+    stations = [station_to_dict(st) for st in scene.stations]
+    control = {}
+    for c in scene.control_cases:
+        d = {"description": c.description, "rule": c.rule, "sigma_m": list(c.sigma_m)}
+        if c.rule == "ids":
+            d["target_ids"] = list(c.target_ids)
+        else:
+            d["count"] = c.count
+        control[c.name] = d
+    lighting = dataclasses.asdict(scene.lighting)
+    if scene.site is not None and scene.site.sun is not None:  # the site sets the sun's angles
+        del lighting["sun_azimuth_deg"], lighting["sun_elevation_deg"]
+    doc = {
+        "scene": {"name": scene.name, "description": scene.description},
+        "slope": dataclasses.asdict(sl),
+        "targets": targets,
+        "camera": camera,
+        "stations": stations,
+        "control": control,
+        "lighting": lighting,
+        "render": dataclasses.asdict(scene.render),
+    }
+    if scene.site is not None:
+        doc["site"] = site_to_dict(scene.site)
+    if scene.other_cameras:  # written only when there are: a one-body scene's file is unchanged
+        doc["cameras"] = {n: _camera_dict(c) for n, c in scene.other_cameras}
+    return doc
+
+
+def _camera_dict(cam: Camera) -> dict:
+    """The ``[camera]`` (or ``[cameras.NAME]``) table of a camera body."""
+    return {
         "name": cam.name,
         "width_px": cam.width_px,
         "height_px": cam.height_px,
@@ -462,37 +569,6 @@ def scene_to_dict(scene: Scene) -> dict:
             "principal_point_error_mm": list(cam.prior.principal_point_error_mm),
             "distortion_error": cam.prior.distortion_error,
         },
-    }
-    stations = []
-    for st in scene.stations:
-        d = {
-            "name": st.name,
-            "azimuth_deg": st.azimuth_deg,
-            "distance_m": st.distance_m,
-            "height_m": st.height_m,
-        }
-        if st.aim is not None:
-            d["aim"] = list(st.aim)
-        if st.roll_deg != 0.0:  # written only when set: an unrolled scene's file is unchanged
-            d["roll_deg"] = st.roll_deg
-        stations.append(d)
-    control = {}
-    for c in scene.control_cases:
-        d = {"description": c.description, "rule": c.rule, "sigma_m": list(c.sigma_m)}
-        if c.rule == "ids":
-            d["target_ids"] = list(c.target_ids)
-        else:
-            d["count"] = c.count
-        control[c.name] = d
-    return {
-        "scene": {"name": scene.name, "description": scene.description},
-        "slope": dataclasses.asdict(sl),
-        "targets": targets,
-        "camera": camera,
-        "stations": stations,
-        "control": control,
-        "lighting": dataclasses.asdict(scene.lighting),
-        "render": dataclasses.asdict(scene.render),
     }
 
 
@@ -568,9 +644,11 @@ def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
     slope = _parse_slope(top.table("slope"))
     targets = _parse_targets(top.table("targets"), slope)
     camera = _parse_camera(top.table("camera"))
-    stations = _parse_stations(top, slope)
+    others = _parse_other_cameras(top.table("cameras", {}))
+    stations = _parse_stations(top, slope, tuple(n for n, _ in others))
     cases = _parse_control(top.table("control"), targets)
-    lighting = _parse_lighting(top.table("lighting", {}), slope)
+    site = parse_site(top.table("site"), slope) if top.has("site") else None
+    lighting = _parse_lighting(top.table("lighting", {}), slope, site=site)
     render = _parse_render(top.table("render", {}))
     top.done()
     return Scene(
@@ -584,7 +662,20 @@ def parse_scene(data: dict, *, file: str = "<scene>") -> Scene:
         lighting=lighting,
         render=render,
         source=file,
+        other_cameras=others,
+        site=site,
     )
+
+
+def _parse_other_cameras(t: Table) -> tuple[tuple[str, Camera], ...]:
+    """``[cameras.NAME]``: further camera bodies, each a table like ``[camera]``."""
+    out = []
+    for name in t.keys():
+        if name == DEFAULT_CAMERA or not all(c.isalnum() or c in "-_." for c in name):
+            raise t.error(name, f"{name!r}: use letters, digits, '-', '_' or '.', not {DEFAULT_CAMERA!r}")
+        out.append((name, _parse_camera(t.table(name))))
+    t.done()
+    return tuple(out)
 
 
 def _parse_slope(t: Table) -> Slope:
@@ -802,34 +893,15 @@ def _parse_imaging(im_t: Table, *, traced: bool) -> Imaging:
     return imaging
 
 
-def _parse_stations(top: Table, slope: Slope) -> tuple[Station, ...]:
+def _parse_stations(top: Table, slope: Slope, camera_names: tuple[str, ...] = ()) -> tuple[Station, ...]:
+    from .network import parse_station_entry
+
     out: list[Station] = []
     for t in top.tables("stations"):
-        name = t.string("name")
-        if not name or not all(c.isalnum() or c in "-_." for c in name):
-            raise t.error("name", f"{name!r}: use letters, digits, '-', '_' or '.' (it names files)")
-        if any(s.name == name for s in out):
-            raise t.error("name", f"station {name!r} appears twice")
-        st = Station(
-            name=name,
-            azimuth_deg=t.number("azimuth_deg", min=0, max=180),
-            distance_m=t.number("distance_m", min=0, min_open=True),
-            height_m=t.number("height_m"),
-            aim=t.numbers("aim", None, length=3),
-            roll_deg=t.number("roll_deg", 0.0, min=-180, max=180),
-        )
-        # a camera behind (or inside) the slope plane cannot see its face
-        if float(np.dot(st.position, slope.normal)) <= 0.0:
-            raise t.error(
-                "distance_m",
-                "the station stands behind or inside the slope; move it "
-                "in front (larger distance, lower height or other azimuth)",
-            )
-        aim = np.asarray(st.aim) if st.aim is not None else slope.centre
-        if np.linalg.norm(np.cross(aim - st.position, [0.0, 1.0, 0.0])) < 1e-9:
-            raise t.error("aim", "the view direction is vertical; the image x axis is undefined")
-        t.done()
-        out.append(st)
+        for st in parse_station_entry(t, slope, camera_names):
+            if any(s.name == st.name for s in out):
+                raise t.error("name", f"station {st.name!r} appears twice")
+            out.append(st)
     return tuple(out)
 
 
@@ -968,10 +1040,11 @@ def _parse_control(t: Table, targets: Targets) -> tuple[ControlCase, ...]:
     return tuple(out)
 
 
-def _parse_lighting(t: Table, slope: Slope) -> Lighting:
+def _parse_lighting(t: Table, slope: Slope, *, site: Site | None = None) -> Lighting:
+    sun = check_lighting_table(t, site)  # the site's sun angles, if it sets them
     lt = Lighting(
-        sun_azimuth_deg=t.number("sun_azimuth_deg", 70.0, min=0, max=360),
-        sun_elevation_deg=t.number("sun_elevation_deg", 40.0, min=0, max=90),
+        sun_azimuth_deg=sun[0] if sun else t.number("sun_azimuth_deg", 70.0, min=0, max=360),
+        sun_elevation_deg=sun[1] if sun else t.number("sun_elevation_deg", 40.0, min=0, max=90),
         sun_irradiance=t.number("sun_irradiance", 3.0, min=0),
         sky_radiance=t.number("sky_radiance", 0.3, min=0),
     )

@@ -40,6 +40,7 @@ def _expected_errors():
         from facadebench.render.variant import VariantError
         from facadebench.study.distortion import DistortionConfigError
         from facadebench.study.evaluate import EvaluateError
+        from facadebench.study.external import ExternalError
         from facadebench.study.paper import StudyConfigError
         from facadebench.study.verify import VerifyError
 
@@ -48,6 +49,7 @@ def _expected_errors():
             VariantError,
             AdjustError,
             EvaluateError,
+            ExternalError,
             ImageReadError,
             NothingDetectedError,
             StudyConfigError,
@@ -181,6 +183,25 @@ def cmd_render(args: argparse.Namespace) -> int:
         say=_stderr_line,
     )
     msg = f"{res.folder}: {len(res.rendered)} rendered, {len(res.skipped)} already there ({res.variant})"
+    Console(stderr=True).print(escape(msg), highlight=False) if not args.quiet else None
+    return 0
+
+
+def cmd_family(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from facadebench.study.executor import DaskExecutor
+    from facadebench.study.family import load_family, render_family
+
+    check_output(args.output, option="-o", folder=True)
+    family = load_family(args.file)  # every set's scene checked before anything renders
+    ex = DaskExecutor(args.scheduler) if args.scheduler else None
+    try:
+        res = render_family(family, args.output, executor=ex, progress=not args.quiet, say=_stderr_line)
+    finally:
+        if ex is not None:
+            ex.close()
+    msg = f"{res.index}: {len(family.sets)} sets, {len(res.rendered)} rendered, {len(res.skipped)} already there"
     Console(stderr=True).print(escape(msg), highlight=False) if not args.quiet else None
     return 0
 
@@ -358,6 +379,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 )
             console.print(ct)
     return 0
+
+
+def cmd_external(args: argparse.Namespace) -> int:
+    from facadebench.study import external
+
+    if args.tool == "colmap":
+        r = external.run_colmap(
+            args.dir, camera_model=args.camera_model, fix_intrinsics=args.fix_intrinsics, seed=args.seed
+        )
+    else:
+        r = external.run_opencv(args.dir, flags=args.flags, observations=args.observations)
+    print(external.summary_line(r))
+    print(f"table: {Path(args.dir) / 'external.md'}")
+    return 0 if r.row["ok"] else 1
 
 
 def _evaluation_table(e):
@@ -804,6 +839,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb with a GPU, else llvm_ad_rgb)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_render)
+    fm = sub.add_parser("family", help="a benchmark family: one image set per combination of a family file")
+    fm.add_argument("file", help="family .toml (docs/formats.md, Family files)")
+    fm.add_argument(
+        "-o", "--output", required=True, help="folder for the sets and index.csv (a rerun resumes)"
+    )
+    fm.add_argument(
+        "--scheduler",
+        help="Dask scheduler address (tcp://host:8786): render one task per station image there "
+        "(workers need the same install and must see the output folder)",
+    )
+    fm.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    fm.set_defaults(func=cmd_family)
     from facadebench.detect.cli import register as register_detect
 
     register_detect(sub)
@@ -887,6 +934,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_accept_changed(e)
     e.set_defaults(func=cmd_evaluate)
+    x = sub.add_parser(
+        "external", help="run COLMAP or OpenCV on an image set and score them against its truth"
+    )
+    xs = x.add_subparsers(dest="tool", required=True)
+    xc = xs.add_parser("colmap", help="pycolmap's pipeline (SIFT, exhaustive matching, incremental mapping)")
+    xc.add_argument("dir", help="the image set")
+    xc.add_argument(
+        "--camera-model", help="COLMAP camera model (default SIMPLE_RADIAL), e.g. OPENCV, FULL_OPENCV"
+    )
+    xc.add_argument(
+        "--fix-intrinsics",
+        choices=("truth", "nominal"),
+        help="hold the camera at the truth's or the nominal one",
+    )
+    xc.add_argument("--seed", type=int, default=0, help="pycolmap's random seed (default 0)")
+    xo = xs.add_parser("opencv", help="cv2.calibrateCamera with the detected, surveyed targets")
+    xo.add_argument("dir", help="the image set (with observations.csv: run detect first)")
+    xo.add_argument(
+        "--flags",
+        nargs="*",
+        default=[],
+        metavar="FLAG",
+        help="cv2.CALIB_* flags without the prefix, e.g. RATIONAL_MODEL FIX_K3 ZERO_TANGENT_DIST",
+    )
+    xo.add_argument("--observations", help="observations CSV (default DIR/observations.csv)")
+    for xp in (xc, xo):
+        xp.set_defaults(func=cmd_external)
     v = sub.add_parser(
         "verify", help="check an image set (its observations, adjustments) against the recorded hashes"
     )
@@ -946,7 +1020,10 @@ def build_parser() -> argparse.ArgumentParser:
         "adjustment and adjust again)",
     )
     st.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
-    st.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786): run the sweep there")
+    st.add_argument(
+        "--scheduler",
+        help="Dask scheduler address (tcp://host:8786): run the renders (one task per image) and the sweep there",
+    )
     st.add_argument(
         "--reference",
         metavar="STUDY_DIR",

@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike
 
 from facadebench.camera import LensModel, Sensor
 from facadebench.formats import colmap as colmap_format
-from facadebench.formats.cameras import CameraFile, read_camera_file
+from facadebench.formats.cameras import CameraFile, read_camera_file, read_camera_set
 from facadebench.formats.image_points import read_image_points
 from facadebench.formats.manifest import check_image_set
 from facadebench.formats.observations import read_observations
@@ -417,11 +417,16 @@ class CameraComparison:
 
 
 def evaluate_camera(
-    adjustment_dir: str | os.PathLike, image_set: str | os.PathLike, *, accept_changed: bool = False
+    adjustment_dir: str | os.PathLike,
+    image_set: str | os.PathLike,
+    *,
+    accept_changed: bool = False,
+    camera: int = 0,
 ) -> CameraComparison | None:
-    """The adjustment's camera (``adjustment.json``) against ``truth/cameras.json``
-    (:func:`formats.cameras.read_camera_file`; checked against the manifest,
-    :func:`check_truth_file`).
+    """The adjustment's camera ``camera`` (index into ``adjustment.json``'s ``cameras``)
+    against its body in ``truth/cameras.json`` (:func:`formats.cameras.read_camera_set`; the
+    body's id is the adjustment's ``inputs.cameras[camera]`` for a set of several bodies, else
+    the one camera; checked against the manifest, :func:`check_truth_file`).
 
     None when the adjustment's lens model differs from the truth's (no like-for-like
     comparison exists; compare projections instead).
@@ -429,15 +434,20 @@ def evaluate_camera(
     import json
 
     try:
-        est = json.loads((Path(adjustment_dir) / "adjustment.json").read_text())["cameras"][0]
+        doc = json.loads((Path(adjustment_dir) / "adjustment.json").read_text())
+        est = doc["cameras"][camera]
+        body = (doc.get("inputs") or {}).get("cameras", [None] * (camera + 1))[camera]
     except (OSError, ValueError, KeyError, IndexError):
-        raise EvaluateError(f"{adjustment_dir}: no adjustment.json with a camera") from None
+        raise EvaluateError(f"{adjustment_dir}: no adjustment.json with a camera {camera}") from None
     tpath = _truth_dir(image_set) / "cameras.json"
     check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
     try:
-        truth = read_camera_file(tpath).lens
+        truths = read_camera_set(tpath).cameras
     except ValueError as e:
         raise EvaluateError(str(e)) from None
+    if body is None and len(truths) != 1:
+        raise EvaluateError(f"{adjustment_dir}: adjustment.json names no camera body; {tpath} has several")
+    truth = (truths[body] if body is not None else next(iter(truths.values()))).lens
     if est.get("model") != truth.name:
         return None
     true_params = truth.to_dict()
@@ -848,15 +858,34 @@ def _load_colmap(folder: Path) -> LoadedResult:
     )
 
 
+def _load_camera_file(p: Path) -> LoadedResult:
+    """An OpenCV camera YAML or a Metashape calibration XML: a camera only (scored as
+    intrinsics; the pitch, which neither needs for its pixels, is taken as 1 mm where the file
+    has none: evaluate_intrinsics projects on the truth's sensor)."""
+    from facadebench.formats.metashape_xml import read_metashape_xml
+    from facadebench.formats.opencv_yaml import read_opencv_yaml
+
+    try:
+        if p.suffix.lower() == ".xml":
+            cal = read_metashape_xml(p)
+            return LoadedResult("metashape", p, None, {}, cal.lens, cal.sensor(1.0))
+        cam = read_opencv_yaml(p, pixel_pitch_mm=1.0)
+        return LoadedResult("opencv", p, None, {}, cam.lens, cam.sensor)
+    except FormatError as e:
+        raise EvaluateError(str(e)) from None
+
+
 def load_result(result: str | os.PathLike, *, free: bool = False) -> LoadedResult:
     """Read a result for :func:`evaluate_result`: an adjustment folder (``adjustment.json``,
-    ``points.csv``), a COLMAP model (text or binary: its folder or one of its files) or a
-    points CSV.  :class:`EvaluateError` (one line) for anything else."""
+    ``points.csv``), a COLMAP model (text or binary: its folder or one of its files), an OpenCV
+    camera YAML (``.yml``, ``.yaml``) or Metashape calibration XML (``.xml``) or a points CSV.  :class:`EvaluateError` (one line) for anything else."""
     p = Path(result)
     if p.is_dir() and (p / "points.csv").is_file():
         return _load_adjustment(p, free=free)
     if colmap_format.colmap_model_folder(p) is not None:
         return _load_colmap(p)
+    if p.is_file() and p.suffix.lower() in (".yml", ".yaml", ".xml"):
+        return _load_camera_file(p)
     if p.is_file():
         return LoadedResult("points", p, read_points_csv(p), {}, None, None, free=free)
     raise EvaluateError(
