@@ -24,7 +24,9 @@ px), the paper camera against every effect on, on a synthetic radiance (no rende
 
 Prints a Markdown table (docs/benchmarks.md), writes it as CSV (``--csv``) and a two-panel
 plot (``--plot``: centre RMS and bias per case).  The cases are in :data:`CASES`; the rows of
-the site's shadows await ``[site]`` (issue 14, another part).
+then the site's (:data:`SITE_CASES`, ``--site FILE``; ``--no-site`` leaves them out): the
+targets in shadow, the sun's elevation with the site's shadows, and everything together.
+``in shadow: found``: of the visible targets not wholly lit (``truth/targets.csv`` ``shadow``).
 """
 
 from __future__ import annotations
@@ -85,7 +87,36 @@ CASES: tuple[tuple[str, str, dict, dict], ...] = (
         },
     ),
 )
+#: The site's cases (``--site FILE``, default docs/examples/site.toml: the quick wall with a
+#: parapet whose shadow falls on the upper targets, the sunsky, colour, joints and weathering).
+SITE_CASES: tuple[tuple[str, str, dict, dict], ...] = (
+    ("site, its own sun (21 June 10:30)", "shadow", {}, {}),
+    ("site, sun elevation 15 deg", "sun elevation (site)", {"sun_elevation_deg": 15.0}, {}),
+    ("site, sun elevation 60 deg", "sun elevation (site)", {"sun_elevation_deg": 60.0}, {}),
+    (
+        "site + all of the last row above",
+        "all together (site)",
+        {"f_number": 4.0, "focus_distance_m": FOCUS_M},
+        {k: v for k, v in CASES[-1][3].items()},
+    ),
+)
 MATCH_PX = 3.0
+
+
+def site_case_scene(base: Scene, optics: dict, changes: dict) -> Scene:
+    """A site case: the sun at ``optics["sun_elevation_deg"]`` (its azimuth kept: the site's
+    ``[site.sun]`` by angles), then :func:`case_scene`."""
+    from facadebench.scenes.scene import parse_scene, scene_to_dict
+
+    optics = dict(optics)
+    if "sun_elevation_deg" in optics:
+        d = scene_to_dict(base)
+        d["site"]["sun"] = {
+            "azimuth_deg": float(base.lighting.sun_azimuth_deg),
+            "elevation_deg": float(optics.pop("sun_elevation_deg")),
+        }
+        base = parse_scene(d, file=f"{base.source} (sun moved)")
+    return case_scene(base, optics, changes)
 
 
 def case_scene(base: Scene, optics: dict, changes: dict) -> Scene:
@@ -108,6 +139,13 @@ def evaluate_case(scene: Scene, radiance: dict[str, np.ndarray], workdir: Path) 
     im = scene.camera.imaging
     lens, sensor = scene.camera.lens, scene.camera.sensor
     truth = truth_image_points(scene, scene.station_names)
+    shaded: set[int] = set()  # a site: the targets not wholly lit (truth/targets.csv shadow)
+    if scene.site is not None:
+        from facadebench.scenes.site import target_shadows
+
+        state = target_shadows(scene).state
+        shaded = {int(t) for t, s in zip(scene.targets.ids, state) if s != "lit"}
+    n_sh = found_sh = 0
     err, wrong, n_vis, blur, dt = [], 0, 0, [], 0.0
     for st in scene.station_names:
         t0 = time.perf_counter()
@@ -131,6 +169,7 @@ def evaluate_case(scene: Scene, radiance: dict[str, np.ndarray], workdir: Path) 
         rows = [i for i, name in enumerate(truth.image) if name == st and truth.visible[i]]
         where = {int(truth.target_id[i]): (truth.col_px[i], truth.row_px[i]) for i in rows}
         n_vis += len(rows)
+        n_sh += sum(int(truth.target_id[i]) in shaded for i in rows)
         blur += [float(truth.blur_radius_px[i]) for i in rows]
         for o in obs:
             t = where.get(int(o.target_id))
@@ -139,6 +178,7 @@ def evaluate_case(scene: Scene, radiance: dict[str, np.ndarray], workdir: Path) 
                 wrong += 1
             else:
                 err.append(d)
+                found_sh += int(o.target_id) in shaded
     e = np.array(err, float).reshape(-1, 2)
     dist = np.hypot(e[:, 0], e[:, 1])
     return {
@@ -151,16 +191,19 @@ def evaluate_case(scene: Scene, radiance: dict[str, np.ndarray], workdir: Path) 
         "max_px": float(dist.max()) if len(e) else float("nan"),
         "blur_px": float(np.mean(blur)) if blur else 0.0,
         "develop_s": dt / max(1, len(scene.station_names)),
+        "shadowed": n_sh if scene.site is not None else None,
+        "shadowed_found": found_sh if scene.site is not None else None,
     }
 
 
-def run(scene: Scene, *, spp: int, say=print) -> list[dict]:
-    """Every case of :data:`CASES` on ``scene`` (renders cached by their optics)."""
+def run(scene: Scene, *, spp: int, say=print, cases=CASES, make_scene=case_scene) -> list[dict]:
+    """Every case of ``cases`` on ``scene`` (renders cached by their optics; ``make_scene``:
+    :func:`case_scene`, or :func:`site_case_scene` for :data:`SITE_CASES`)."""
     renders: dict[tuple, dict[str, np.ndarray]] = {}
     out = []
     with tempfile.TemporaryDirectory() as tmp:
-        for name, group, optics, changes in CASES:
-            sc = case_scene(scene, optics, changes)
+        for name, group, optics, changes in cases:
+            sc = make_scene(scene, optics, changes)
             key = tuple(sorted(optics.items()))
             if key not in renders:
                 t0 = time.perf_counter()
@@ -177,17 +220,19 @@ def run(scene: Scene, *, spp: int, say=print) -> list[dict]:
 
 def table(rows: list[dict]) -> str:
     """The Markdown table of docs/benchmarks.md."""
-    base = rows[0]["rms_px"]
+    base = rows[0]["rms_px"]  # the first row: the paper camera (or the site's own sun, --only-site)
     lines = [
         "| effect | case | found | wrong | centre RMS (px) | vs paper camera | bias col, row (px) | max (px) "
-        "| blur r (px) | develop (s / image) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| blur r (px) | in shadow: found | develop (s / image) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['effect']} | {r['case']} | {r['found']}/{r['visible']} | {r['wrong']} | {r['rms_px']:.4f} | "
             f"{r['rms_px'] / base:.2f}× | {r['bias_col_px']:+.4f}, {r['bias_row_px']:+.4f} | {r['max_px']:.3f} | "
-            f"{r['blur_px']:.2f} | {r['develop_s']:.2f} |"
+            f"{r['blur_px']:.2f} | "
+            f"{'–' if r.get('shadowed') is None else str(r['shadowed_found']) + '/' + str(r['shadowed'])} | "
+            f"{r['develop_s']:.2f} |"
         )
     return "\n".join(lines)
 
@@ -252,12 +297,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--csv", help="write the rows as CSV")
     p.add_argument("--plot", help="write the two-panel plot (PNG)")
     p.add_argument("--timing", action="store_true", help="also time the image formation on the paper preset")
+    p.add_argument(
+        "--site",
+        default=str(Path(__file__).resolve().parents[1] / "docs" / "examples" / "site.toml"),
+        help="scene with a [site] for the shadow rows (default docs/examples/site.toml)",
+    )
+    p.add_argument("--no-site", action="store_true", help="leave the site's rows out")
+    p.add_argument("--only-site", action="store_true", help="only the site's rows")
     a = p.parse_args(argv)
     if a.timing:
         print(timing())
     scene = resolve_scene(load_scene(a.scene), resolution_scale=a.scale)
     t0 = time.perf_counter()
-    rows = run(scene, spp=a.spp, say=lambda s: print(s, file=sys.stderr, flush=True))
+    say = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    rows = [] if a.only_site else run(scene, spp=a.spp, say=say)
+    if not a.no_site:
+        site = resolve_scene(load_scene(a.site), resolution_scale=a.scale)
+        rows += run(site, spp=a.spp, say=say, cases=SITE_CASES, make_scene=site_case_scene)
     print(table(rows))
     print(
         f"\n{a.scene} at scale {a.scale:g}, {a.spp} spp, {len(scene.stations)} stations; {time.perf_counter() - t0:.0f} s"
