@@ -2,13 +2,15 @@
 wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG, hashes).
 
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
-[--site docs/examples/site.toml] [--site-max-depth 2] [--repeat 3]``
+[--site docs/examples/site.toml] [--site-max-depth 2] [--repeat 3] [--effects]``
 
 Prints one line per image and a summary; the figures go to docs/benchmarks.md.  ``--site FILE``:
 renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
 sun's angles then come from the site), in the same run, and prints the ratio of their times;
 ``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3);
-``--repeat N`` alternates the two N times and takes the medians (the machines are shared).
+``--repeat N`` alternates the two N times and takes the medians (the machines are shared);
+``--effects`` renders the site scene with every effect of ``[camera.imaging]`` on too
+(:data:`EFFECTS`; docs/imaging.md).
 """
 
 from __future__ import annotations
@@ -36,6 +38,36 @@ def paper_with_site(site_file: str, max_depth: int | None = None):
     if max_depth is not None:
         d["render"]["max_depth"] = int(max_depth)
     return parse_scene(d, file=f"paper + [site] of {site_file}")
+
+
+#: ``--effects``: every effect of the camera's photograph (docs/imaging.md) on the site scene:
+#: f/4 focused at 3 m, cos^4 vignetting, 1 % chromatic aberration, colour with a Bayer mosaic,
+#: auto exposure, JPEG at quality 75 (bench_robustness.py's "all together" row)
+EFFECTS = {
+    "f_number": 4.0,
+    "focus_distance_m": 3.0,
+    "imaging": {
+        "vignetting": "cos4",
+        "vignetting_poly": [-0.3, 0.0, 0.0],
+        "chromatic_aberration": [0.01, -0.01],
+        "colour": True,
+        "bayer": "RGGB",
+        "exposure": "auto",
+        "exposure_target": 0.18,
+        "output": "jpeg",
+        "jpeg_quality": 75,
+    },
+}
+
+
+def with_effects(scene):
+    """``scene`` with :data:`EFFECTS` on its camera (through its TOML, so every value is checked)."""
+    from facadebench.scenes.scene import parse_scene, scene_to_dict
+
+    d = scene_to_dict(scene)
+    d["camera"].update({k: v for k, v in EFFECTS.items() if k != "imaging"})
+    d["camera"]["imaging"].update(EFFECTS["imaging"])
+    return parse_scene(d, file=f"{scene.source} + every imaging effect")
 
 
 def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
@@ -74,6 +106,11 @@ def main(argv=None):
     p.add_argument("--site", default=None, help="also render the paper preset with this file's [site]")
     p.add_argument("--site-max-depth", type=int, default=None, help="path depth of the site scene")
     p.add_argument("--repeat", type=int, default=1, help="with --site: alternate plain and site this often")
+    p.add_argument(
+        "--effects",
+        action="store_true",
+        help="with --site: every effect of [camera.imaging] on the site scene",
+    )
     a = p.parse_args(argv)
     stations = a.stations.split(",") if a.stations else None
     if not a.site:
@@ -81,6 +118,8 @@ def main(argv=None):
         return 0
     # plain and site image sets alternately, each into a fresh folder; medians of --repeat
     site_scene = paper_with_site(a.site, a.site_max_depth)
+    if a.effects:
+        site_scene = with_effects(site_scene)
     plain, site = [], []
     for _ in range(a.repeat):
         plain.append(run(a.scale, a.spp, stations))
