@@ -353,10 +353,41 @@ def _robust_range(img: np.ndarray) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+#: Largest semi-axis (px) of the dots that the second, small-window candidate pass looks for.
+_SMALL_DOT_PX = 8.0
+
+
 def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
-    """Initial ellipses ``(cx, cy, a, b, theta)`` of dot-like blobs."""
+    """Initial ellipses ``(cx, cy, a, b, theta)`` of dot-like blobs.
+
+    Two passes of the local-mean threshold: a window of 3.4 x the largest dot radius (every
+    dot's window holds dark gap pixels), then one of 3.4 x :data:`_SMALL_DOT_PX` for the small
+    dots only.  The large window's mean is no local level where the light changes within it: a
+    small dot in a shadow beside a sunlit wall is darker than that mean (the site's farthest
+    shadowed targets, a quarter of the lit contrast, were lost so); the small window's mean
+    follows the light at the target.  A small-pass blob of a large-pass blob's centre and size is
+    the same dot and is dropped (a fragment of a dot split by the large window is not)."""
+    big = _candidates_at(img, cfg, noise, dyn, box=int(3.4 * cfg.max_major_px) | 1, a_max_px=None)
+    if cfg.max_major_px <= _SMALL_DOT_PX:
+        return big
+    small = _candidates_at(img, cfg, noise, dyn, box=int(3.4 * _SMALL_DOT_PX) | 1, a_max_px=_SMALL_DOT_PX)
+    if not big:
+        return small
+    eb = np.array(big)
+    out = list(big)
+    for e in small:
+        same = (np.hypot(eb[:, 0] - e[0], eb[:, 1] - e[1]) <= max(0.5, 0.25 * e[3])) & (
+            np.abs(eb[:, 2] - e[2]) <= 0.25 * e[2]
+        )
+        if not same.any():
+            out.append(e)
+    return out
+
+
+def _candidates_at(img, cfg: RingConfig, noise: float, dyn: float, *, box: int, a_max_px: float | None):
+    """The blobs of one local-mean window of ``box`` px (odd); ``a_max_px``: largest
+    semi-axis kept (None: the config's)."""
     h, w = img.shape
-    box = int(3.4 * cfg.max_major_px) | 1
     box = max(15, min(box, (min(h, w) // 2) * 2 - 1)) if min(h, w) > 16 else 15
     mean = cv2.boxFilter(img, cv2.CV_32F, (box, box), normalize=True, borderType=cv2.BORDER_REFLECT)
     offset = max(3.0 * noise, 0.25 * cfg.min_contrast * dyn)
@@ -364,11 +395,12 @@ def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4, ltype=cv2.CV_32S)
     if n <= 1:
         return []
+    max_major = cfg.max_major_px if a_max_px is None else min(a_max_px, cfg.max_major_px)
     st = stats[1:]
     x, y, bw, bh, area = st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
     a_min = max(6.0, 0.7 * math.pi * cfg.min_minor_px**2)
-    a_max = 1.3 * math.pi * cfg.max_major_px**2
-    dmax = 2 * cfg.max_major_px + 4
+    a_max = 1.3 * math.pi * max_major**2
+    dmax = 2 * max_major + 4
     keep = (
         (area >= a_min)
         & (area <= a_max)
@@ -404,7 +436,7 @@ def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
         ratio = m00 / (math.pi * a * b)
         if not 0.75 <= ratio <= 1.3:
             continue
-        if b < 0.6 * cfg.min_minor_px or a > 1.2 * cfg.max_major_px or a > cfg.max_axis_ratio * 1.3 * b:
+        if b < 0.6 * cfg.min_minor_px or a > 1.2 * max_major or a > cfg.max_axis_ratio * 1.3 * b:
             continue
         th = 0.5 * math.atan2(2 * mu11, mu20 - mu02)
         out.append((cx, cy, a, b, th))
@@ -604,6 +636,44 @@ class _Fail(str):
         return False
 
 
+#: Half-width of the running median of the ring's shading, in 1/16 sectors (+-7.5 deg for ring12).
+_SHADE_HALF_WINDOW = 4
+
+
+def _ring_shading(img, smap, fam: RingFamily, b0: float, T: int):
+    """The light's relative level along the code ring, ``(T,)`` at sheet angles ``2 pi k / T``,
+    or None where the light is even.
+
+    Both albedos of the target are lit alike, so the black level beside the ring, relative
+    to the dot's gap black ``b0``, is the factor by which the light there differs from the
+    light on the dot: samples in the gap (0.4 and 0.6 of the way out) and in the black square
+    outside the ring (0.3 and 0.55), at every angle, a running median over +-1/4 sector (it
+    keeps a shadow's edge sharp).  Used only where it is significant: its 5-95 % spread is
+    over 12 of its own noise sigmas *and* a factor 1.5 (what blur spills from the white code
+    sectors into the black stays well below that), with a black level clear of the noise
+    (5 sigma); elsewhere the dot's levels hold as they did."""
+    t = np.arange(T) * (2 * np.pi / T)
+    g_r = 1.0 + (fam.ring_inner - 1.0) * np.array([0.4, 0.6])
+    o_r = fam.ring_outer + (fam.background_radius - fam.ring_outer) * np.array([0.3, 0.55])
+    rho = np.concatenate([g_r, o_r])
+    pts = smap(rho[:, None], t[None, :])
+    v = sample_bilinear(img, pts[..., 0], pts[..., 1])  # (4, T)
+    if not np.isfinite(v[:2]).all() or not b0 > 0:
+        return None
+    h = _SHADE_HALF_WINDOW
+    idx = (np.arange(T)[:, None] + np.arange(-h, h + 1)[None, :]) % T  # (T, 2h + 1)
+    win = v[:, idx].transpose(1, 0, 2).reshape(T, -1)  # (T, 4 (2h + 1))
+    b = np.nanmedian(win, axis=1)
+    n_eff = np.isfinite(win).sum(axis=1)
+    res = win - b[:, None]
+    mad = 1.4826 * float(np.nanmedian(np.abs(res)))
+    sig_b = 1.2533 * mad / math.sqrt(max(float(np.median(n_eff)), 1.0))  # the median's sigma
+    p5, p95 = np.percentile(b, [5, 95])
+    if not (p5 > 5.0 * sig_b and p95 - p5 > 12.0 * sig_b and p95 > 1.5 * p5):
+        return None
+    return np.clip(b / b0, 0.05, 20.0)
+
+
 def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig):
     """Read the ring through ``smap`` (sheet -> image, :class:`_SheetMap`).
 
@@ -622,10 +692,18 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
     # constant levels: the white plane fitted inside the dot is no model of the light out at
     # the ring (extrapolated it can do more harm than good); the ring's own levels decide
     w0, b0 = W.v0, B.v0
+    # uneven light across the target (a shadow's edge across the ring): the local shading
+    # along the ring, from the black gap and the black square beside it (None: even light)
+    shade = _ring_shading(img, smap, fam, b0, T)
 
-    def norm_at(pts):
+    def norm_at(rho, tt):
+        pts = smap(rho, tt)
         v = sample_bilinear(img, pts[..., 0], pts[..., 1])
-        return (v - b0) / (w0 - b0)
+        if shade is None:
+            return (v - b0) / (w0 - b0)
+        k = np.broadcast_to(np.round(np.asarray(tt) * (T / (2 * np.pi))).astype(int) % T, v.shape)
+        f = shade[k]
+        return (v - b0 * f) / ((w0 - b0) * f)
 
     # radial scale of the ring: blur shrinks a small dot's fitted ellipse (and perspective
     # changes the ring's scale a little); measure where the bright sectors rise and fall
@@ -634,7 +712,7 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
         fam.ring_outer + 0.5 * (fam.background_radius - fam.ring_outer),
         40,
     )
-    zr = norm_at(smap(rr[:, None], t[None, :]))  # (40, T)
+    zr = norm_at(rr[:, None], t[None, :])  # (40, T)
     inside = np.all(np.isfinite(zr), axis=0)  # the black margin may be cut by the border
     if inside.mean() < 0.7 or not np.all(np.isfinite(zr[rr <= fam.ring_outer + 0.2])):
         return _Fail("ring outside the image")
@@ -653,7 +731,7 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
     if not 0.85 <= kappa <= 1.25:
         return _Fail(f"code ring at {kappa:.2f} x the expected radius")
     radii = radii * kappa
-    z = norm_at(smap(radii[:, None], t[None, :]))
+    z = norm_at(radii[:, None], t[None, :])
     if not np.all(np.isfinite(z)):
         return _Fail("ring outside the image")
     sig = z.mean(axis=0)
@@ -670,7 +748,7 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
     # sector centres, re-sampled: 60 % of each sector, three radii
     off = np.linspace(-0.3, 0.3, 5) * (2 * np.pi / n)
     tk = phi + (np.arange(n)[:, None] + 0.5) * (2 * np.pi / n) + off[None, :]  # (n, 5)
-    zs = norm_at(smap(radii[:, None, None], tk[None, :, :]))  # (3, n, 5)
+    zs = norm_at(radii[:, None, None], tk[None, :, :])  # (3, n, 5)
     if not np.all(np.isfinite(zs)):
         return _Fail("ring outside the image")
     mk = zs.mean(axis=(0, 2))
@@ -703,8 +781,8 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
     tt = np.linspace(0, 2 * np.pi, 64, endpoint=False)
     g_r = 1.0 + (fam.ring_inner - 1.0) * np.array([0.4, 0.6])
     o_r = fam.ring_outer + (fam.background_radius - fam.ring_outer) * np.array([0.3, 0.55])
-    zg = (norm_at(smap(kappa * g_r[:, None], tt[None, :])) - mid) / rc
-    zo = (norm_at(smap(kappa * o_r[:, None], tt[None, :])) - mid) / rc
+    zg = (norm_at(kappa * g_r[:, None], tt[None, :]) - mid) / rc
+    zo = (norm_at(kappa * o_r[:, None], tt[None, :]) - mid) / rc
     if not np.all(np.isfinite(zg)) or np.isfinite(zo).mean() < 0.7:
         return _Fail("target outside the image")
     zo = zo[np.isfinite(zo)]
