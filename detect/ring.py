@@ -640,9 +640,16 @@ class _Fail(str):
 _SHADE_HALF_WINDOW = 4
 
 
+#: Largest contrast of the shading along the ring (95th / 5th percentile) at which a plain
+#: reading (the dot's levels) is kept when the shaded one fails (blur spill on a small target
+#: reaches 1.8; a plain reading misreads shadowed white sectors from a factor 3 on).
+_SHADE_PLAIN_MAX = 2.0
+
+
 def _ring_shading(img, smap, fam: RingFamily, b0: float, T: int):
-    """The light's relative level along the code ring, ``(T,)`` at sheet angles ``2 pi k / T``,
-    or None where the light is even.
+    """The light's relative level along the code ring, ``(factor, field)``: the field ``(T,)``
+    at sheet angles ``2 pi k / T``, its contrast ``factor`` (95th / 5th percentile); or None
+    where the light is even.
 
     Both albedos of the target are lit alike, so the black level beside the ring, relative
     to the dot's gap black ``b0``, is the factor by which the light there differs from the
@@ -671,7 +678,7 @@ def _ring_shading(img, smap, fam: RingFamily, b0: float, T: int):
     p5, p95 = np.percentile(b, [5, 95])
     if not (p5 > 5.0 * sig_b and p95 - p5 > 12.0 * sig_b and p95 > 1.5 * p5):
         return None
-    return np.clip(b / b0, 0.05, 20.0)
+    return float(p95 / p5), np.clip(b / b0, 0.05, 20.0)
 
 
 def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig):
@@ -681,7 +688,37 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
     Values are normalised with the dot's levels, ``z = (I - B) / (W - B)``; the sectors are
     then judged against the ring's *own* dark and bright levels (blur lowers a small ring's
     contrast), which must agree with the dot's (see the module docstring, step 5).
+
+    Where the light along the ring is uneven (:func:`_ring_shading`: a shadow's edge across
+    the target) the ring is read a second time with the levels scaled by that shading.  Of
+    the two readings: the same code, the better; different codes, neither (rejected); only
+    the shaded one, that one; only the plain one, that one if the shading's contrast is below
+    a factor :data:`_SHADE_PLAIN_MAX` (what blur spilling white into the black can make on a
+    small target), else none: in a deeper shadow the plain reading can take shadowed white
+    sectors for black ones and read a valid wrong code.
     """
+    T = fam.n_bits * 16
+    plain = _read_ring(img, smap, fam, W.v0, B.v0, cfg, None)
+    shade = _ring_shading(img, smap, fam, B.v0, T)
+    if shade is None:
+        return plain
+    factor, field = shade
+    shaded = _read_ring(img, smap, fam, W.v0, B.v0, cfg, field)
+    if shaded and plain:
+        if shaded.code != plain.code:
+            return _Fail("the plain and the shaded readings disagree")
+        return shaded if shaded.quality > plain.quality else plain
+    if shaded:
+        return shaded
+    if plain and factor < _SHADE_PLAIN_MAX:
+        return plain
+    return _Fail(f"uneven light (a factor {factor:.1f} along the ring) and no shaded reading: {shaded}")
+
+
+def _read_ring(img, smap, fam: RingFamily, w0: float, b0: float, cfg: RingConfig, shade):
+    """One reading of the ring (see :func:`_decode`) with the dot's levels ``w0``, ``b0``,
+    scaled along the ring by ``shade`` ((16 n,) at sheet angles ``2 pi k / (16 n)``) or
+    constant (None)."""
     n = fam.n_bits
     k_per = 16
     T = n * k_per
@@ -691,10 +728,6 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
 
     # constant levels: the white plane fitted inside the dot is no model of the light out at
     # the ring (extrapolated it can do more harm than good); the ring's own levels decide
-    w0, b0 = W.v0, B.v0
-    # uneven light across the target (a shadow's edge across the ring): the local shading
-    # along the ring, from the black gap and the black square beside it (None: even light)
-    shade = _ring_shading(img, smap, fam, b0, T)
 
     def norm_at(rho, tt):
         pts = smap(rho, tt)
