@@ -212,15 +212,16 @@ def test_detector_on_the_site_finds_every_lit_target_and_no_wrong_id(site_detect
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="detect/: the farthest target of the row wholly in the parapet's shadow (lit by the sky "
-    "only, a quarter of the lit targets' contrast) is missed at ST3 (also at ST1, ST5: one of the "
-    "five each); not diagnosed further, reported to the lead (detect/ is the statistics engineer's)",
-)
 def test_detector_on_the_site_finds_the_shadowed_targets_too(site_detections):
+    # the farthest of the shadowed row (dot radius ~4 px, lit by the sky only) was lost to the
+    # candidates' large local-mean window, which the sunlit wall below brightened (detect.ring)
     s, found, truth = site_detections
     assert set(truth) <= set(found)
+    sh = target_shadows(s)
+    dark = [int(t.id) for t, st in zip(s.targets.items, sh.state) if st == "shadowed"]
+    # their centres: 0.2 px as for the lit ones (a quarter of the contrast; 0.07 px RMS measured)
+    err = np.array([[found[i].col_px - truth[i][0], found[i].row_px - truth[i][1]] for i in dark])
+    assert np.sqrt((err**2).sum(axis=1).mean()) < 0.2
 
 
 @pytest.fixture(scope="module")
@@ -241,16 +242,17 @@ def test_detector_with_half_shadowed_targets_no_wrong_id(half_shadow_detections)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="detect/: a target half in shadow (the edge across its code ring) is not identified: "
-    "detect.ring._decode normalises the ring by the shadowed dot's levels and the lit sectors read "
-    "2.7-3.3 x its white ('ring levels 0.25..2.70 inconsistent with the dot's 0..1', the hi > 1.6 "
-    "check), the fifth is refused by the quick checks; all five of the row at ST3; reported to the lead",
-)
 def test_detector_on_the_site_identifies_half_shadowed_targets(half_shadow_detections):
+    # the code ring is read against the light's shading round it (detect.ring), not against
+    # the shadowed dot's levels (the lit sectors read 2.7-3.3 x the dot's white)
     s, found, truth = half_shadow_detections
     assert set(truth) <= set(found)
+    sh = target_shadows(s)
+    part = [int(t.id) for t, st in zip(s.targets.items, sh.state) if st == "partly"]
+    # the dot in shadow, the edge across the ring: the centres move ~0.1 px toward the lit side
+    # (0.10 px RMS measured, docs/benchmarks.md); 0.2 px bounds it
+    err = np.array([[found[i].col_px - truth[i][0], found[i].row_px - truth[i][1]] for i in part])
+    assert np.sqrt((err**2).sum(axis=1).mean()) < 0.2
 
 
 @pytest.mark.slow

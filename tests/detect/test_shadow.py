@@ -1,0 +1,115 @@
+"""The ring detector under uneven light (issue #14): targets in a cast shadow beside a sunlit
+wall, and a shadow's edge across the code ring.  Zero wrong identities always.
+
+Figures measured when these tests were written (the pinhole scene of conftest, 32 targets,
+dot radius 5-15 px, incidence 0-60 deg, 0.5 px blur, 20k e- noise; a straight shadow edge per
+target between 2.2 and 2.9 dot radii (x cos incidence) from its centre, the dot wholly on one
+side):
+  light ratio 3 (the site's sun + sky against sky only): 18-20 of 32 identified (before: 5-6,
+  and one wrong identity), centres 0.008-0.017 px RMS;
+  light ratio 6: 5 of 32 (before: 2-3 and one wrong identity).
+The rest are rejected, not misread.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from facadebench.detect import bias
+from facadebench.detect.ring import detect_rings
+from facadebench.detect.synth import (
+    SynthTarget,
+    pinhole_camera,
+    render_targets,
+    sensor_noise,
+    smooth_texture,
+    target_pose,
+    true_centre_px,
+)
+from facadebench.scenes.codebook import get_family
+
+
+def _shadow_edges(scene, *, ratio: float, seed: int, u_lo: float, u_hi: float):
+    """The scene's image under a straight shadow edge per target (in the nearest target's
+    cell): at ``u`` in +-[u_lo, u_hi] dot radii x cos(incidence) from its centre, random
+    direction; the shadow's light is 1 / ``ratio`` of the sun's, a 0.3 px penumbra."""
+    truth = scene.truth_px()
+    h, w = scene.image.shape
+    yy, xx = np.mgrid[0:h, 0:w] + 0.5
+    near = np.argmin(
+        (xx[None] - truth[:, 0, None, None]) ** 2 + (yy[None] - truth[:, 1, None, None]) ** 2, axis=0
+    )
+    rng = np.random.default_rng(seed)
+    n = len(truth)
+    a = rng.uniform(0, 2 * np.pi, n)
+    u = rng.choice([-1.0, 1.0], n) * rng.uniform(u_lo, u_hi, n)
+    d = u * scene.radius_px * np.cos(np.radians(scene.incidence_deg))
+    s = np.cos(a)[near] * (xx - truth[near, 0]) + np.sin(a)[near] * (yy - truth[near, 1]) - d[near]
+    light = 1 / ratio + (1 - 1 / ratio) * 0.5 * (1 + np.tanh(s / 0.3))
+    blurred = cv2.GaussianBlur(scene.image * light, (0, 0), 0.5)
+    return sensor_noise(blurred, np.random.default_rng(3), full_well_e=20000.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ratio", [3.0, 6.0])
+def test_shadow_edge_across_the_code_ring_no_wrong_identity(pinhole_scene, ratio):
+    # seed 2's edges made the plain reading (the dot's levels all round) read a wrong valid
+    # code at both ratios: shadowed white sectors taken for black ones
+    sc = pinhole_scene
+    img = _shadow_edges(sc, ratio=ratio, seed=2, u_lo=2.2, u_hi=2.9)
+    dets = detect_rings(img, K=bias.pinhole_matrix(sc.lens, sc.sensor), normals=sc.normals())
+    ids = sc.ids()
+    by = {d.target_id: d for d in dets}
+    assert set(by) <= set(ids)  # zero wrong identities
+    truth = sc.truth_px()
+    e = np.array(
+        [[by[t].col_px - truth[i, 0], by[t].row_px - truth[i, 1]] for i, t in enumerate(ids) if t in by]
+    )
+    if ratio == 3.0:
+        # the site's light ratio: 18 of 32 measured (5 before the shaded reading); half at least
+        assert len(by) >= 16
+        # the dot wholly on one side of the edge, eccentricity corrected: its centre near what
+        # it is in even light (0.006 px RMS there, 0.008 measured here; 0.03: room for noise)
+        assert np.sqrt((e**2).sum(axis=1).mean()) < 0.03
+
+
+def _small_dot_in_shadow(seed: int):
+    """Two small targets (dot radius 4 and 5 px) in a shadow band at 1/4 of the light, 56 px
+    high (their squares' 36-45 px and a few px each side), on a sunlit wall that fills the
+    rest of the image (the site's top row in the parapet's shadow): the image, targets,
+    camera."""
+    sensor, lens = pinhole_camera(480, 320, 1000.0)
+    fam = get_family("ring12")
+    rng = np.random.default_rng(seed)
+    targets = []
+    for col, r_px, code in ((150.0, 4.0, fam.codes[5]), (330.0, 5.0, fam.codes[17])):
+        d = lens.unproject(np.array([col, 90.0]), sensor=sensor)
+        c = d / np.linalg.norm(d)
+        eu, ev = target_pose(c, incidence_deg=20.0, tilt_azimuth_deg=rng.uniform(0, 360), rotation_deg=30.0)
+        targets.append(SynthTarget(int(code), tuple(c), eu, ev, radius=r_px / 1000.0))
+    bg = smooth_texture((320, 480), rng, scale_px=12.0)
+    img = render_targets(sensor, lens, targets, background=bg)
+    rows = np.arange(320)[:, None] + 0.5
+    light = np.where(np.abs(rows - 90.0) < 28.0, 0.25, 1.0) * np.ones((1, 480))
+    noisy = sensor_noise(cv2.GaussianBlur(img * light, (0, 0), 0.5), rng, full_well_e=20000.0)
+    return noisy, targets, sensor, lens
+
+
+def test_small_dots_in_a_shadow_beside_a_sunlit_wall_are_found():
+    # the large candidate window (3.4 x 40 px) averaged the sunlit wall into the shadowed
+    # dots' local mean: they fell below it and were never candidates (the site's farthest
+    # shadowed targets); the small window follows the light at the target
+    img, targets, sensor, lens = _small_dot_in_shadow(seed=4)
+    fam = get_family("ring12")
+    dets = {d.target_id: d for d in detect_rings(img)}
+    ids = [fam.id_for_code(t.code) for t in targets]
+    assert set(dets) == set(ids)  # both found, nothing else
+    for t, tid in zip(targets, ids):
+        q = true_centre_px(t, lens, sensor)
+        # 4-5 px dots at a quarter of the contrast: ~0.05 px noise (sigma model), raw
+        # ellipse centre (eccentricity ~0.01 px at 20 deg): 0.2 px is 4 sigma
+        assert math.hypot(dets[tid].col_px - q[0], dets[tid].row_px - q[1]) < 0.2
