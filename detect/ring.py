@@ -8,7 +8,9 @@ Pipeline for one grey image (float, any scale; :func:`detect_rings`):
    an initial ellipse; a component whose area differs from its moment ellipse's is not
    elliptical.  Quick checks on that ellipse, for all candidates at once (a bright centre, a
    dark gap all round, a dark band outside the ring, both levels on the ring, the ring inside
-   the image), drop most of the rest before anything costly is done.
+   the image), drop most of the rest before anything costly is done.  A second pass with a
+   window of 3.4 x 8 px finds the small dots whose large window the light changes across (a
+   dot in a shadow beside a sunlit wall is darker than that mean).
 2. **Levels.**  The white level ``W`` of the dot from samples at least 2.5 px inside its
    edge (a plane where the dot is large enough and the fitted gradient is significant at
    4 sigma, else a constant: a gradient fitted to noise tilts the levels and moves the centre,
@@ -43,7 +45,10 @@ Pipeline for one grey image (float, any scale; :func:`detect_rings`):
    (its central 60 %, then everything but 1.5 px at its sides) must read clearly dark or
    bright against the ring's own two levels, which must agree with the dot's; the gap and the
    black square outside the ring must read dark all round; the word must be a code of the
-   family.  Anything else is rejected.  Codes are canonicalised by the code book (minimum
+   family.  Anything else is rejected.  Where the light round the ring is uneven (a shadow's
+   edge across the target: the black beside the ring varies by more than 1.5x), the ring is
+   read again with the levels scaled by that shading, and the readings must agree
+   (:func:`_decode`; docs/conventions.md, "Uneven light").  Codes are canonicalised by the code book (minimum
    cyclic rotation), so the in-plane rotation does not matter; a *mirrored* print reads as
    the mirror code (for 110 of the 161 ring12 codes another valid code: that is what it is,
    a different target), never as the original.
