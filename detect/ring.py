@@ -372,10 +372,12 @@ def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
     shadowed targets, a quarter of the lit contrast, were lost so); the small window's mean
     follows the light at the target.  A small-pass blob of a large-pass blob's centre and size is
     the same dot and is dropped (a fragment of a dot split by the large window is not)."""
-    big = _candidates_at(img, cfg, noise, dyn, box=int(3.4 * cfg.max_major_px) | 1, a_max_px=None)
+    big, fg = _candidates_at(img, cfg, noise, dyn, box=int(3.4 * cfg.max_major_px) | 1, a_max_px=None)
     if cfg.max_major_px <= _SMALL_DOT_PX:
         return big
-    small = _candidates_at(img, cfg, noise, dyn, box=int(3.4 * _SMALL_DOT_PX) | 1, a_max_px=_SMALL_DOT_PX)
+    small, _ = _candidates_at(
+        img, cfg, noise, dyn, box=int(3.4 * _SMALL_DOT_PX) | 1, a_max_px=_SMALL_DOT_PX, covered=fg
+    )
     if not big:
         return small
     eb = np.array(big)
@@ -389,9 +391,13 @@ def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
     return out
 
 
-def _candidates_at(img, cfg: RingConfig, noise: float, dyn: float, *, box: int, a_max_px: float | None):
-    """The blobs of one local-mean window of ``box`` px (odd); ``a_max_px``: largest
-    semi-axis kept (None: the config's)."""
+def _candidates_at(
+    img, cfg: RingConfig, noise: float, dyn: float, *, box: int, a_max_px: float | None, covered=None
+):
+    """The blobs of one local-mean window of ``box`` px (odd) and its foreground mask (h, w)
+    uint8; ``a_max_px``: largest semi-axis kept (None: the config's); ``covered``: an earlier
+    pass's foreground: blobs lying at least 80 % in it are that pass's (dropped before their
+    moments are taken; a fragment of a dot that pass split is kept)."""
     h, w = img.shape
     box = max(15, min(box, (min(h, w) // 2) * 2 - 1)) if min(h, w) > 16 else 15
     mean = cv2.boxFilter(img, cv2.CV_32F, (box, box), normalize=True, borderType=cv2.BORDER_REFLECT)
@@ -399,7 +405,7 @@ def _candidates_at(img, cfg: RingConfig, noise: float, dyn: float, *, box: int, 
     fg = (img > mean + offset).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4, ltype=cv2.CV_32S)
     if n <= 1:
-        return []
+        return [], fg
     max_major = cfg.max_major_px if a_max_px is None else min(a_max_px, cfg.max_major_px)
     st = stats[1:]
     x, y, bw, bh, area = st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
@@ -419,6 +425,9 @@ def _candidates_at(img, cfg: RingConfig, noise: float, dyn: float, *, box: int, 
         & (y + bh < h)
         & (area >= 0.25 * bw * bh)
     )
+    if covered is not None:
+        seen = np.bincount(labels.ravel(), weights=covered.ravel(), minlength=n)[1:]
+        keep &= seen < 0.8 * area
     out = []
     for k in np.nonzero(keep)[0]:
         lab = k + 1
@@ -445,7 +454,7 @@ def _candidates_at(img, cfg: RingConfig, noise: float, dyn: float, *, box: int, 
             continue
         th = 0.5 * math.atan2(2 * mu11, mu20 - mu02)
         out.append((cx, cy, a, b, th))
-    return out
+    return out, fg
 
 
 # --------------------------------------------------------------------------------------------
@@ -675,10 +684,11 @@ def _ring_shading(img, smap, fam: RingFamily, b0: float, T: int):
     h = _SHADE_HALF_WINDOW
     idx = (np.arange(T)[:, None] + np.arange(-h, h + 1)[None, :]) % T  # (T, 2h + 1)
     win = v[:, idx].transpose(1, 0, 2).reshape(T, -1)  # (T, 4 (2h + 1))
-    b = np.nanmedian(win, axis=1)
+    med = np.median if np.isfinite(v).all() else np.nanmedian  # the border may cut the square
+    b = med(win, axis=1)
     n_eff = np.isfinite(win).sum(axis=1)
     res = win - b[:, None]
-    mad = 1.4826 * float(np.nanmedian(np.abs(res)))
+    mad = 1.4826 * float(med(np.abs(res)))
     sig_b = 1.2533 * mad / math.sqrt(max(float(np.median(n_eff)), 1.0))  # the median's sigma
     p5, p95 = np.percentile(b, [5, 95])
     if not (p5 > 5.0 * sig_b and p95 - p5 > 12.0 * sig_b and p95 > 1.5 * p5):
