@@ -660,6 +660,23 @@ _SHADE_HALF_WINDOW = 4
 _SHADE_PLAIN_MAX = 2.0
 
 
+#: Narrowest gap (px, across the dot ellipse's minor axis) for which the shading is taken: in a
+#: narrower one blur spills the dot's and the ring's white into the black by a factor 2-2.6
+#: (the paper set at half resolution, dot minor semi-axis ~1.9 px).
+_SHADE_MIN_GAP_PX = 3.5
+
+
+def _sheet_minor_px(smap) -> float:
+    """The smaller singular value (px per sheet unit, i.e. per dot radius) of ``smap`` at
+    the target's centre."""
+    e = 1e-3
+    p = smap(np.array([0.0, e, e]), np.array([0.0, 0.0, np.pi / 2]))
+    J = np.column_stack([p[1] - p[0], p[2] - p[0]]) / e
+    if not np.all(np.isfinite(J)):
+        return 0.0
+    return float(np.linalg.svd(J, compute_uv=False)[-1])
+
+
 def _ring_shading(img, smap, fam: RingFamily, b0: float, T: int):
     """The light's relative level along the code ring, ``(factor, field)``: the field ``(T,)``
     at sheet angles ``2 pi k / T``, its contrast ``factor`` (95th / 5th percentile); or None
@@ -705,7 +722,8 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
     contrast), which must agree with the dot's (see the module docstring, step 5).
 
     Where the light along the ring is uneven (:func:`_ring_shading`: a shadow's edge across
-    the target) the ring is read a second time with the levels scaled by that shading.  Of
+    the target; only where the gap is at least :data:`_SHADE_MIN_GAP_PX` wide) the ring is
+    read a second time with the levels scaled by that shading.  Of
     the two readings: the same code, the better; different codes, neither (rejected); only
     the shaded one, that one; only the plain one, that one if the shading's contrast is below
     a factor :data:`_SHADE_PLAIN_MAX` (what blur spilling white into the black can make on a
@@ -714,6 +732,8 @@ def _decode(img, smap, fam: RingFamily, W: _Levels, B: _Levels, cfg: RingConfig)
     """
     T = fam.n_bits * 16
     plain = _read_ring(img, smap, fam, W.v0, B.v0, cfg, None)
+    if _sheet_minor_px(smap) * (fam.ring_inner - 1.0) < _SHADE_MIN_GAP_PX:
+        return plain  # the gap too narrow: its black is the blur's spill of the whites
     shade = _ring_shading(img, smap, fam, B.v0, T)
     if shade is None:
         return plain
