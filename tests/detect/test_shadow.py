@@ -7,7 +7,7 @@ target between 2.2 and 2.9 dot radii (x cos incidence) from its centre, the dot 
 side):
   light ratio 3 (the site's sun + sky against sky only): 18-20 of 32 identified (before: 5-6,
   and one wrong identity), centres 0.008-0.017 px RMS;
-  light ratio 6: 5 of 32 (before: 2-3 and one wrong identity).
+  light ratio 6: 4-5 of 32 (before: 2-3 and one wrong identity).
 The rest are rejected, not misread.
 """
 
