@@ -19,8 +19,8 @@
   is ``lighting.sun_irradiance`` and the sky's cosine-weighted mean radiance over the upper
   hemisphere (horizontal sky irradiance / pi) is ``lighting.sky_radiance`` (luminance): the
   exposure of :mod:`render.imaging` holds as it is. ``sunsky_mode = "baked"`` (default)
-  renders the model's sky from an ``envmap`` of 256 x 512 texels evaluated from the
-  ``sunsky`` emitter at load (:func:`baked_sunsky`) and the sun as a ``directional`` light of
+  renders the model's sky from an ``envmap`` of :data:`SKY_ROWS` x 2 :data:`SKY_ROWS` texels
+  evaluated from the ``sunsky`` emitter at load (:func:`baked_sunsky`) and the sun as a ``directional`` light of
   the model's sun colour (a point sun: the shadow's edge as sharp as the geometric truth);
   ``"emitter"`` renders with the ``sunsky`` emitter itself (a sun disc with its penumbra;
   about 1.5 x the render time of "baked", docs/benchmarks.md).
@@ -46,6 +46,7 @@ from facadebench.scenes.site import Site, caster_box, wall_back_m
 from . import build
 
 __all__ = [
+    "SKY_ROWS",
     "add_site",
     "baked_sunsky",
     "envmap_directions",
@@ -58,6 +59,12 @@ __all__ = [
 #: the wall's body lies this far behind the nominal plane, behind the textured face (m)
 BODY_OFFSET_M = 2e-3
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
+#: rows of the baked sky's envmap (2 x as many columns: 1.4 deg texels). The sky without the
+#: sun's disc is smooth: bilinear between texels it is the sunsky's radiance within 2 % in any
+#: direction (median 0.4 %) and its irradiance on any plane within 0.05 % of a 512-row map's;
+#: every path that ends in the sky reads it, and the site renders 4-6 % faster than with 256
+#: rows (docs/benchmarks.md)
+SKY_ROWS = 128
 _colour_classes: dict[str, type] = {}
 
 
@@ -333,7 +340,7 @@ def _baked(variant: str, site: Site, lighting: Lighting, rows: int) -> tuple[np.
     return sky, colour
 
 
-def baked_sunsky(site: Site, lighting: Lighting, *, rows: int = 256) -> tuple[np.ndarray, np.ndarray]:
+def baked_sunsky(site: Site, lighting: Lighting, *, rows: int = SKY_ROWS) -> tuple[np.ndarray, np.ndarray]:
     """The sunsky as ``sunsky_mode = "baked"`` renders it: the sky alone (the sun's disc left
     out), scaled by :func:`sunsky_scales`, at the texel centres of an ``envmap`` of ``rows`` x
     ``2 rows`` (:func:`envmap_directions`; float32 (rows, 2 rows, 3), read-only), and the sun's

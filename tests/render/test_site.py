@@ -110,6 +110,35 @@ def test_baked_sky_is_the_sunsky_and_the_sun_its_colour():
     assert colour[0] / colour[2] > float(np.median(ref[:, 0] / ref[:, 2]))
 
 
+def _sky_irradiance(sky: np.ndarray, normal: np.ndarray) -> float:
+    """Luminance irradiance on a plane of unit ``normal`` from an envmap's texels (rows, 2 rows, 3)."""
+    rows = sky.shape[0]
+    th = (np.arange(rows) + 0.5) * math.pi / rows
+    d_omega = (np.sin(th) * (math.pi / rows) * (math.pi / rows))[:, None]  # texel solid angle (sr)
+    cos = np.clip(render_site.envmap_directions(rows) @ normal, 0.0, None)
+    return float(((sky @ np.array([0.2126, 0.7152, 0.0722])) * cos * d_omega).sum())
+
+
+def test_baked_sky_is_a_small_envmap_with_the_irradiance_of_a_fine_one():
+    # issue 14's render time: every path that ends in the sky reads the envmap, and a 256-row
+    # map cost 4-10 % of the site's render time over a 64- or 128-row one. The sky without the
+    # sun's disc is smooth: the coarse map's irradiance on the wall, the ground and vertical
+    # planes facing the sun or away from it equals a 512-row map's within 0.1 % (measured
+    # 0.01-0.04 % at 128 rows; the sky is a third of the wall's light: a tenth of the shot
+    # noise of 1 % at the wall's 10^4 electrons; the radiance itself is checked above)
+    s = load_scene(str(EXAMPLE))
+    build.ensure_variant()
+    d = build.mitsuba_scene_dict(s, "ST3", resolution_scale=0.05)
+    assert np.array(d["sky"]["bitmap"]).shape == (render_site.SKY_ROWS, 2 * render_site.SKY_ROWS, 3)
+    assert render_site.SKY_ROWS <= 128
+    coarse, _ = render_site.baked_sunsky(s.site, s.lighting)
+    fine, _ = render_site.baked_sunsky(s.site, s.lighting, rows=512)
+    sun = np.asarray(s.lighting.sun_direction, float)
+    away = np.array([-sun[0], 0.0, -sun[2]]) / math.hypot(sun[0], sun[2])
+    for n in (s.slope.normal, np.array([0.0, 1.0, 0.0]), -away, away):
+        assert _sky_irradiance(coarse, n) == pytest.approx(_sky_irradiance(fine, n), rel=0.001)
+
+
 @pytest.fixture(scope="module")
 def shade_render():
     """The example with a plain wall (no noise texture, joints or weathering) at half scale."""
