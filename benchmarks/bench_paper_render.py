@@ -4,7 +4,10 @@ wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
 [--site docs/examples/site.toml] [--site-max-depth 2] [--repeat 3]``
 
-Prints one line per image and a summary; the figures go to docs/benchmarks.md.  ``--site FILE``:
+Prints one line per image and a summary; the figures go to docs/benchmarks.md. Dr.Jit's kernel
+history splits the time inside the JIT into compiling kernels (code generation and the LLVM
+back end; none on a cache hit) and running them: a warm image (the kernel cached, as for the
+second station of a set) pays the run only.  ``--site FILE``:
 renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
 sun's angles then come from the site), in the same run, and prints the ratio of their times;
 ``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3);
@@ -39,14 +42,21 @@ def paper_with_site(site_file: str, max_depth: int | None = None):
 
 
 def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
+    import drjit as dr
+
     from facadebench.render.imageset import render_image_set
     from facadebench.scenes.scene import load_scene
 
     scene = scene if scene is not None else load_scene("paper")
     folder = out or tempfile.mkdtemp(prefix="facadebench-bench-")
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    dr.kernel_history()  # clears it
     t0 = time.perf_counter()
     res = render_image_set(scene, folder, stations=stations, spp=spp, resolution_scale=scale, progress=False)
     wall = time.perf_counter() - t0
+    hist = dr.kernel_history()
+    compile_s = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in hist) / 1e3
+    kernels_s = sum(k.get("execution_time", 0.0) for k in hist) / 1e3
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     in_render = sum(s["render_s"] for s in res.seconds.values())
     m = res.manifest["settings"]
@@ -61,9 +71,10 @@ def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
         )
     print(
         f"total {wall:.1f} s, inside mi.render {in_render:.1f} s, outside "
-        f"{100 * (wall - in_render) / wall:.1f} %, peak RSS {peak_mib:.0f} MiB"
+        f"{100 * (wall - in_render) / wall:.1f} %, peak RSS {peak_mib:.0f} MiB; kernels: compiling "
+        f"{compile_s:.2f} s, running {kernels_s:.1f} s"
     )
-    return wall, in_render, peak_mib
+    return wall, in_render, peak_mib, compile_s, kernels_s
 
 
 def main(argv=None):
@@ -85,11 +96,12 @@ def main(argv=None):
     for _ in range(a.repeat):
         plain.append(run(a.scale, a.spp, stations))
         site.append(run(a.scale, a.spp, stations, scene=site_scene))
-    pw, pr = (statistics.median(x[i] for x in plain) for i in (0, 1))
-    sw, sr = (statistics.median(x[i] for x in site) for i in (0, 1))
+    pw, pr, _, pc, pk = (statistics.median(x[i] for x in plain) for i in range(5))
+    sw, sr, _, sc, sk = (statistics.median(x[i] for x in site) for i in range(5))
     print(
         f"site / plain (medians of {a.repeat}, alternating): wall {sw / pw:.2f}x, inside mi.render "
-        f"{sr / pr:.2f}x; per run: " + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site))
+        f"{sr / pr:.2f}x, running kernels {sk / pk:.2f}x (compiling: plain {pc:.2f} s, site {sc:.2f} s); "
+        "per run (mi.render): " + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site))
     )
     return 0
 
