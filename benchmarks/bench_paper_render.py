@@ -2,7 +2,7 @@
 wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG, hashes).
 
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
-[--site docs/examples/site.toml] [--site-max-depth 2] [--repeat 3]``
+[--site docs/examples/site.toml] [--site-max-depth 2] [--repeat 3] [--depth-difference]``
 
 Prints one line per image and a summary; the figures go to docs/benchmarks.md. Dr.Jit's kernel
 history splits the time inside the JIT into compiling kernels (code generation and the LLVM
@@ -11,7 +11,11 @@ second station of a set) pays the run only.  ``--site FILE``:
 renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
 sun's angles then come from the site), in the same run, and prints the ratio of their times;
 ``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3);
-``--repeat N`` alternates the two N times and takes the medians (the machines are shared).
+``--repeat N`` alternates the two N times and takes the medians (the machines are shared);
+``--depth-difference`` instead renders the site at one station (``--stations``, default the
+first) at path depth 2 and 3 (``--spp``, default 256; ``--scale``) and prints the relative
+difference of the wall's mean radiance, lit and in shadow: what depth 3 adds (the light from the
+ground, the building and the parapet onto the wall), to hold against the sensor's noise.
 """
 
 from __future__ import annotations
@@ -77,6 +81,35 @@ def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
     return wall, in_render, peak_mib, compile_s, kernels_s
 
 
+def depth_difference(scene, station: str, *, scale: float, spp: int) -> dict[str, tuple[int, float]]:
+    """The wall's mean luminance at path depth 3 over depth 2, minus 1, for its lit and its
+    shadowed pixels: ``{"lit" | "shadow": (pixels, relative difference)}``. Wall pixels: where
+    the face alone is hit at the depth the whole scene is hit (nothing in front); shadow: below
+    half the wall's median at depth 3."""
+    import mitsuba as mi
+    import numpy as np
+
+    from facadebench.render import build
+
+    build.ensure_variant()
+    d = build.mitsuba_scene_dict(scene, station, resolution_scale=scale)
+    aov = {"type": "aov", "aovs": "z:depth"}
+    face = {k: d[k] for k in ("type", "camera", "slope")}
+    z_all = np.array(mi.render(mi.load_dict({**d, "integrator": aov}), spp=1))[..., 0]
+    z_face = np.array(mi.render(mi.load_dict({**face, "integrator": aov}), spp=1))[..., 0]
+    wall = (z_face > 0) & (np.abs(z_all - z_face) < 0.01)
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    img = {}
+    for depth in (2, 3):
+        dd = {**d, "integrator": {"type": "path", "max_depth": depth}}
+        img[depth] = np.array(mi.render(mi.load_dict(dd), spp=spp, seed=7))[..., :3] @ luma
+    lit = img[3] > 0.5 * np.median(img[3][wall])
+    out = {}
+    for name, m in (("lit", wall & lit), ("shadow", wall & ~lit)):
+        out[name] = (int(m.sum()), float(img[3][m].mean() / img[2][m].mean() - 1.0) if m.any() else 0.0)
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scale", type=float, default=1.0)
@@ -85,8 +118,20 @@ def main(argv=None):
     p.add_argument("--site", default=None, help="also render the paper preset with this file's [site]")
     p.add_argument("--site-max-depth", type=int, default=None, help="path depth of the site scene")
     p.add_argument("--repeat", type=int, default=1, help="with --site: alternate plain and site this often")
+    p.add_argument(
+        "--depth-difference", action="store_true", help="with --site: depth 3 against 2 on the wall"
+    )
     a = p.parse_args(argv)
     stations = a.stations.split(",") if a.stations else None
+    if a.depth_difference:
+        scene = paper_with_site(a.site)
+        st = stations[0] if stations else scene.stations[0].name
+        spp = a.spp or 256
+        for name, (n, rel) in depth_difference(scene, st, scale=a.scale, spp=spp).items():
+            print(
+                f"{st}, {spp} spp, scale {a.scale}: wall {name} ({n} px): depth 3 / depth 2 - 1 = {100 * rel:.2f} %"
+            )
+        return 0
     if not a.site:
         run(a.scale, a.spp, stations)
         return 0
