@@ -2,7 +2,8 @@
 wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG, hashes).
 
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
-[--site docs/examples/site.toml] [--site-max-depth 2] [--repeat 3] [--depth-difference]``
+[--site docs/examples/site.toml] [--site-max-depth 2] [--site-sky-rows 256,128] [--repeat 3]
+[--depth-difference]``
 
 Prints one line per image and a summary; the figures go to docs/benchmarks.md. Dr.Jit's kernel
 history splits the time inside the JIT into compiling kernels (code generation and the LLVM
@@ -11,7 +12,9 @@ second station of a set) pays the run only.  ``--site FILE``:
 renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
 sun's angles then come from the site), in the same run, and prints the ratio of their times;
 ``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3);
-``--repeat N`` alternates the two N times and takes the medians (the machines are shared);
+``--site-sky-rows R1,R2`` renders the site once for each
+resolution of the baked sky's envmap (``render.site.SKY_ROWS``; before and after in one run);
+``--repeat N`` alternates them N times and takes the medians (the machines are shared);
 ``--depth-difference`` instead renders the site at one station (``--stations``, default the
 first) at path depth 2 and 3 (``--spp``, default 256; ``--scale``) and prints the relative
 difference of the wall's mean radiance, lit and in shadow: what depth 3 adds (the light from the
@@ -117,6 +120,9 @@ def main(argv=None):
     p.add_argument("--stations", default=None)
     p.add_argument("--site", default=None, help="also render the paper preset with this file's [site]")
     p.add_argument("--site-max-depth", type=int, default=None, help="path depth of the site scene")
+    p.add_argument(
+        "--site-sky-rows", default=None, help="with --site: envmap rows of the baked sky, R1,R2,..."
+    )
     p.add_argument("--repeat", type=int, default=1, help="with --site: alternate plain and site this often")
     p.add_argument(
         "--depth-difference", action="store_true", help="with --site: depth 3 against 2 on the wall"
@@ -136,18 +142,30 @@ def main(argv=None):
         run(a.scale, a.spp, stations)
         return 0
     # plain and site image sets alternately, each into a fresh folder; medians of --repeat
+    from facadebench.render import site as render_site
+
     site_scene = paper_with_site(a.site, a.site_max_depth)
-    plain, site = [], []
-    for _ in range(a.repeat):
-        plain.append(run(a.scale, a.spp, stations))
-        site.append(run(a.scale, a.spp, stations, scene=site_scene))
+    rows = [int(r) for r in a.site_sky_rows.split(",")] if a.site_sky_rows else [render_site.SKY_ROWS]
+    default_rows = render_site.SKY_ROWS
+    plain, site = [], {r: [] for r in rows}
+    try:
+        for _ in range(a.repeat):
+            plain.append(run(a.scale, a.spp, stations))
+            for r in rows:
+                render_site.SKY_ROWS = r
+                print(f"(sky envmap {r} x {2 * r})")
+                site[r].append(run(a.scale, a.spp, stations, scene=site_scene))
+    finally:
+        render_site.SKY_ROWS = default_rows
     pw, pr, _, pc, pk = (statistics.median(x[i] for x in plain) for i in range(5))
-    sw, sr, _, sc, sk = (statistics.median(x[i] for x in site) for i in range(5))
-    print(
-        f"site / plain (medians of {a.repeat}, alternating): wall {sw / pw:.2f}x, inside mi.render "
-        f"{sr / pr:.2f}x, running kernels {sk / pk:.2f}x (compiling: plain {pc:.2f} s, site {sc:.2f} s); "
-        "per run (mi.render): " + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site))
-    )
+    for r in rows:
+        sw, sr, _, sc, sk = (statistics.median(x[i] for x in site[r]) for i in range(5))
+        print(
+            f"site ({r}-row sky) / plain (medians of {a.repeat}, alternating): wall {sw / pw:.2f}x, inside "
+            f"mi.render {sr / pr:.2f}x, running kernels {sk / pk:.2f}x (compiling: plain {pc:.2f} s, site "
+            f"{sc:.2f} s); per run (mi.render): "
+            + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site[r]))
+        )
     return 0
 
 

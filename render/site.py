@@ -444,7 +444,7 @@ def add_site(d: dict[str, Any], scene: Scene) -> dict[str, Any]:
             k = sunsky_scales(site, lt)
             d["sunsky"] = _sunsky_dict(site, lt, sun_scale=k["sun_scale"], sky_scale=k["sky_scale"])
         else:
-            sky, colour = baked_sunsky(site, lt)
+            sky, colour = baked_sunsky(site, lt, rows=SKY_ROWS)
             if lt.sky_radiance > 0:
                 # as the lab's constant sky: reached by BSDF sampling only (the smooth sky, the
                 # sun's disc left out, needs no emitter sampling), the sun the only sampled
