@@ -11,8 +11,7 @@
 * **targets**: the decals of :func:`render.build.decal_geometry` with RGB white and black;
 * **ground**: a square at Y = 0 of half-side ``ground.radius_m`` (to the horizon);
   **surroundings**: a vertical rectangle behind the wall, facing the cameras;
-  **caster**: a ``cube`` over :func:`scenes.site.caster_box`. All diffuse; one-sided but
-  the building (its back is seen from the ground behind it).
+  **caster**: a ``cube`` over :func:`scenes.site.caster_box`. All two-sided diffuse.
 * **sky**: ``uniform`` keeps the lab's ``directional`` sun and ``constant`` sky; ``sunsky``
   puts Mitsuba's sunsky model (Hosek-Wilkie sky, sun disc of 0.5358 deg; its up axis on +Y,
   the sun at ``lighting.sun_direction``, the ground's albedo as the model's ground albedo)
@@ -127,17 +126,11 @@ def wall_albedo_rgb(scene: Scene, texel_m: float | None = None) -> np.ndarray:
     return _wall_albedo_cached(scene.slope, scene.site, texel_m)
 
 
-def _diffuse(rgb) -> dict:
-    """One-sided diffuse, for the surfaces seen from their front only: the ground from above
-    (nothing lies below it), the wall's body and the caster (closed solids, outward normals).
-    Their renders equal the two-sided ones bit for bit (tests/render/test_site.py) without the
-    ``twosided`` wrapper's cost at every shaded vertex (docs/benchmarks.md)."""
-    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [float(c) for c in rgb]}}
-
-
 def _twosided(rgb) -> dict:
-    """Two-sided diffuse: the building behind the wall, whose back the ground behind it sees."""
-    return {"type": "twosided", "bsdf": _diffuse(rgb)}
+    return {
+        "type": "twosided",
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [float(c) for c in rgb]}},
+    }
 
 
 def _slope_face(scene: Scene, texel_m: float):
@@ -421,10 +414,10 @@ def add_site(d: dict[str, Any], scene: Scene) -> dict[str, Any]:
         d["targets"], _tex = _target_mesh(scene)
     if site.wall_thickness_m > 0 or site.caster is not None:
         pos, faces = wall_body(scene)
-        d["wall"] = _mesh("wall", pos, faces, _diffuse(site.wall_rgb(scene.slope)))
+        d["wall"] = _mesh("wall", pos, faces, _twosided(site.wall_rgb(scene.slope)))
     if site.ground is not None:
         pos, faces = ground_square(site.ground.radius_m)
-        d["ground"] = _mesh("ground", pos, faces, _diffuse(site.ground.albedo_rgb))
+        d["ground"] = _mesh("ground", pos, faces, _twosided(site.ground.albedo_rgb))
     if site.surroundings is not None:
         s = site.surroundings
         w2, z = 0.5 * s.width_m, -s.distance_m
@@ -441,7 +434,7 @@ def add_site(d: dict[str, Any], scene: Scene) -> dict[str, Any]:
         d["caster"] = {
             "type": "cube",
             "to_world": mi.ScalarTransform4f().translate([float(v) for v in c]).scale([float(v) for v in h]),
-            "bsdf": _diffuse(rgb),
+            "bsdf": _twosided(rgb),
         }
     if site.sky == "sunsky":
         d.pop("sun", None)

@@ -139,28 +139,6 @@ def test_baked_sky_is_a_small_envmap_with_the_irradiance_of_a_fine_one():
         assert _sky_irradiance(coarse, n) == pytest.approx(_sky_irradiance(fine, n), rel=0.001)
 
 
-def test_one_sided_surfaces_render_as_two_sided(monkeypatch):
-    # issue 14's render time: the ground, the wall's body and the parapet are one-sided diffuse
-    # (the twosided wrapper costs at every shaded vertex); nothing sees their backs (the ground
-    # from above, closed solids), so the image is the two-sided one bit for bit (same sampler
-    # seed: the same paths), at every station, the wall's ends and the parapet in view
-    import mitsuba as mi
-
-    s = load_scene(str(EXAMPLE))
-    build.ensure_variant()
-    d = build.mitsuba_scene_dict(s, "ST1", resolution_scale=0.1)
-    for name in ("ground", "wall", "caster"):
-        bsdf = d[name].bsdf() if hasattr(d[name], "bsdf") else mi.load_dict(d[name]).bsdf()
-        assert "TwoSided" not in str(bsdf), name
-    one = render_site._diffuse
-    for st in ("ST1", "ST3", "ST5"):
-        a = np.array(render_station(s, st, spp=4, resolution_scale=0.1).image)
-        monkeypatch.setattr(render_site, "_diffuse", lambda rgb: {"type": "twosided", "bsdf": one(rgb)})
-        b = np.array(render_station(s, st, spp=4, resolution_scale=0.1).image)
-        monkeypatch.setattr(render_site, "_diffuse", one)
-        assert np.array_equal(a, b), st
-
-
 @pytest.fixture(scope="module")
 def shade_render():
     """The example with a plain wall (no noise texture, joints or weathering) at half scale."""
