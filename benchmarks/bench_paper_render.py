@@ -3,7 +3,7 @@ wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG
 
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
 [--site docs/examples/site.toml] [--site-max-depth 2] [--site-sky-rows 256,128] [--repeat 3]
-[--depth-difference]``
+[--depth-difference] [--effects]``
 
 Prints one line per image and a summary; the figures go to docs/benchmarks.md. Dr.Jit's kernel
 history splits the time inside the JIT into compiling kernels (code generation and the LLVM
@@ -15,6 +15,8 @@ sun's angles then come from the site), in the same run, and prints the ratio of 
 ``--site-sky-rows R1,R2`` renders the site once for each
 resolution of the baked sky's envmap (``render.site.SKY_ROWS``; before and after in one run);
 ``--repeat N`` alternates them N times and takes the medians (the machines are shared);
+``--effects`` renders the site scene with every effect of ``[camera.imaging]`` on too
+(:data:`EFFECTS`; docs/imaging.md);
 ``--depth-difference`` instead renders the site at one station (``--stations``, default the
 first) at path depth 2 and 3 (``--spp``, default 256; ``--scale``) and prints the relative
 difference of the wall's mean radiance, lit and in shadow: what depth 3 adds (the light from the
@@ -46,6 +48,36 @@ def paper_with_site(site_file: str, max_depth: int | None = None):
     if max_depth is not None:
         d["render"]["max_depth"] = int(max_depth)
     return parse_scene(d, file=f"paper + [site] of {site_file}")
+
+
+#: ``--effects``: every effect of the camera's photograph (docs/imaging.md) on the site scene:
+#: f/4 focused at 3 m, cos^4 vignetting, 1 % chromatic aberration, colour with a Bayer mosaic,
+#: auto exposure, JPEG at quality 75 (bench_robustness.py's "all together" row)
+EFFECTS = {
+    "f_number": 4.0,
+    "focus_distance_m": 3.0,
+    "imaging": {
+        "vignetting": "cos4",
+        "vignetting_poly": [-0.3, 0.0, 0.0],
+        "chromatic_aberration": [0.01, -0.01],
+        "colour": True,
+        "bayer": "RGGB",
+        "exposure": "auto",
+        "exposure_target": 0.18,
+        "output": "jpeg",
+        "jpeg_quality": 75,
+    },
+}
+
+
+def with_effects(scene):
+    """``scene`` with :data:`EFFECTS` on its camera (through its TOML, so every value is checked)."""
+    from facadebench.scenes.scene import parse_scene, scene_to_dict
+
+    d = scene_to_dict(scene)
+    d["camera"].update({k: v for k, v in EFFECTS.items() if k != "imaging"})
+    d["camera"]["imaging"].update(EFFECTS["imaging"])
+    return parse_scene(d, file=f"{scene.source} + every imaging effect")
 
 
 def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
@@ -125,6 +157,11 @@ def main(argv=None):
     )
     p.add_argument("--repeat", type=int, default=1, help="with --site: alternate plain and site this often")
     p.add_argument(
+        "--effects",
+        action="store_true",
+        help="with --site: every effect of [camera.imaging] on the site scene",
+    )
+    p.add_argument(
         "--depth-difference", action="store_true", help="with --site: depth 3 against 2 on the wall"
     )
     a = p.parse_args(argv)
@@ -145,6 +182,8 @@ def main(argv=None):
     from facadebench.render import site as render_site
 
     site_scene = paper_with_site(a.site, a.site_max_depth)
+    if a.effects:
+        site_scene = with_effects(site_scene)
     rows = [int(r) for r in a.site_sky_rows.split(",")] if a.site_sky_rows else [render_site.SKY_ROWS]
     default_rows = render_site.SKY_ROWS
     plain, site = [], {r: [] for r in rows}

@@ -1,6 +1,7 @@
 """Render a scene into an image set folder (docs/formats.md, "Image sets").
 
-The folder holds ``images/<station>.png`` (16-bit grey), the resolved ``scene.toml``, the
+The folder holds ``images/<station>.png`` (16-bit grey by default; ``.jpg`` for JPEG output,
+``[camera.imaging]``), an 8-bit preview ``previews/<station>.jpg`` of each, the resolved ``scene.toml``, the
 exact truth (``truth/``), the surveyor's control coordinates (``survey/``), the nominal camera
 (``camera_nominal.json``), the truth as a COLMAP text model (``colmap/``), what other tools
 read (``export/``: OpenCV and Metashape cameras, Metashape markers, a PLY of the targets) and
@@ -58,7 +59,7 @@ from facadebench.formats.manifest import (
     write_render_log,
     write_settings,
 )
-from facadebench.scenes.io import atomic_write_text, sha256_file
+from facadebench.scenes.io import atomic_write_bytes, atomic_write_text, sha256_file
 from facadebench.scenes.scene import Scene, scene_to_dict, scene_to_toml
 from facadebench.scenes.truth import image_points
 
@@ -78,6 +79,7 @@ __all__ = [
     "render_image_sets",
     "render_station_image",
     "noise_seed",
+    "image_relpath",
 ]
 
 
@@ -239,7 +241,13 @@ def _old_settings(out: Path) -> Settings | None:
 
 
 def _has_images(out: Path) -> bool:
-    return (out / "images").is_dir() and any((out / "images").glob("*.png"))
+    return (out / "images").is_dir() and any(p.suffix in (".png", ".jpg") for p in (out / "images").iterdir())
+
+
+def image_relpath(scene: Scene, station: str) -> str:
+    """A station's image file, relative to the image set: ``images/<station>.png``, or ``.jpg``
+    where its camera body's output is JPEG (:func:`render.imaging.image_extension`)."""
+    return f"images/{station}{imaging.image_extension(scene.camera_for(station).imaging)}"
 
 
 def _recorded_images(out: Path) -> dict[str, str]:
@@ -250,7 +258,7 @@ def _recorded_images(out: Path) -> dict[str, str]:
         try:
             m = read_manifest(out / "manifest.json")
             known = {
-                rel[len("images/") : -len(".png")]: h
+                os.path.splitext(rel[len("images/") :])[0]: h
                 for rel, h in m.files.items()
                 if rel.startswith("images/")
             }
@@ -260,11 +268,12 @@ def _recorded_images(out: Path) -> dict[str, str]:
     return known
 
 
-def _render_files(out: Path, stations: Sequence[str]) -> list[str]:
+def _render_files(out: Path, scene: Scene, stations: Sequence[str]) -> list[str]:
     """The files render wrote, relative to ``out`` (what the manifest hashes): not what a
     later stage put into the folder (observations, adjustments)."""
     rels = ["settings.json", "scene.toml", "camera_nominal.json"]
-    rels += [f"images/{s}.png" for s in stations]
+    rels += [image_relpath(scene, s) for s in stations]
+    rels += [f"previews/{s}.jpg" for s in stations]
     for sub in ("truth", "survey", "colmap", "export"):
         rels += [
             p.relative_to(out).as_posix()
@@ -315,7 +324,8 @@ class StationTask:
 
 
 def render_station_image(task: StationTask) -> dict:
-    """Render one station of an image set and write ``images/<station>.png`` (atomically).
+    """Render one station of an image set and write its image (``images/<station>.png``, or
+    ``.jpg``: :func:`image_relpath`) and its preview ``previews/<station>.jpg`` (atomically).
 
     A top-level, picklable function: an executor may run it in another process or on a Dask
     worker (which must see ``task.out``). Returns ``{"station", "seconds": {render_s, load_s,
@@ -326,11 +336,19 @@ def render_station_image(task: StationTask) -> dict:
     r = render_station(scene, st, variant=task.variant)
     t0 = time.perf_counter()
     nseed = noise_seed(scene, st)
-    dn = imaging.form_image(
-        r.image, imaging=scene.camera_for(st).imaging, lighting=scene.lighting, seed=nseed
+    im = scene.camera_for(st).imaging
+    dev = imaging.develop(
+        r.image if r.rgb is None or not (im.colour or any(im.chromatic_aberration)) else r.rgb,
+        imaging=im,
+        lighting=scene.lighting,
+        lens=r.lens,
+        sensor=r.sensor,
+        seed=nseed,
     )
-    png = Path(task.out) / "images" / f"{st}.png"
-    _guard_disk(imaging.write_png, png, dn, what=str(png))
+    png = Path(task.out) / image_relpath(scene, st)
+    _guard_disk(imaging.write_image, png, dev, imaging=im, what=str(png))
+    preview = Path(task.out) / "previews" / f"{st}.jpg"
+    _guard_disk(atomic_write_bytes, preview, imaging.preview_jpeg(dev), what=str(preview))
     return {
         "station": st,
         "seconds": {"render_s": r.render_s, "load_s": r.load_s, "write_s": time.perf_counter() - t0},
@@ -431,13 +449,13 @@ def _prepare(
     truth_facts = _guard_disk(write_truth, resolved, resolved.station_names, out, what=str(out / "truth"))
 
     recorded = _recorded_images(out)
-    present = [s for s in resolved.station_names if (out / "images" / f"{s}.png").is_file()]
+    present = [s for s in resolved.station_names if (out / image_relpath(resolved, s)).is_file()]
     # an image is kept only when it is the one written (edited or truncated: rendered again)
-    replaced = tuple(s for s in present if sha256_file(out / "images" / f"{s}.png") != recorded.get(s))
+    replaced = tuple(s for s in present if sha256_file(out / image_relpath(resolved, s)) != recorded.get(s))
     for st in replaced:
         if say is not None:
             say(
-                f"{out / 'images' / (st + '.png')}: differs from the image rendered (SHA-256); "
+                f"{out / image_relpath(resolved, st)}: differs from the image rendered (SHA-256); "
                 "rendering it again"
             )
     todo = [s for s in resolved.station_names if s not in present or s in replaced]
@@ -503,12 +521,19 @@ def _finish(plan: _Plan) -> ImageSetResult:
             "resolution_scale": plan.resolution_scale,
             "rfilter": "box",
             "sampler": build.DEFAULT_SAMPLER,
+            "imaging": dataclasses.asdict(resolved.camera.imaging),
+            "imaging_effects": list(resolved.camera.imaging.effects),
+            **(
+                {"imaging_by_camera": {k: dataclasses.asdict(c.imaging) for k, c in resolved.cameras.items()}}
+                if len(resolved.cameras) > 1
+                else {}
+            ),
         },
         visible_targets=plan.visible,
         images={s: manifest_images[s] for s in resolved.station_names},
         timings_s=plan.seconds,
         truth=plan.truth_facts,
-        files=hash_files(out, _render_files(out, resolved.station_names)),
+        files=hash_files(out, _render_files(out, resolved, resolved.station_names)),
     )
     _guard_disk(write_manifest, out / "manifest.json", manifest, what=str(out / "manifest.json"))
     return ImageSetResult(

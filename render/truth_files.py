@@ -39,12 +39,14 @@ from facadebench.scenes.truth import ImagePoints as StationPoints
 from facadebench.scenes.truth import image_points
 
 from .export_files import exports
+from .imaging import image_extension
 
 __all__ = [
     "CAMERA_ID",
     "write_truth",
     "truth_targets",
     "truth_image_points",
+    "blur_radius_px",
     "cameras_document",
     "truth_colmap_model",
     "survey_control_points",
@@ -96,7 +98,7 @@ def cameras_document(scene: Scene, stations: Sequence[str]) -> dict[str, Any]:
         o, p, k = eo.angles_deg
         doc["images"][st] = {
             "camera": scene.camera_id(st),
-            "file": f"images/{st}.png",
+            "file": f"images/{st}{image_extension(scene.camera_for(st).imaging)}",
             "X0_m": [float(v) for v in eo.X0],
             "omega_deg": o,
             "phi_deg": p,
@@ -158,23 +160,60 @@ def station_points(
     return out
 
 
+def blur_radius_px(scene: Scene, station: str, *, fit: NominalFit | None = None) -> np.ndarray:
+    """Defocus blur radius (px) of every target centre seen from ``station`` (n,), the thin-lens
+    circle of confusion (:func:`render.sensor.defocus_radius_px`) of the station's camera body:
+    of its ``f_number`` and ``focus_distance_m`` for a parametric lens (exactly the render's
+    thin lens); for a traced lens an approximation, the thin lens of the design's f-number and
+    focus distance scaled by its fitted nominal camera (``fit``: :func:`nominal_fit` of the
+    body when None; the traced pupil's own blur is not a disc). NaN behind the camera."""
+    from .sensor import defocus_radius_px
+
+    cam = scene.camera_for(station)
+    eo = scene.orientation(station)
+    p = frames.camera_from_world(scene.target_points(), X0=eo.X0, R_wc=eo.R_wc)
+    if type(cam.lens).adjustable:
+        return defocus_radius_px(
+            cam.lens, cam.sensor, p, f_number=cam.f_number, focus_distance_m=cam.focus_distance_m
+        )
+    lens = cam.lens
+    fit = fit or nominal_fit(cam)
+    return defocus_radius_px(
+        fit.lens,
+        cam.sensor,
+        p,
+        f_number=float(lens.design.f_number()),
+        focus_distance_m=float(lens.focus_distance_m),
+        focal_mm=float(lens.focal_mm(cam.sensor)),
+    )
+
+
 def truth_image_points(
     scene: Scene,
     stations: Sequence[str],
     *,
     points: dict[str, tuple[StationPoints, np.ndarray | None]] | None = None,
+    fits: dict[str, NominalFit | None] | None = None,
 ) -> ImagePoints:
     """``truth/image_points.csv``: per station, every target in front of the camera whose
     centre is inside the image (and, for a traced lens, within its coverage; with the chief
-    ray columns; ``points``: :func:`station_points`, computed when None)."""
+    ray columns; ``points``: :func:`station_points`, computed when None), with its defocus
+    blur radius (:func:`blur_radius_px`; ``fits``: each body's :func:`nominal_fit` by camera
+    id, computed where a traced body needs it)."""
     if points is None:
         points = station_points(scene, stations)
+    fits = dict(fits or {})
     cols: dict[str, list] = {k: [] for k in ImagePoints.__dataclass_fields__}
     traced = any(_truth_only(scene.body_scene(scene.camera_id(st))) for st in stations)
+    cols["blur_radius_px"] = []
     for st in stations:
         cam = scene.camera_for(st)
         W, H = cam.width_px, cam.height_px
         ip, chief = points[st]
+        cid = scene.camera_id(st)
+        if cid not in fits:
+            fits[cid] = nominal_fit(cam)
+        blur = blur_radius_px(scene, st, fit=fits[cid])
         if chief is None:  # a parametric body beside a traced one: its image is its projection
             chief = np.stack([ip.col_px, ip.row_px], axis=1)
         for i in range(len(ip.target_id)):
@@ -190,6 +229,7 @@ def truth_image_points(
             cols["dot_radius_px"].append(float(ip.dot_radius_px[i]))
             cols["dot_minor_px"].append(float(ip.dot_minor_px[i]))
             cols["range_m"].append(float(ip.range_m[i]))
+            cols["blur_radius_px"].append(float(blur[i]))
             if traced:
                 cols["chief_col_px"].append(float(chief[i, 0]))
                 cols["chief_row_px"].append(float(chief[i, 1]))
@@ -370,7 +410,7 @@ def truth_colmap_model(
                 qvec=np.asarray(q, float),
                 tvec=np.asarray(t, float),
                 camera_id=camera_number[scene.camera_id(st)],
-                name=f"{st}.png",
+                name=f"{st}{image_extension(scene.camera_for(st).imaging)}",
                 xy_px=np.array(xy, float).reshape(-1, 2),
                 point3d_id=np.array(pid, np.int64),
             )
@@ -401,7 +441,7 @@ def write_truth(scene: Scene, stations: Sequence[str], out_dir: str | os.PathLik
     targets = truth_targets(scene)
     cameras = cameras_document(scene, stations)
     per_station = station_points(scene, stations)
-    points = truth_image_points(scene, stations, points=per_station)
+    points = truth_image_points(scene, stations, points=per_station, fits=fits)
     control = survey_control_points(scene)
     if scene.other_cameras:  # one prior per body, and which body took which image
         nominal: dict[str, Any] = {
