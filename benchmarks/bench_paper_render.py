@@ -2,15 +2,25 @@
 wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG, hashes).
 
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
-[--site docs/examples/site.toml] [--site-max-depth 2] [--repeat 3] [--effects]``
+[--site docs/examples/site.toml] [--site-max-depth 2] [--site-sky-rows 256,128] [--repeat 3]
+[--depth-difference] [--effects]``
 
-Prints one line per image and a summary; the figures go to docs/benchmarks.md.  ``--site FILE``:
+Prints one line per image and a summary; the figures go to docs/benchmarks.md. Dr.Jit's kernel
+history splits the time inside the JIT into compiling kernels (code generation and the LLVM
+back end; none on a cache hit) and running them: a warm image (the kernel cached, as for the
+second station of a set) pays the run only.  ``--site FILE``:
 renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
 sun's angles then come from the site), in the same run, and prints the ratio of their times;
 ``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3);
-``--repeat N`` alternates the two N times and takes the medians (the machines are shared);
+``--site-sky-rows R1,R2`` renders the site once for each
+resolution of the baked sky's envmap (``render.site.SKY_ROWS``; before and after in one run);
+``--repeat N`` alternates them N times and takes the medians (the machines are shared);
 ``--effects`` renders the site scene with every effect of ``[camera.imaging]`` on too
-(:data:`EFFECTS`; docs/imaging.md).
+(:data:`EFFECTS`; docs/imaging.md);
+``--depth-difference`` instead renders the site at one station (``--stations``, default the
+first) at path depth 2 and 3 (``--spp``, default 256; ``--scale``) and prints the relative
+difference of the wall's mean radiance, lit and in shadow: what depth 3 adds (the light from the
+ground, the building and the parapet onto the wall), to hold against the sensor's noise.
 """
 
 from __future__ import annotations
@@ -71,14 +81,21 @@ def with_effects(scene):
 
 
 def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
+    import drjit as dr
+
     from facadebench.render.imageset import render_image_set
     from facadebench.scenes.scene import load_scene
 
     scene = scene if scene is not None else load_scene("paper")
     folder = out or tempfile.mkdtemp(prefix="facadebench-bench-")
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    dr.kernel_history()  # clears it
     t0 = time.perf_counter()
     res = render_image_set(scene, folder, stations=stations, spp=spp, resolution_scale=scale, progress=False)
     wall = time.perf_counter() - t0
+    hist = dr.kernel_history()
+    compile_s = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in hist) / 1e3
+    kernels_s = sum(k.get("execution_time", 0.0) for k in hist) / 1e3
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     in_render = sum(s["render_s"] for s in res.seconds.values())
     m = res.manifest["settings"]
@@ -93,9 +110,39 @@ def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
         )
     print(
         f"total {wall:.1f} s, inside mi.render {in_render:.1f} s, outside "
-        f"{100 * (wall - in_render) / wall:.1f} %, peak RSS {peak_mib:.0f} MiB"
+        f"{100 * (wall - in_render) / wall:.1f} %, peak RSS {peak_mib:.0f} MiB; kernels: compiling "
+        f"{compile_s:.2f} s, running {kernels_s:.1f} s"
     )
-    return wall, in_render, peak_mib
+    return wall, in_render, peak_mib, compile_s, kernels_s
+
+
+def depth_difference(scene, station: str, *, scale: float, spp: int) -> dict[str, tuple[int, float]]:
+    """The wall's mean luminance at path depth 3 over depth 2, minus 1, for its lit and its
+    shadowed pixels: ``{"lit" | "shadow": (pixels, relative difference)}``. Wall pixels: where
+    the face alone is hit at the depth the whole scene is hit (nothing in front); shadow: below
+    half the wall's median at depth 3."""
+    import mitsuba as mi
+    import numpy as np
+
+    from facadebench.render import build
+
+    build.ensure_variant()
+    d = build.mitsuba_scene_dict(scene, station, resolution_scale=scale)
+    aov = {"type": "aov", "aovs": "z:depth"}
+    face = {k: d[k] for k in ("type", "camera", "slope")}
+    z_all = np.array(mi.render(mi.load_dict({**d, "integrator": aov}), spp=1))[..., 0]
+    z_face = np.array(mi.render(mi.load_dict({**face, "integrator": aov}), spp=1))[..., 0]
+    wall = (z_face > 0) & (np.abs(z_all - z_face) < 0.01)
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    img = {}
+    for depth in (2, 3):
+        dd = {**d, "integrator": {"type": "path", "max_depth": depth}}
+        img[depth] = np.array(mi.render(mi.load_dict(dd), spp=spp, seed=7))[..., :3] @ luma
+    lit = img[3] > 0.5 * np.median(img[3][wall])
+    out = {}
+    for name, m in (("lit", wall & lit), ("shadow", wall & ~lit)):
+        out[name] = (int(m.sum()), float(img[3][m].mean() / img[2][m].mean() - 1.0) if m.any() else 0.0)
+    return out
 
 
 def main(argv=None):
@@ -105,31 +152,59 @@ def main(argv=None):
     p.add_argument("--stations", default=None)
     p.add_argument("--site", default=None, help="also render the paper preset with this file's [site]")
     p.add_argument("--site-max-depth", type=int, default=None, help="path depth of the site scene")
+    p.add_argument(
+        "--site-sky-rows", default=None, help="with --site: envmap rows of the baked sky, R1,R2,..."
+    )
     p.add_argument("--repeat", type=int, default=1, help="with --site: alternate plain and site this often")
     p.add_argument(
         "--effects",
         action="store_true",
         help="with --site: every effect of [camera.imaging] on the site scene",
     )
+    p.add_argument(
+        "--depth-difference", action="store_true", help="with --site: depth 3 against 2 on the wall"
+    )
     a = p.parse_args(argv)
     stations = a.stations.split(",") if a.stations else None
+    if a.depth_difference:
+        scene = paper_with_site(a.site)
+        st = stations[0] if stations else scene.stations[0].name
+        spp = a.spp or 256
+        for name, (n, rel) in depth_difference(scene, st, scale=a.scale, spp=spp).items():
+            print(
+                f"{st}, {spp} spp, scale {a.scale}: wall {name} ({n} px): depth 3 / depth 2 - 1 = {100 * rel:.2f} %"
+            )
+        return 0
     if not a.site:
         run(a.scale, a.spp, stations)
         return 0
     # plain and site image sets alternately, each into a fresh folder; medians of --repeat
+    from facadebench.render import site as render_site
+
     site_scene = paper_with_site(a.site, a.site_max_depth)
     if a.effects:
         site_scene = with_effects(site_scene)
-    plain, site = [], []
-    for _ in range(a.repeat):
-        plain.append(run(a.scale, a.spp, stations))
-        site.append(run(a.scale, a.spp, stations, scene=site_scene))
-    pw, pr = (statistics.median(x[i] for x in plain) for i in (0, 1))
-    sw, sr = (statistics.median(x[i] for x in site) for i in (0, 1))
-    print(
-        f"site / plain (medians of {a.repeat}, alternating): wall {sw / pw:.2f}x, inside mi.render "
-        f"{sr / pr:.2f}x; per run: " + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site))
-    )
+    rows = [int(r) for r in a.site_sky_rows.split(",")] if a.site_sky_rows else [render_site.SKY_ROWS]
+    default_rows = render_site.SKY_ROWS
+    plain, site = [], {r: [] for r in rows}
+    try:
+        for _ in range(a.repeat):
+            plain.append(run(a.scale, a.spp, stations))
+            for r in rows:
+                render_site.SKY_ROWS = r
+                print(f"(sky envmap {r} x {2 * r})")
+                site[r].append(run(a.scale, a.spp, stations, scene=site_scene))
+    finally:
+        render_site.SKY_ROWS = default_rows
+    pw, pr, _, pc, pk = (statistics.median(x[i] for x in plain) for i in range(5))
+    for r in rows:
+        sw, sr, _, sc, sk = (statistics.median(x[i] for x in site[r]) for i in range(5))
+        print(
+            f"site ({r}-row sky) / plain (medians of {a.repeat}, alternating): wall {sw / pw:.2f}x, inside "
+            f"mi.render {sr / pr:.2f}x, running kernels {sk / pk:.2f}x (compiling: plain {pc:.2f} s, site "
+            f"{sc:.2f} s); per run (mi.render): "
+            + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site[r]))
+        )
     return 0
 
 
