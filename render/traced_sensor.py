@@ -13,8 +13,11 @@ film, origin at the first vertex, mm):
    frame mirrored through the axis, ``fx = -(px - offset_x)``, ``fy = -(py - offset_y)``.
 2. A point on the plane of the rear vertex, uniform in the exit-pupil bounds of the film
    radius ``r = |(fx, fy)|`` (:func:`exit_pupil_bounds`: a box ``[x0, x1] x [y0, y1]`` for a
-   film point on the +x axis, one per film-radius interval, gathered from a table), rotated to
-   the film point's azimuth.
+   film point on the +x axis, one per film-radius interval, gathered from a table, or the
+   ellipse inscribed in it, moving with the film radius, where that holds every passing ray: a
+   stopped-down lens's round exit pupil then wastes ~2 % of the samples, not the box's ~32 %),
+   rotated to the film point's azimuth.  The unit sample maps to the ellipse by the concentric map (Shirley and Chiu; the
+   sampler's 2-D stratification of the pupil sample carries over).
 3. The ray from the film point toward it is traced backward through every surface
    (:meth:`Design.reversed`, :meth:`Design.trace_lean`: the rays of :meth:`Design.trace` in
    fewer kernel operations; Snell's law, rays outside a clear aperture, missing a sphere or
@@ -87,6 +90,11 @@ class PupilBounds:
     ``x0, x1, y0, y1`` (n,) mm: the box, on the plane ``z = rear_z_mm`` (lens frame), that
     holds every passing ray's crossing for a film point on the +x axis at a radius in
     ``[i, i + 1) * r_step_mm``; an empty interval (no ray passes) has a box of zero area.
+    ``ellipse`` (n,) bool: where True the sampled region is the ellipse inscribed in the box
+    (it holds every passing ray of the interval), else the box itself.  ``dx_dr`` (n,): the
+    region of an ellipse row moves along x with the film radius as the exit pupil does, by
+    ``dx_dr · (r − i · r_step_mm)`` (the box is the region at the interval's start; 0 for a box
+    row).
     ``solid_angle_sr``: ``K`` of the module docstring, the on-axis normalisation."""
 
     r_step_mm: float
@@ -94,13 +102,26 @@ class PupilBounds:
     x1: np.ndarray
     y0: np.ndarray
     y1: np.ndarray
+    ellipse: np.ndarray
+    dx_dr: np.ndarray
     rear_z_mm: float
     solid_angle_sr: float
 
     @property
     def area_mm2(self) -> np.ndarray:
-        """(n,) area of each box, mm²."""
-        return (self.x1 - self.x0) * (self.y1 - self.y0)
+        """(n,) area of each sampled region (box or inscribed ellipse), mm²."""
+        return (self.x1 - self.x0) * (self.y1 - self.y0) * np.where(self.ellipse, 0.25 * math.pi, 1.0)
+
+    def inside(self, r_mm: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
+        """Whether the points ``(x_mm, y_mm)`` of the rear-vertex plane (for a film point on the
+        +x axis at radius ``r_mm``; arrays of one shape) lie in their interval's region."""
+        i = np.minimum((np.asarray(r_mm) / self.r_step_mm).astype(int), len(self.x0) - 1)
+        shift = self.dx_dr[i] * (np.asarray(r_mm) - i * self.r_step_mm)
+        x0, x1, y0, y1 = self.x0[i] + shift, self.x1[i] + shift, self.y0[i], self.y1[i]
+        box = (x_mm >= x0) & (x_mm <= x1) & (y_mm >= y0) & (y_mm <= y1)
+        with np.errstate(all="ignore"):
+            e = ((2 * x_mm - x0 - x1) / (x1 - x0)) ** 2 + ((2 * y_mm - y0 - y1) / (y1 - y0)) ** 2
+        return box & (~self.ellipse[i] | (e <= 1.0))
 
 
 def _backward(design: Design, film_z_mm: float, fx, fy, px, py):
@@ -174,7 +195,8 @@ def film_radius_max_mm(lens: LensModel, sensor: Sensor) -> float:
 
 def _passing_box(design, film_z_mm, radii, x0, x1, y0, y1, grid):
     """Bounding box of the passing grid points of ``[x0, x1] x [y0, y1]`` (rear-vertex plane)
-    over film points ``(r, 0)``, r in ``radii``; None if none passes; and the grid cell."""
+    over film points ``(r, 0)``, r in ``radii``; None if none passes; the grid cell; and the
+    passing points: three (m,) arrays, ``u``, ``v`` and the index of the radius."""
     u = x0 + (np.arange(grid) + 0.5) / grid * (x1 - x0)
     v = y0 + (np.arange(grid) + 0.5) / grid * (y1 - y0)
     U, V = np.meshgrid(u, v)
@@ -184,35 +206,153 @@ def _passing_box(design, film_z_mm, radii, x0, x1, y0, y1, grid):
         alive = np.asarray(_backward(design, film_z_mm, R, 0.0 * R, U + 0.0 * R, V + 0.0 * R)[6])
     cell = ((x1 - x0) / grid, (y1 - y0) / grid)
     if not alive.any():
-        return None, cell
+        return None, cell, None
     Ua, Va = np.broadcast_to(U, alive.shape)[alive], np.broadcast_to(V, alive.shape)[alive]
-    return (Ua.min(), Ua.max(), Va.min(), Va.max()), cell
+    Ka = np.broadcast_to(np.arange(len(R))[:, None], alive.shape)[alive]
+    return (Ua.min(), Ua.max(), Va.min(), Va.max()), cell, (Ua, Va, Ka)
+
+
+#: directions from the pupil's centre along which :func:`_pupil_ellipses` finds its rim
+N_RIM = 64
+#: relative margin of the pupil ellipse beyond the rim points it holds
+RIM_MARGIN = 0.01
+
+
+def _bisect_rim(design, film_z_mm, R, cu, cv, cx, cy, reach):
+    """Distances from ``(cu, cv)`` (arrays like ``R``) along the unit directions ``(cx, cy)``
+    to the rim of the passing region of film points ``(R, 0)``: the first failing distance, to
+    ``reach`` × 2⁻²⁴ by bisection; and a mask of the rays whose centre passes and whose
+    ``reach`` fails (where the bisection means anything)."""
+
+    def passes(length):
+        with np.errstate(all="ignore"):
+            return np.asarray(_backward(design, film_z_mm, R, 0.0 * R, cu + length * cx, cv + length * cy)[6])
+
+    valid = passes(np.zeros_like(R)) & ~passes(reach + 0.0 * R)
+    lo, hi = np.zeros_like(R), reach + 0.0 * R
+    for _ in range(24):
+        mid = 0.5 * (lo + hi)
+        ok = passes(mid)
+        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    return hi, valid
+
+
+def _pupil_ellipses(design, film_z_mm, radii, boxes, points):
+    """Per film-radius interval ``j`` the region ``(cu, cv, au, av, du)`` (rear-vertex plane,
+    mm) that holds the passing rays of film points ``(r, 0)``, r in ``radii[j]`` ((m, k),
+    ascending): the axis-aligned ellipse of semi-axes ``au, av`` about
+    ``(cu + du (r − radii[j, 0]), cv)``, its centre moving with the film radius as the exit pupil
+    does; (m, 5), a row of NaN where the region is not star-shaped about its centre as far as
+    the bisection can tell.  The centre of each radius's region from its rim along ±u, ±v
+    (bisection from the centre of ``boxes[j]``, (m, 4) ``u0, u1, v0, v1``), a straight line in
+    r fitted through them; the rim along :data:`N_RIM` directions from each radius's centre;
+    the semi-axes scaled to hold every rim point and every passing grid point of ``points[j]``
+    (``u, v, radius index``, each about the line's centre at its radius), plus the line's
+    largest misfit, widened by :data:`RIM_MARGIN`.  All intervals in one batch of traces."""
+    radii = np.asarray(radii, float)
+    boxes = np.asarray(boxes, float)
+    m, k = radii.shape
+    reach = (2.0 * np.hypot(boxes[:, 1] - boxes[:, 0], boxes[:, 3] - boxes[:, 2]) + 1e-9)[:, None, None]
+    c0u = 0.5 * (boxes[:, 0] + boxes[:, 1])[:, None, None]
+    c0v = 0.5 * (boxes[:, 2] + boxes[:, 3])[:, None, None]
+    dirs_u = np.array([1.0, -1.0, 0.0, 0.0])[None, None, :]
+    dirs_v = np.array([0.0, 0.0, 1.0, -1.0])[None, None, :]
+    shape = (m, k, 4)
+    R = np.broadcast_to(radii[:, :, None], shape)
+    ext, ok = _bisect_rim(
+        design,
+        film_z_mm,
+        R.ravel(),
+        np.broadcast_to(c0u, shape).ravel(),
+        np.broadcast_to(c0v, shape).ravel(),
+        np.broadcast_to(dirs_u, shape).ravel(),
+        np.broadcast_to(dirs_v, shape).ravel(),
+        np.broadcast_to(reach, shape).ravel(),
+    )
+    ext, ok = ext.reshape(shape), ok.reshape(shape).all(axis=(1, 2))
+    mid_u = c0u[:, :, 0] + 0.5 * (ext[:, :, 0] - ext[:, :, 1])  # (m, k)
+    mid_v = c0v[:, :, 0] + 0.5 * (ext[:, :, 2] - ext[:, :, 3])
+    x = radii - radii[:, :1]
+    xm = x.mean(axis=1, keepdims=True)
+    sxx = np.sum((x - xm) ** 2, axis=1, keepdims=True)
+    du = np.sum((x - xm) * (mid_u - mid_u.mean(axis=1, keepdims=True)), axis=1, keepdims=True) / sxx
+    cu = mid_u.mean(axis=1, keepdims=True) - du * xm
+    cv = mid_v.mean(axis=1, keepdims=True)
+    centre_u = cu + du * x  # (m, k)
+    misfit = np.max(np.abs(mid_u - centre_u), axis=1)
+    t = np.arange(N_RIM) * (2.0 * math.pi / N_RIM)
+    shape = (m, k, N_RIM)
+    cx, cy = np.cos(t)[None, None, :], np.sin(t)[None, None, :]
+    hi, ok2 = _bisect_rim(
+        design,
+        film_z_mm,
+        np.broadcast_to(radii[:, :, None], shape).ravel(),
+        np.broadcast_to(centre_u[:, :, None], shape).ravel(),
+        np.broadcast_to(cv[:, :, None], shape).ravel(),
+        np.broadcast_to(cx, shape).ravel(),
+        np.broadcast_to(cy, shape).ravel(),
+        np.broadcast_to(reach, shape).ravel(),
+    )
+    hi = hi.reshape(shape)
+    ok &= ok2.reshape(shape).all(axis=(1, 2))
+    pu, pv = (hi * cx).reshape(m, -1), (hi * cy).reshape(m, -1)  # about each radius's centre
+    hu, hv = np.abs(pu).max(axis=1), np.abs(pv).max(axis=1)
+    ok &= (hu > 0) & (hv > 0)
+    out = np.full((m, 5), np.nan)
+    for j in np.flatnonzero(ok):
+        gu, gv, gk = points[j]
+        su = (pu[j] / hu[j]) ** 2 + (pv[j] / hv[j]) ** 2
+        sg = ((gu - centre_u[j, gk]) / hu[j]) ** 2 + ((gv - cv[j, 0]) / hv[j]) ** 2
+        scale = math.sqrt(max(float(su.max()), float(sg.max()), 1.0))
+        au = (1.0 + RIM_MARGIN) * (scale * hu[j] + misfit[j])
+        av = (1.0 + RIM_MARGIN) * scale * hv[j]
+        out[j] = (cu[j, 0], cv[j, 0], au, av, du[j, 0])
+    return out
 
 
 @functools.lru_cache(maxsize=16)
 def _bounds_cached(key, design, film_z_mm, r_max_mm, n_radii, grid):
     rear_r = 0.5 * float(design.aperture_diameter_mm[-1])
-    box = np.zeros((n_radii, 4))
+    box = np.zeros((n_radii, 6))  # x0, x1, y0, y1 (at the interval's start), ellipse (1.0), dx_dr
     step = r_max_mm / n_radii
+    found, radii_of, fine, points = [], [], [], []
     for i in range(n_radii):
         radii = np.linspace(i * step, (i + 1) * step, 5)
         # coarse: the rear element's bounding square, 1.5 times its radius (as pbrt)
         s = 1.5 * rear_r
-        b, cell = _passing_box(design, film_z_mm, radii, -s, s, -s, s, grid)
+        b, cell, _ = _passing_box(design, film_z_mm, radii, -s, s, -s, s, grid)
         if b is None:
             continue
-        # fine: the coarse box padded by a coarse cell, then padded by two fine cells
-        b, cell = _passing_box(
-            design,
-            film_z_mm,
-            radii,
-            b[0] - cell[0],
-            b[1] + cell[0],
-            b[2] - cell[1],
-            b[3] + cell[1],
-            grid,
-        )
-        box[i] = (b[0] - 2 * cell[0], b[1] + 2 * cell[0], b[2] - 2 * cell[1], b[3] + 2 * cell[1])
+        # fine: the coarse box padded by a coarse cell (by another on each side where a passing
+        # point lies in the fine grid's outermost column or row: a sliver of a vignetted pupil
+        # narrower than a coarse cell can reach beyond), then padded by two fine cells
+        lo_u, hi_u, lo_v, hi_v = b[0] - cell[0], b[1] + cell[0], b[2] - cell[1], b[3] + cell[1]
+        coarse = cell
+        for _ in range(8):
+            b, cell, pts = _passing_box(design, film_z_mm, radii, lo_u, hi_u, lo_v, hi_v, grid)
+            grow = (
+                b[0] < lo_u + cell[0],
+                b[1] > hi_u - cell[0],
+                b[2] < lo_v + cell[1],
+                b[3] > hi_v - cell[1],
+            )
+            if not any(grow):
+                break
+            lo_u, hi_u = lo_u - coarse[0] * grow[0], hi_u + coarse[0] * grow[1]
+            lo_v, hi_v = lo_v - coarse[1] * grow[2], hi_v + coarse[1] * grow[3]
+        box[i, :4] = (b[0] - 2 * cell[0], b[1] + 2 * cell[0], b[2] - 2 * cell[1], b[3] + 2 * cell[1])
+        found.append(i)
+        radii_of.append(radii)
+        fine.append(b)
+        points.append(pts)
+    if found:
+        # or the moving ellipse through the region's rim, where that is smaller
+        ell = _pupil_ellipses(design, film_z_mm, np.array(radii_of), np.array(fine), points)
+        for i, e in zip(found, ell):
+            if np.isfinite(e).all() and math.pi * e[2] * e[3] < (box[i, 1] - box[i, 0]) * (
+                box[i, 3] - box[i, 2]
+            ):
+                box[i] = (e[0] - e[2], e[0] + e[2], e[1] - e[3], e[1] + e[3], 1.0, e[4])
     return box
 
 
@@ -223,8 +363,14 @@ def exit_pupil_bounds(
     ``BoundExitPupil``): per interval of ``r_max_mm / n_radii``, rays from film points on the +x
     axis at five radii of the interval through a ``grid`` x ``grid`` grid on the rear
     element's bounding square (1.5 times its clear radius, on the plane of the rear vertex) are
-    traced; the box of the passing ones is refined on a second grid over it, padded by two of
-    its cells.  numpy, float64; cached per lens and radius."""
+    traced; the box of the passing ones is refined on a second grid over it (widened where a
+    passing point lies on its border), padded by two of its cells.  Where the ellipse through the region's rim (:func:`_pupil_ellipses`: bisected
+    along 64 directions for each of the five radii, its centre moving with the radius, 1 %
+    beyond the rim points and every passing grid point) is smaller than that box, the
+    interval's region is the ellipse (``PupilBounds.ellipse``, ``dx_dr``; its bounding box at the
+    interval's start in ``x0 .. y1``): the round exit pupil of wide-22mm at f/8 then loses 2 % of
+    the samples instead of the box's 32 %, each a ray of weight 0 that adds variance.  numpy,
+    float64; cached per lens and radius."""
     design, film_z = lens.design, float(lens.film_z_mm)
     key = (design.radius_mm.tobytes(), design.thickness_mm.tobytes(), design.ior_after.tobytes())
     key += (design.aperture_diameter_mm.tobytes(), design.stop_index)
@@ -235,6 +381,8 @@ def exit_pupil_bounds(
         x1=box[:, 1].copy(),
         y0=box[:, 2].copy(),
         y1=box[:, 3].copy(),
+        ellipse=box[:, 4] > 0.5,
+        dx_dr=box[:, 5].copy(),
         rear_z_mm=design.length_mm,
         solid_angle_sr=on_axis_projected_solid_angle(design, film_z_mm=film_z),
     )
@@ -244,22 +392,58 @@ def sample_exit_pupil(
     bounds: PupilBounds, fx: Any, fy: Any, u: Any, v: Any, *, gather: Callable[..., tuple] | None = None
 ) -> tuple[Any, Any, Any]:
     """A point of the exit-pupil bounds for film points ``(fx, fy)`` mm (lens frame) from the
-    unit samples ``(u, v)``: ``(x, y)`` mm on the rear-vertex plane and the box area (mm², the
-    inverse pdf).  numpy, or Dr.Jit with ``gather(fx, fy, r, n)`` returning the box of each
-    sample's interval and the cosine and sine of its azimuth."""
+    unit samples ``(u, v)``: ``(x, y)`` mm on the rear-vertex plane and the sampled region's
+    area (mm², the inverse pdf): uniform in the interval's box, or in the ellipse inscribed in
+    it (``bounds.ellipse``, the concentric map of ``(u, v)``).  numpy, or Dr.Jit with
+    ``gather(fx, fy, r, n)`` returning the box of each sample's interval at its radius (moved by
+    ``dx_dr``), its ellipse flag (bool) and the cosine and sine of its azimuth."""
     r = _sqrt(fx * fx + fy * fy)
     n = len(bounds.x0)
     if gather is None:
         idx = np.minimum((r * (1.0 / bounds.r_step_mm)).astype(np.int64), n - 1)
-        x0, x1, y0, y1 = bounds.x0[idx], bounds.x1[idx], bounds.y0[idx], bounds.y1[idx]
+        shift = bounds.dx_dr[idx] * (r - idx * bounds.r_step_mm)
+        x0, x1, y0, y1 = bounds.x0[idx] + shift, bounds.x1[idx] + shift, bounds.y0[idx], bounds.y1[idx]
+        ell = bounds.ellipse[idx]
         pos = r > 0
         c = np.where(pos, fx / np.where(pos, r, 1.0), 1.0)
         s = np.where(pos, fy / np.where(pos, r, 1.0), 0.0)
+        select = np.where
     else:
-        x0, x1, y0, y1, c, s = gather(fx, fy, r, n)
-    bx = x0 + u * (x1 - x0)
-    by = y0 + v * (y1 - y0)
-    return bx * c - by * s, bx * s + by * c, (x1 - x0) * (y1 - y0)
+        import drjit as dr
+
+        x0, x1, y0, y1, ell, c, s = gather(fx, fy, r, n)
+        select = dr.select
+    dx, dy = _concentric_disk(u, v)
+    hx, hy = 0.5 * (x1 - x0), 0.5 * (y1 - y0)
+    bx = select(ell, (x0 + hx) + hx * dx, x0 + u * (x1 - x0))
+    by = select(ell, (y0 + hy) + hy * dy, y0 + v * (y1 - y0))
+    area = (x1 - x0) * (y1 - y0) * select(ell, 0.25 * math.pi, 1.0)
+    return bx * c - by * s, bx * s + by * c, area
+
+
+def _concentric_disk(u, v):
+    """Shirley and Chiu's concentric map of unit-square samples ``(u, v)`` to the unit disk
+    (uniform, area-preserving up to π; Mitsuba's ``square_to_uniform_disk_concentric``): numpy
+    or Dr.Jit values."""
+    if isinstance(u, (np.ndarray, np.generic, float, int)):
+        select, absolute, sin, cos = np.where, np.abs, np.sin, np.cos
+    else:
+        import drjit as dr
+
+        select, absolute = dr.select, dr.abs
+
+        def sin(p):
+            return dr.sincos(p)[0]
+
+        def cos(p):
+            return dr.sincos(p)[1]
+
+    a, b = 2.0 * u - 1.0, 2.0 * v - 1.0
+    q = absolute(a) < absolute(b)
+    r, rp = select(q, b, a), select(q, a, b)
+    phi = rp / select(r == 0.0, 1.0, r) * (0.25 * math.pi)
+    phi = select(q, 0.5 * math.pi - phi, phi)
+    return r * cos(phi), r * sin(phi)
 
 
 def sensor_dict(
@@ -335,6 +519,8 @@ def _define_class():
             b = self.bounds
             # one row (x0, x1, y0, y1) per film-radius interval: one packet gather per sample
             self.table = mi.Float(np.stack([b.x0, b.x1, b.y0, b.y1], axis=1).astype(np.float32).ravel())
+            self.ellipse = mi.Bool(np.asarray(b.ellipse, bool))
+            self.dx_dr = mi.Float(np.asarray(b.dx_dr, np.float32))
             self.m_needs_sample_3 = True
 
         def _rotate(self, x, y, z):
@@ -346,12 +532,15 @@ def _define_class():
             )
 
         def _gather(self, fx, fy, r, n):
-            idx = mi.UInt32(dr.minimum(r * (1.0 / self.bounds.r_step_mm), float(n - 1)))
+            step = self.bounds.r_step_mm
+            idx = mi.UInt32(dr.minimum(r * (1.0 / step), float(n - 1)))
             box = dr.gather(mi.Vector4f, self.table, idx)
-            x0, x1, y0, y1 = box.x, box.y, box.z, box.w
+            shift = dr.gather(mi.Float, self.dx_dr, idx) * (r - mi.Float(idx) * step)
+            x0, x1, y0, y1 = box.x + shift, box.y + shift, box.z, box.w
+            ell = dr.gather(mi.Bool, self.ellipse, idx)
             pos = r > 0.0
             inv = 1.0 / dr.select(pos, r, 1.0)
-            return x0, x1, y0, y1, dr.select(pos, fx * inv, 1.0), dr.select(pos, fy * inv, 0.0)
+            return x0, x1, y0, y1, ell, dr.select(pos, fx * inv, 1.0), dr.select(pos, fy * inv, 0.0)
 
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
             wavelengths, weight = self.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), sample1, active)

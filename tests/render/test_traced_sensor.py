@@ -158,24 +158,71 @@ def test_a_small_sphere_renders_where_the_lens_projects_it(mi, name):
 
 
 @pytest.mark.slow
-def test_the_exit_pupil_bounds_hold_every_passing_ray():
-    """pbrt's bounds are a sampled estimate: a dense random check over the rear element's whole
-    bounding square finds no passing ray outside the box of its film radius."""
+@pytest.mark.parametrize("f_number", [None, 8.0])
+def test_the_exit_pupil_bounds_hold_every_passing_ray(f_number):
+    """pbrt's bounds are a sampled estimate, and so is the rim of the pupil ellipse: a dense
+    random check over the rear element's whole bounding square finds no passing ray outside the
+    region (box or moving ellipse) of its film radius, as designed and stopped down to f/8."""
     rng = np.random.default_rng(3)
     for name in DESIGNS:
-        lens = TracedLens.from_settings(read_design(name))
+        lens = TracedLens.from_settings(read_design(name), f_number=f_number)
         fmt = _format(lens, diag_over_circle=1.05)
         r_max = traced_sensor.film_radius_max_mm(lens, fmt)
         b = traced_sensor.exit_pupil_bounds(lens, r_max_mm=r_max * (1 + 1e-6))
+        # over the rear element's bounding square (as the coarse grid); stopped down, a small
+        # pupil in that square would get few rays: over each region's box scaled by 1.5 about
+        # its centre (where the interval has a region)
         s = 1.5 * 0.5 * float(lens.design.aperture_diameter_mm[-1])
         n = 200_000
         r = rng.uniform(0, r_max, n)
         u, v = rng.uniform(-s, s, n), rng.uniform(-s, s, n)
+        if f_number is not None:
+            i = np.minimum((r / b.r_step_mm).astype(int), len(b.x0) - 1)
+            has = b.x1[i] > b.x0[i]
+            cu = 0.5 * (b.x0[i] + b.x1[i]) + b.dx_dr[i] * (r - i * b.r_step_mm)
+            u = np.where(has, cu + 0.75 * (b.x1[i] - b.x0[i]) * rng.uniform(-1, 1, n), u)
+            v = np.where(
+                has, 0.5 * (b.y0[i] + b.y1[i]) + 0.75 * (b.y1[i] - b.y0[i]) * rng.uniform(-1, 1, n), v
+            )
         alive = np.asarray(traced_sensor.backward_trace(lens, r, 0 * r, u, v)[6])
-        i = np.minimum((r / b.r_step_mm).astype(int), len(b.x0) - 1)
-        inside = (u >= b.x0[i]) & (u <= b.x1[i]) & (v >= b.y0[i]) & (v <= b.y1[i])
+        inside = b.inside(r, u, v)
         assert alive.sum() > 1000
-        assert not (alive & ~inside).any(), (name, (alive & ~inside).sum())
+        assert not (alive & ~inside).any(), (name, f_number, (alive & ~inside).sum())
+        # the dense check near the rim: the same film radii, points within 3 % of the region's
+        # rim (where a bisected rim or a grid's padding would fail first)
+        i = np.minimum((r / b.r_step_mm).astype(int), len(b.x0) - 1)
+        shift = b.dx_dr[i] * (r - i * b.r_step_mm)
+        cu, cv = 0.5 * (b.x0[i] + b.x1[i]) + shift, 0.5 * (b.y0[i] + b.y1[i])
+        t = rng.uniform(0, 2 * np.pi, n)
+        rho = rng.uniform(0.97, 1.0, n)
+        u2 = cu + rho * 0.5 * (b.x1[i] - b.x0[i]) * np.cos(t)
+        v2 = cv + rho * 0.5 * (b.y1[i] - b.y0[i]) * np.sin(t)
+        alive2 = np.asarray(traced_sensor.backward_trace(lens, r, 0 * r, u2, v2)[6])
+        assert not (alive2 & ~b.inside(r, u2, v2)).any(), (name, f_number, "rim")
+
+
+@pytest.mark.parametrize("name", ["wide-22mm", "dgauss-50mm", "telephoto-250mm"])
+def test_a_stopped_down_pupil_wastes_few_samples(name):
+    """Issue 12: a ray lost in the pupil sample has weight 0 and adds Monte Carlo variance (the
+    detector's centres on a traced render at 16 spp erred 1.5 x their σ).  At f/8 on the quick
+    scene's sensor (1200 x 800 px of 0.0196 mm, within each design's unvignetted field) the exit
+    pupil is round and the moving ellipse holds it with a 1 % margin: at least 95 % of the
+    samples pass at every film radius (the box of pbrt's bounds passed 68 % on wide-22mm: a
+    circle in its padded bounding square; measured with the ellipse 97.5-98.2 %: the margin,
+    the fit of the centre's line)."""
+    lens = TracedLens.from_settings(read_design(name), f_number=8.0)
+    fmt = Sensor(width_px=1200, height_px=800, pixel_pitch_mm=0.0196)
+    r_max = traced_sensor.film_radius_max_mm(lens, fmt)
+    b = traced_sensor.exit_pupil_bounds(lens, r_max_mm=r_max * (1 + 1e-6))
+    assert b.ellipse.all()
+    rng = np.random.default_rng(5)
+    for r_mm in np.linspace(0.0, r_max, 5):
+        n = 20_000
+        fx = np.full(n, r_mm)
+        bx, by, area = traced_sensor.sample_exit_pupil(b, fx, 0 * fx, rng.random(n), rng.random(n))
+        alive = np.asarray(traced_sensor.backward_trace(lens, fx, 0 * fx, bx, by)[6])
+        # binomial σ of the fraction at n = 20000: 0.0015; the bound is 0.95
+        assert alive.mean() >= 0.95, (name, r_mm, alive.mean())
 
 
 def test_the_sensor_refuses_thin_lens_settings(mi):

@@ -22,10 +22,13 @@ def mi():
 
 
 def test_the_sample_kernel_of_the_13_surface_design_stays_lean(mi):
-    """``sample_ray`` alone, evaluated into one kernel: 720 operations through wide-22mm (13
-    surfaces, 12 of them curved); the same sensor with ``Design.trace`` and ``** 0.5`` (which
-    Dr.Jit evaluates as ``exp2(0.5 log2 x)``, ~100 operations each) had 1242.  The bound, 800,
-    leaves 10 % for the surrounding Mitsuba code and none for a return of either."""
+    """``sample_ray`` alone, evaluated into one kernel: 821 operations through wide-22mm (13
+    surfaces, 12 of them curved): 720 for the trace and the pose, ~100 for the pupil ellipse
+    (issue 12: two more gathers, the concentric map with its sine and cosine, the selects
+    between box and ellipse); the same sensor with ``Design.trace`` and ``** 0.5`` (which
+    Dr.Jit evaluates as ``exp2(0.5 log2 x)``, ~100 operations each) had 1242 before the
+    ellipse.  The bound, 900, leaves 10 % for the surrounding Mitsuba code and none for a
+    return of either."""
     import drjit as dr
 
     lens = TracedLens.from_settings(read_design("wide-22mm"))
@@ -45,4 +48,4 @@ def test_the_sample_kernel_of_the_13_surface_design_stays_lean(mi):
     kernels = [h for h in history if h.get("type") == dr.KernelType.JIT]
     assert len(kernels) == 1
     assert np.array(weight)[0].max() > 0  # rays pass: the trace is in the kernel
-    assert kernels[0]["operation_count"] <= 800
+    assert kernels[0]["operation_count"] <= 900
