@@ -404,6 +404,12 @@ def covers(model: str, truth: LensModel, sensor: Sensor) -> bool:
 # ------------------------------------------------------------------------------- jobs
 
 
+#: the version of the fit's evaluation, part of every job's key: a rerun after a change of the
+#: statistics or the verdict (2: the F test of the residual pattern, the measured noise, the
+#: removals of a singular system) redoes the fits instead of reusing their rows
+EVALUATION_VERSION = 2
+
+
 def _sha(path: Path) -> str | None:
     from facadebench.scenes.io import sha256_file
 
@@ -442,6 +448,7 @@ def distortion_jobs(
                     "control": case,
                     "folds": int(config.folds),
                     "eccentricity": bool(config.eccentricity),
+                    "evaluation": EVALUATION_VERSION,
                 }
             )
     return jobs
@@ -504,21 +511,25 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     start = _start_camera(job, imageset, scene, out)
     groups = tuple(job["groups"])
     opts = SolverOptions(weak="drop")
+    # the free set: the candidate's groups, less what a singular system named (--ap auto's
+    # first rule, below); the a-priori σ of a removed parameter goes with it
+    free = {"ap": groups, "prior": dict(job.get("prior_sigma") or {})}
 
     def fit(images, folder):
         return run_adjustment(
             imageset,
             images=images,
             control=job["control"],
-            ap=groups,
+            ap=free["ap"],
             out=folder,
             options=opts,
             eccentricity=job["eccentricity"],
             camera=start,
-            ap_sigma=job.get("prior_sigma") or None,
+            ap_sigma=free["prior"] or None,
         )
 
-    res = fit(None, out / "adjustment")
+    removals = _fit_removing_singular(fit, out / "adjustment", free, job=job, scene=scene)
+    res = removals.pop()
     prob = res.problem
     obs = prob.observations
     idx = res.obs_index
@@ -537,15 +548,16 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     # as proj_diff (the implied rotation), on the same grid: floor ≤ proj_diff_rms_px
     floor = fit_floor_rms_px(
         job["lens_model"],
-        groups,
+        tuple(free["ap"]),  # the free set as fitted (less a singular system's removals)
         pixels=pd.pixels[ok],
         rays=rays[ok],
         sensor=sensor,
         focal_mm=scene.camera.nominal_focal_mm,
     )
 
-    # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy (not
-    # × σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)
+    # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy up to a
+    # common factor, which the F test measures from the residuals' scatter about the cell means
+    # (not σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)
     # (with a 2x2 covariance the redundancy is of the whitened pair W v: back through W^-1)
     W = obs.whitening[idx]
     rr = np.clip(res.redundancy, 1e-12, None)
@@ -553,7 +565,11 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     rsig = np.sqrt(
         np.stack([rr[:, 0] / W[:, 0, 0] ** 2 + rr[:, 1] * w01**2, rr[:, 1] / W[:, 1, 1] ** 2], axis=1)
     )
-    pattern = ds.pattern_p(pix, res.reprojection_px, rsig, sensor=sensor)
+    pt = ds.pattern_test(pix, res.reprojection_px, rsig, sensor=sensor)
+    pattern = pt.p
+    # the measured noise: the detector's σ scaled by the residuals' own scatter about the
+    # pattern test's cell means (docs/distortion.md, "The verdict rule")
+    noise_px = sigma_px * pt.noise_scale if math.isfinite(pt.noise_scale) else sigma_px
 
     ev = evaluate_points(read_points_csv(out / "adjustment" / "points.csv"), read_truth_targets(imageset))
     n_params = int(np.count_nonzero(np.diag(res.camera_cov[0]) > 0))
@@ -586,21 +602,76 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "cv_rmse_px": cv,
         "max_abs_correlation": ds.max_abs_correlation(cov),
         "insignificant_params": " ".join(insig) or "none",
+        # beside results.csv: the parameters fixed because the system was singular with them
+        "ap_removals": removals,
         "verdict": ds.verdict(
             pattern_p=pattern,
             proj_diff_rms_px=pd.rms_px,
             proj_diff_sigma_px=pd.sigma_px,
             fit_floor_rms_px=floor,
-            sigma_px=sigma_px,
+            sigma_px=noise_px,
         ),
         # beside results.csv (row.json, the report): the noise level and the predicted σ
         "sigma_px": sigma_px,
+        "noise_scale": pt.noise_scale,
+        "noise_px": noise_px,
+        "pattern_p_apriori": pt.p_apriori,
         "proj_diff_sigma_px": pd.sigma_px,
         "proj_diff_hull_sigma_px": pd.hull_sigma_px,
         "implied_rotation_deg": float(np.degrees(np.linalg.norm(pd.implied_rotation_rad))),
     }
     _write_detail(out, res, pd, fitted, truth, sensor)
     return row
+
+
+def _failure_cause(folder: Path) -> dict:
+    """The ``cause`` a failed adjustment recorded in ``folder/adjustment.json`` ({} when none)."""
+    try:
+        meta = json.loads((folder / "adjustment.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return meta.get("cause") or {} if not meta.get("ok", True) else {}
+
+
+def _fit_removing_singular(fit, folder: Path, free: dict, *, job: dict, scene: Scene) -> list:
+    """Adjust with ``fit(None, folder)``; while the normal equations are singular, fix the
+    camera parameters the singularity names (each when each is undetermined on its own, else
+    the one latest in the model's order: :func:`adjust.solver.parameters_to_drop`, the first
+    rule of ``--ap auto``), from the candidate's free set ``free`` (``{"ap": groups or
+    parameter names, "prior": {name: σ}}``, updated), and adjust again.  Returns the removals
+    (``{"parameter", "reason"}``) followed by the result; a failure that names no camera
+    parameter (no convergence: a flat valley, with its most correlated pair) raises
+    :class:`AdjustError` with its cause."""
+    from facadebench.adjust.io import AdjustError
+    from facadebench.adjust.solver import parameters_to_drop
+
+    lens = model_prior(job["lens_model"], focal_mm=scene.camera.nominal_focal_mm, sensor=scene.camera.sensor)
+    removals: list = []
+    for _ in range(len(lens.param_names)):
+        try:
+            return removals + [fit(None, folder)]
+        except AdjustError as e:
+            cause = _failure_cause(folder)
+            named = [(int(c), str(n)) for c, n in cause.get("singular") or []]
+            if not named:
+                pair = (cause.get("correlated_camera") or [None])[0]
+                if pair:
+                    raise AdjustError(
+                        f"{str(e).splitlines()[0]}; most correlated: {pair['param']} / {pair['partner']} "
+                        f"r = {float(pair['r']):+.4f}"
+                    ) from None
+                raise
+            drop = {n for _, n in parameters_to_drop(named, [lens], every=bool(cause.get("every")))}
+            names = []
+            for g in free["ap"]:
+                names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+            if not drop & set(names):
+                raise
+            free["ap"] = tuple(n for n in names if n not in drop)
+            free["prior"] = {k: v for k, v in free["prior"].items() if k not in drop}
+            why = str(e).splitlines()[0].removeprefix("adjustment failed: ")
+            removals += [{"parameter": n, "reason": why} for n in sorted(drop, key=lens.param_names.index)]
+    raise AdjustError(f"adjustment failed: still singular after fixing {len(removals)} parameters")
 
 
 def fit_floor_rms_px(

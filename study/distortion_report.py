@@ -206,21 +206,32 @@ def write_distortion_report(
     if sig:
         lines += [
             f"**Noise level of the images**: the detector's σ of the image points, median "
-            f"{np.median(sig):.4f} px (range {min(sig):.4f}–{max(sig):.4f} px over the truths).",
+            f"{np.median(sig):.4f} px (range {min(sig):.4f}–{max(sig):.4f} px over the truths); the "
+            "measured noise σ_noise (the detector's σ × the residuals' own scatter about the pattern "
+            "test's cell means, in units of their a-priori σ), per truth the smallest over its fits:",
             "",
         ]
+        for t in truths:
+            rs = [r for r in rows if r["truth_lens"] == t and r.get("noise_px") is not None]
+            if rs:
+                r = min(rs, key=lambda r: float(r["noise_px"]))
+                lines += [
+                    f"- `{t}`: σ_px {float(r['sigma_px']):.4f} px, σ_noise {float(r['noise_px']):.4f} px "
+                    f"({float(r['noise_scale']):.2f} × σ_px, `{r['model']}`)"
+                ]
+        lines += [""]
     lines += _truth_settings(out, truths)
     lines += [
         "## The rule",
         "",
-        f"With σ_px the noise level above, a model is **adequate** for a truth lens when (1) its residuals "
-        f"show no systematic pattern at {PATTERN_ALPHA:g} (`pattern_p` ≥ {PATTERN_ALPHA:g}: cell means on a "
-        "6 × 4 grid over the sensor and radial/tangential means in 5 rings against zero with their standard "
-        f"errors, one χ² test), (2) it can follow the truth lens to within {PROJ_DIFF_FRACTION:g} σ_px "
-        f"(`fit_floor_rms_px` < {PROJ_DIFF_FRACTION:g} σ_px, the noise-free best) and (3) the fitted lens "
-        "differs from the truth's over the sensor, after the implied rotation of the camera frame, by no more "
-        "than the noise explains (`proj_diff_rms_px` ≤ "
-        f"max({PROJ_DIFF_FRACTION:g} σ_px, 2 × its σ predicted from the parameter covariance)); otherwise "
+        f"With σ_noise the fit's measured noise (above), a model is **adequate** for a truth lens when (1) its "
+        f"residuals show no systematic pattern at {PATTERN_ALPHA:g} (`pattern_p` ≥ {PATTERN_ALPHA:g}: cell means "
+        "on a 6 × 4 grid over the sensor and radial/tangential means in 5 rings against zero, with standard "
+        "errors from the residuals' own scatter about them, one F test), (2) it can follow the truth lens to "
+        f"within {PROJ_DIFF_FRACTION:g} σ_noise (`fit_floor_rms_px` < {PROJ_DIFF_FRACTION:g} σ_noise, the "
+        "noise-free best) and (3) the fitted lens differs from the truth's over the sensor, after the implied "
+        "rotation of the camera frame, by no more than the noise explains (`proj_diff_rms_px` ≤ "
+        f"max({PROJ_DIFF_FRACTION:g} σ_noise, 2 × its σ predicted from the parameter covariance)); otherwise "
         "**inadequate**, with every failed condition as the reason (docs/distortion.md).",
         "",
         "## Verdicts (check-point RMSE in mm)",
@@ -253,13 +264,32 @@ def write_distortion_report(
         "proj_diff_rms_px",
         "fit_floor_rms_px",
         "pattern_p",
+        "noise_px",
         "cv_rmse_px",
         "verdict",
     ]
     lines += [
-        md_table(cols, [[_f(r[c]) if isinstance(r[c], float) else r[c] for c in cols] for r in rows]),
+        md_table(
+            cols,
+            [[_f(r.get(c)) if isinstance(r.get(c), float) else r.get(c, "—") for c in cols] for r in rows],
+        ),
         "",
     ]
+    reduced = [r for r in rows if r.get("ap_removals")]
+    if reduced:
+        lines += ["## Reduced fits", ""]
+        lines += [
+            "The candidate's full set was singular on these images; the parameters the singularity named "
+            "were fixed at their nominal values one removal at a time (the first rule of `--ap auto`), and "
+            "the row is the reduced fit's:",
+            "",
+        ]
+        for r in reduced:
+            lines += [
+                f"- `{r['truth_lens']}` `{r['model']}`: "
+                + "; ".join(f"{a['parameter']} fixed ({a['reason']})" for a in r["ap_removals"])
+            ]
+        lines += [""]
     if failures or skipped:
         lines += ["## Failures and combinations not fitted", ""]
         lines += [f"- `{f['truth_lens']}` {f.get('model') or ''}: {f['reason']}" for f in failures]

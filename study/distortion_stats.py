@@ -4,8 +4,10 @@
   the implied rotation between the two camera frames, over the sensor and over the
   observed region's convex hull, with its standard deviation predicted from the parameter
   covariance;
-* :func:`pattern_p`: a χ² test of systematic residuals (cell means over a grid on the sensor
-  and radial / tangential means in rings about the centre against zero);
+* :func:`pattern_test`, :func:`pattern_p`: an F test of systematic residuals (cell means over
+  a grid on the sensor and radial / tangential means in rings about the centre against zero,
+  their scatter against the residuals' own scatter about them: robust to a common error of
+  the a-priori σ), with the noise scale it measures;
 * :func:`aic`, :func:`bic`: information criteria from the weighted cost vᵀPv;
 * :func:`resect`, :func:`cv_folds`: the pieces of the cross-validation by images;
 * :func:`max_abs_correlation`, :func:`insignificant_params`: from the camera covariance;
@@ -14,6 +16,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,6 +31,8 @@ __all__ = [
     "proj_diff",
     "sensor_grid",
     "pattern_p",
+    "pattern_test",
+    "PatternTest",
     "aic",
     "bic",
     "cv_folds",
@@ -214,6 +219,84 @@ def _design(pixels: np.ndarray, *, sensor: Sensor, grid: tuple[int, int], rings:
     return rows
 
 
+@dataclass(frozen=True)
+class PatternTest:
+    """The residual-pattern test of :func:`pattern_test`.
+
+    ``p``: the F test's p-value (the verdict's ``pattern_p``); ``p_apriori``: the χ² test of the
+    same statistic with the a-priori σ taken as exact (over-rejects when every σ is too small
+    by a common factor); ``statistic`` = zᵀ cov(z)⁺ z (χ² units of the a-priori σ), ``rank`` its
+    degrees of freedom; ``within`` the whitened residuals' sum of squares orthogonal to the
+    cell statistics, ``dof`` its degrees of freedom; ``noise_scale`` = √(within / dof): the
+    residuals' own scatter in units of their a-priori σ, a misfit's cell means left out."""
+
+    p: float
+    p_apriori: float
+    statistic: float
+    rank: int
+    within: float
+    dof: int
+    noise_scale: float
+
+
+def pattern_test(
+    pixels: np.ndarray,
+    residuals_px: np.ndarray,
+    sigma_px: np.ndarray,
+    *,
+    sensor: Sensor,
+    grid: tuple[int, int] = (6, 4),
+    rings: int = 5,
+) -> PatternTest:
+    """The test of the hypothesis "no systematic residual pattern".
+
+    ``pixels`` (n, 2): where the residuals were observed (col, row); ``residuals_px`` (n, 2);
+    ``sigma_px`` (scalar, (n,) or (n, 2)): each residual's standard deviation under the
+    hypothesis up to one common factor (for adjustment residuals: the observation σ ×
+    √redundancy).  The statistics are the cell sums of the residuals over a ``grid``
+    (columns, rows) of cells on the sensor (col and row components) and over ``rings`` rings
+    about the sensor centre (radial and tangential components): ``z = B v``.  With ``y = v / σ``
+    the whitened residuals and ``A = B diag(σ)``, ``T = zᵀ cov(z)⁺ z = |P y|²`` (``P`` the
+    projection onto the row space of ``A``) and ``W = |y|² − T = |(I − P) y|²`` are
+    independent, ``k² χ²(rank)`` and ``k² χ²(2n − rank)`` for independent Gaussian residuals of
+    standard deviation ``k σ``, whatever ``k``: ``F = (T / rank) / (W / (2n − rank))`` is
+    ``F(rank, 2n − rank)`` — every cell mean against zero with a standard error from the
+    residuals' own scatter about the cell means, combined in one test (a one-way analysis of
+    variance of the whitened residuals).  NaN fields when nothing is observed."""
+    pixels = np.asarray(pixels, float).reshape(-1, 2)
+    v = np.asarray(residuals_px, float).reshape(-1, 2)
+    s = np.asarray(sigma_px, float)
+    s = np.broadcast_to(s[:, None] if s.ndim == 1 else s, v.shape)
+    ok = np.all(np.isfinite(v), 1) & np.all(np.isfinite(s), 1) & np.all(s > 0, 1)
+    pixels, v, s = pixels[ok], v[ok], s[ok]
+    nan = PatternTest(math.nan, math.nan, math.nan, 0, math.nan, 0, math.nan)
+    if len(v) == 0:
+        return nan
+    B = np.array(_design(pixels, sensor=sensor, grid=grid, rings=rings))
+    z = B @ v.reshape(-1)
+    C = (B * (s.reshape(-1) ** 2)) @ B.T
+    w, U = np.linalg.eigh(C)
+    keep = w > w.max() * 1e-10
+    y = (U[:, keep].T @ z) / np.sqrt(w[keep])
+    rank = int(keep.sum())
+    t = float(y @ y)
+    total = float(np.sum((v / s) ** 2))
+    dof = v.size - rank
+    within = max(total - t, 0.0)
+    if dof <= 0 or within <= 0:
+        return dataclasses.replace(nan, p_apriori=float(scipy.stats.chi2.sf(t, rank)), statistic=t, rank=rank)
+    f = (t / rank) / (within / dof)
+    return PatternTest(
+        p=float(scipy.stats.f.sf(f, rank, dof)),
+        p_apriori=float(scipy.stats.chi2.sf(t, rank)),
+        statistic=t,
+        rank=rank,
+        within=within,
+        dof=dof,
+        noise_scale=math.sqrt(within / dof),
+    )
+
+
 def pattern_p(
     pixels: np.ndarray,
     residuals_px: np.ndarray,
@@ -223,32 +306,9 @@ def pattern_p(
     grid: tuple[int, int] = (6, 4),
     rings: int = 5,
 ) -> float:
-    """P-value of the hypothesis "no systematic residual pattern".
-
-    ``pixels`` (n, 2): where the residuals were observed (col, row); ``residuals_px`` (n, 2);
-    ``sigma_px`` (scalar, (n,) or (n, 2)): each residual's standard deviation under the hypothesis
-    (for adjustment residuals: the observation σ × σ0 × √redundancy).  The statistics are the
-    cell sums of the residuals over a ``grid`` (columns, rows) of cells on the sensor (col and
-    row components) and over ``rings`` rings about the sensor centre (radial and tangential
-    components); with the stacked statistic ``z = B v``, independent residuals give
-    ``cov(z) = B diag(σ²) Bᵀ`` and ``zᵀ cov(z)⁺ z ~ χ²(rank)``: exact for Gaussian white
-    noise, every cell mean tested against zero with its standard error, combined in one test.
-    NaN when nothing is observed."""
-    pixels = np.asarray(pixels, float).reshape(-1, 2)
-    v = np.asarray(residuals_px, float).reshape(-1, 2)
-    s = np.asarray(sigma_px, float)
-    s = np.broadcast_to(s[:, None] if s.ndim == 1 else s, v.shape)
-    ok = np.all(np.isfinite(v), 1) & np.all(np.isfinite(s), 1) & np.all(s > 0, 1)
-    pixels, v, s = pixels[ok], v[ok], s[ok]
-    if len(v) == 0:
-        return math.nan
-    B = np.array(_design(pixels, sensor=sensor, grid=grid, rings=rings))
-    z = B @ v.reshape(-1)
-    C = (B * (s.reshape(-1) ** 2)) @ B.T
-    w, U = np.linalg.eigh(C)
-    keep = w > w.max() * 1e-10
-    y = (U[:, keep].T @ z) / np.sqrt(w[keep])
-    return float(scipy.stats.chi2.sf(float(y @ y), int(keep.sum())))
+    """P-value of the hypothesis "no systematic residual pattern": :func:`pattern_test`'s F
+    test (same arguments; ``sigma_px`` up to a common factor)."""
+    return pattern_test(pixels, residuals_px, sigma_px, sensor=sensor, grid=grid, rings=rings).p
 
 
 def aic(weighted_cost: float, n_params: int) -> float:
@@ -344,7 +404,8 @@ def verdict(
     alpha: float = PATTERN_ALPHA,
     fraction: float = PROJ_DIFF_FRACTION,
 ) -> str:
-    """The study's rule: ``"adequate"`` when
+    """The study's rule: ``"adequate"`` when (``sigma_px``: the observation noise σ, px; the
+    study passes the measured noise, the detector's σ × :attr:`PatternTest.noise_scale`)
 
     1. the residuals show no systematic pattern at level ``alpha`` (``pattern_p ≥ alpha``),
     2. the model can follow the truth lens to within ``fraction`` of the observation noise σ

@@ -15,6 +15,7 @@ from facadebench.study.distortion_stats import (
     insignificant_params,
     max_abs_correlation,
     pattern_p,
+    pattern_test,
     proj_diff,
     resect,
     sensor_grid,
@@ -82,6 +83,32 @@ def test_pattern_p_is_uniform_on_white_noise():
     lo, hi = scipy.stats.binom.ppf([0.0005, 0.9995], seeds, 0.05)
     assert lo <= np.sum(ps < 0.05) <= hi
     assert scipy.stats.kstest(ps, "uniform").pvalue > 1e-3
+
+
+def test_pattern_p_is_uniform_when_every_sigma_is_too_small_by_a_common_factor():
+    """Issue 12: the detector's σ of a traced render is 1.2-1.8 x too small (Monte Carlo render
+    noise it does not model), and a test with the a-priori σ as exact rejects white noise.  The
+    F test's standard errors come from the residuals' own scatter: its p-value stays uniform,
+    and the noise scale it measures is the factor."""
+    rng = np.random.default_rng(7)
+    seeds = 200
+    ps, pa, k = [], [], []
+    for _ in range(seeds):
+        pix = _points(300, rng)
+        sigma = rng.uniform(0.05, 0.2, 300)
+        t = pattern_test(pix, 1.7 * rng.normal(size=(300, 2)) * sigma[:, None], sigma, sensor=SENSOR)
+        ps.append(t.p)
+        pa.append(t.p_apriori)
+        k.append(t.noise_scale)
+    ps = np.array(ps)
+    # as test_pattern_p_is_uniform_on_white_noise: Binomial(200, 0.05) range, KS at 0.1 %
+    lo, hi = scipy.stats.binom.ppf([0.0005, 0.9995], seeds, 0.05)
+    assert lo <= np.sum(ps < 0.05) <= hi
+    assert scipy.stats.kstest(ps, "uniform").pvalue > 1e-3
+    # the a-priori χ² test rejects most of them at 1 % (χ²(58) scaled by 1.7² = 2.9)
+    assert np.mean(np.array(pa) < 0.01) > 0.9
+    # √(W / dof) with dof ≈ 540: relative σ 1/√(2 · 540) = 3 %; the mean of 200 within 1 %
+    assert np.mean(k) == pytest.approx(1.7, rel=0.01)
 
 
 def test_pattern_p_finds_a_radial_pattern_of_a_third_sigma():
