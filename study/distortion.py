@@ -55,6 +55,7 @@ __all__ = [
     "distortion_jobs",
     "distortion_job",
     "fit_floor_rms_px",
+    "judge_rows",
     "run_distortion_study",
 ]
 
@@ -566,10 +567,6 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         np.stack([rr[:, 0] / W[:, 0, 0] ** 2 + rr[:, 1] * w01**2, rr[:, 1] / W[:, 1, 1] ** 2], axis=1)
     )
     pt = ds.pattern_test(pix, res.reprojection_px, rsig, sensor=sensor)
-    pattern = pt.p
-    # the measured noise: the detector's σ scaled by the residuals' own scatter about the
-    # pattern test's cell means (docs/distortion.md, "The verdict rule")
-    noise_px = sigma_px * pt.noise_scale if math.isfinite(pt.noise_scale) else sigma_px
 
     ev = evaluate_points(read_points_csv(out / "adjustment" / "points.csv"), read_truth_targets(imageset))
     n_params = int(np.count_nonzero(np.diag(res.camera_cov[0]) > 0))
@@ -596,7 +593,9 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "proj_diff_hull_rms_px": pd.hull_rms_px,
         "proj_diff_hull_max_px": pd.hull_max_px,
         "fit_floor_rms_px": floor,
-        "pattern_p": pattern,
+        # judged per truth against the truth's measured noise (judge_rows): until then, this
+        # fit's own F test
+        "pattern_p": pt.p,
         "aic": ds.aic(cost, n_params),
         "bic": ds.bic(cost, n_params, 2 * len(idx)),
         "cv_rmse_px": cv,
@@ -604,24 +603,62 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "insignificant_params": " ".join(insig) or "none",
         # beside results.csv: the parameters fixed because the system was singular with them
         "ap_removals": removals,
-        "verdict": ds.verdict(
-            pattern_p=pattern,
-            proj_diff_rms_px=pd.rms_px,
-            proj_diff_sigma_px=pd.sigma_px,
-            fit_floor_rms_px=floor,
-            sigma_px=noise_px,
-        ),
+        "verdict": "",  # judge_rows
         # beside results.csv (row.json, the report): the noise level and the predicted σ
         "sigma_px": sigma_px,
-        "noise_scale": pt.noise_scale,
-        "noise_px": noise_px,
+        "redundancy": int(res.redundancy_total),
+        "pattern_statistic": pt.statistic,
+        "pattern_rank": pt.rank,
+        "pattern_p_within": pt.p,
         "pattern_p_apriori": pt.p_apriori,
+        "within_noise_scale": pt.noise_scale,
         "proj_diff_sigma_px": pd.sigma_px,
         "proj_diff_hull_sigma_px": pd.hull_sigma_px,
         "implied_rotation_deg": float(np.degrees(np.linalg.norm(pd.implied_rotation_rad))),
     }
     _write_detail(out, res, pd, fitted, truth, sensor)
     return row
+
+
+def judge_rows(rows: list[dict]) -> list[dict]:
+    """The rows with ``pattern_p``, the measured noise and the ``verdict`` of the study's rule
+    (docs/distortion.md, "The verdict rule"), judged per truth lens: the truth's noise is
+    measured by the σ0 of its best fit (the smallest σ0 among its fits: the residuals nearest
+    to pure noise; ``noise_model``, ``noise_scale`` = that σ0 with its redundancy as degrees
+    of freedom, ``noise_px`` = σ0 × the detector's median σ); each fit's pattern statistic is
+    tested against that scale (:func:`~facadebench.study.distortion_stats.pattern_p_against`),
+    and the verdict's noise σ is ``noise_px``.  Pure: the rows read from ``row.json`` are
+    judged again on every run."""
+    from facadebench.study import distortion_stats as ds
+
+    best: dict[str, dict] = {}
+    for r in rows:
+        t = r["truth_lens"]
+        if math.isfinite(r["sigma0"]) and (t not in best or r["sigma0"] < best[t]["sigma0"]):
+            best[t] = r
+    out = []
+    for r in rows:
+        ref = best.get(r["truth_lens"])
+        r = dict(r)
+        if ref is None or "pattern_statistic" not in r:
+            out.append(r)
+            continue
+        k, dof = float(ref["sigma0"]), float(ref.get("redundancy", math.inf))
+        r["noise_model"] = ref["model"]
+        r["noise_scale"] = k
+        r["noise_px"] = k * float(r["sigma_px"])
+        r["pattern_p"] = ds.pattern_p_against(
+            float(r["pattern_statistic"]), int(r["pattern_rank"]), noise_scale=k, noise_dof=dof
+        )
+        r["verdict"] = ds.verdict(
+            pattern_p=r["pattern_p"],
+            proj_diff_rms_px=r["proj_diff_rms_px"],
+            proj_diff_sigma_px=r["proj_diff_sigma_px"],
+            fit_floor_rms_px=r["fit_floor_rms_px"],
+            sigma_px=r["noise_px"],
+        )
+        out.append(r)
+    return out
 
 
 def _failure_cause(folder: Path) -> dict:
@@ -640,8 +677,8 @@ def _fit_removing_singular(fit, folder: Path, free: dict, *, job: dict, scene: S
     rule of ``--ap auto``), from the candidate's free set ``free`` (``{"ap": groups or
     parameter names, "prior": {name: σ}}``, updated), and adjust again.  Returns the removals
     (``{"parameter", "reason"}``) followed by the result; a failure that names no camera
-    parameter (no convergence: a flat valley, with its most correlated pair) raises
-    :class:`AdjustError` with its cause."""
+    parameter (no convergence: a flat valley, its reason naming the most correlated pair)
+    raises :class:`AdjustError`, with the removals made before it."""
     from facadebench.adjust.io import AdjustError
     from facadebench.adjust.solver import parameters_to_drop
 
@@ -654,12 +691,11 @@ def _fit_removing_singular(fit, folder: Path, free: dict, *, job: dict, scene: S
             cause = _failure_cause(folder)
             named = [(int(c), str(n)) for c, n in cause.get("singular") or []]
             if not named:
-                pair = (cause.get("correlated_camera") or [None])[0]
-                if pair:
-                    raise AdjustError(
-                        f"{str(e).splitlines()[0]}; most correlated: {pair['param']} / {pair['partner']} "
-                        f"r = {float(pair['r']):+.4f}"
-                    ) from None
+                # no convergence (its reason names the most correlated pair: the valley), a
+                # datum defect, ...: a listed failure, after the removals made so far
+                if removals:
+                    fixed = ", ".join(a["parameter"] for a in removals)
+                    raise AdjustError(f"{str(e).splitlines()[0]} (after fixing {fixed}: singular)") from None
                 raise
             drop = {n for _, n in parameters_to_drop(named, [lens], every=bool(cause.get("every")))}
             names = []
@@ -882,7 +918,16 @@ def run_distortion_study(
         if own:
             ex.close()
     seconds["fit"] = time.perf_counter() - t0
-    rows = [r for r in results if r.get("ok")]
+    rows = judge_rows([r for r in results if r.get("ok")])
+    # each fit's record gets its judged row (pattern_p, the measured noise, the verdict); its
+    # key is kept, so a rerun still reuses it and judges it again
+    by_out = {(j["truth_lens"], j["model"]): Path(j["out"]) for j in jobs}
+    for r in rows:
+        folder = by_out.get((r["truth_lens"], r["model"]))
+        if folder is not None and (folder / "row.json").is_file():
+            rec = json.loads((folder / "row.json").read_text())
+            if rec.get("row") != r:
+                atomic_write_json(folder / "row.json", {**rec, "row": r})
     failures += [r for r in results if not r.get("ok")]
     write_distortion_results(out / "results.csv", rows)
     t0 = time.perf_counter()

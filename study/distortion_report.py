@@ -207,8 +207,8 @@ def write_distortion_report(
         lines += [
             f"**Noise level of the images**: the detector's σ of the image points, median "
             f"{np.median(sig):.4f} px (range {min(sig):.4f}–{max(sig):.4f} px over the truths); the "
-            "measured noise σ_noise (the detector's σ × the residuals' own scatter about the pattern "
-            "test's cell means, in units of their a-priori σ), per truth the smallest over its fits:",
+            "measured noise σ_noise per truth: the detector's σ × the σ0 of the truth's best fit (the "
+            "smallest σ0 of its fits):",
             "",
         ]
         for t in truths:
@@ -217,17 +217,17 @@ def write_distortion_report(
                 r = min(rs, key=lambda r: float(r["noise_px"]))
                 lines += [
                     f"- `{t}`: σ_px {float(r['sigma_px']):.4f} px, σ_noise {float(r['noise_px']):.4f} px "
-                    f"({float(r['noise_scale']):.2f} × σ_px, `{r['model']}`)"
+                    f"(σ0 {float(r['noise_scale']):.2f} of `{r['noise_model']}`)"
                 ]
         lines += [""]
     lines += _truth_settings(out, truths)
     lines += [
         "## The rule",
         "",
-        f"With σ_noise the fit's measured noise (above), a model is **adequate** for a truth lens when (1) its "
+        f"With σ_noise the truth's measured noise (above), a model is **adequate** for a truth lens when (1) its "
         f"residuals show no systematic pattern at {PATTERN_ALPHA:g} (`pattern_p` ≥ {PATTERN_ALPHA:g}: cell means "
         "on a 6 × 4 grid over the sensor and radial/tangential means in 5 rings against zero, with standard "
-        "errors from the residuals' own scatter about them, one F test), (2) it can follow the truth lens to "
+        "errors from the a-priori σ scaled by the truth's measured σ0, one F test), (2) it can follow the truth lens to "
         f"within {PROJ_DIFF_FRACTION:g} σ_noise (`fit_floor_rms_px` < {PROJ_DIFF_FRACTION:g} σ_noise, the "
         "noise-free best) and (3) the fitted lens differs from the truth's over the sensor, after the implied "
         "rotation of the camera frame, by no more than the noise explains (`proj_diff_rms_px` ≤ "

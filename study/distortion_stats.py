@@ -32,6 +32,7 @@ __all__ = [
     "sensor_grid",
     "pattern_p",
     "pattern_test",
+    "pattern_p_against",
     "PatternTest",
     "aic",
     "bic",
@@ -248,7 +249,8 @@ def pattern_test(
     grid: tuple[int, int] = (6, 4),
     rings: int = 5,
 ) -> PatternTest:
-    """The test of the hypothesis "no systematic residual pattern".
+    """The test of the hypothesis "no systematic residual pattern" (:func:`pattern_p_against`
+    tests the same statistic against a noise scale measured elsewhere).
 
     ``pixels`` (n, 2): where the residuals were observed (col, row); ``residuals_px`` (n, 2);
     ``sigma_px`` (scalar, (n,) or (n, 2)): each residual's standard deviation under the
@@ -295,6 +297,19 @@ def pattern_test(
         dof=dof,
         noise_scale=math.sqrt(within / dof),
     )
+
+
+def pattern_p_against(statistic: float, rank: int, *, noise_scale: float, noise_dof: float) -> float:
+    """P-value of a residual-pattern statistic ``T`` (:attr:`PatternTest.statistic`, χ² units of
+    the a-priori σ, ``rank`` degrees of freedom) against a noise scale ``k`` measured elsewhere
+    with ``noise_dof`` degrees of freedom (``k²`` a χ²(dof)/dof estimate, e.g. σ0² of another
+    adjustment of the same observations): ``(T / rank) / k² ~ F(rank, dof)``; with
+    ``noise_dof`` inf the χ²(rank) test of ``T / k²``.  NaN for a NaN statistic or scale."""
+    if not (math.isfinite(statistic) and math.isfinite(noise_scale) and noise_scale > 0 and rank > 0):
+        return math.nan
+    if math.isinf(noise_dof):
+        return float(scipy.stats.chi2.sf(statistic / noise_scale**2, rank))
+    return float(scipy.stats.f.sf((statistic / rank) / noise_scale**2, rank, noise_dof))
 
 
 def pattern_p(

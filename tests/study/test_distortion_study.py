@@ -16,10 +16,13 @@ from facadebench.study.executor import LocalExecutor
 # folds.  At 8 spp opencv-8 on the rational truth does not converge in 50 iterations on this
 # nine-image network (k1 and k4 correlated +1.0000: the rational terms' valley), a listed
 # failure with that reason; at 16 spp it converges.
+# SINGULAR: K1-K2 with P3, P4 free but P1, P2 fixed at 0 (P3, P4 scale them: zero columns):
+# a singular set, reduced to K1-K2 by fixing what the singularity names (--ap auto's first rule)
+SINGULAR = "brown:c+principal_point+k1_per_mm2+k2_per_mm4+p3_per_mm2+p4_per_mm4"
 CONFIG = DistortionConfig(
     scene="quick",
     truths=("brown", "opencv"),
-    models=("brown-k1k3p1p2", "opencv-8", "brown-k1k2"),
+    models=("brown-k1k3p1p2", "opencv-8", "brown-k1k2", SINGULAR),
     spp=16,
     folds=2,
 )
@@ -38,7 +41,13 @@ def _rows(out):
 
 
 def _detail(out, truth, model):
-    return json.loads((out / "truths" / truth / "fits" / model / "row.json").read_text())["row"]
+    """The judged row of (truth, model) in its fit's row.json (the fit folder's name is the
+    label made safe for a file name)."""
+    for path in out.glob("truths/*/fits/*/row.json"):
+        row = json.loads(path.read_text())["row"]
+        if row["truth_lens"] == truth and row["model"] == model:
+            return row
+    raise AssertionError(f"no row.json of {truth} / {model}")
 
 
 @pytest.mark.slow
@@ -85,6 +94,67 @@ def test_a_model_that_cannot_follow_the_truth_is_inadequate_and_the_pattern_says
     r = _detail(out, "opencv", "brown-k1k2")
     assert r["verdict"].startswith("inadequate") and "pattern" in r["verdict"]
     assert r["pattern_p"] < 0.01
+
+
+@pytest.mark.slow
+def test_a_singular_candidate_set_becomes_a_reduced_fit_with_its_removals(study):
+    """Issue 12 (with issue 16's --ap auto): P3, P4 free while P1 = P2 = 0 are undetermined on
+    their own; the fit fixes both (each named by the singularity) and is K1-K2's fit, reported
+    with the removals, not a failure."""
+    out, res = study
+    assert not [f for f in res.failures if f.get("model") == SINGULAR]
+    for truth in CONFIG.truths:
+        r, k1k2 = _detail(out, truth, SINGULAR), _detail(out, truth, "brown-k1k2")
+        assert [a["parameter"] for a in r["ap_removals"]] == ["p3_per_mm2", "p4_per_mm4"]
+        assert all("singular" in a["reason"] for a in r["ap_removals"])
+        assert r["n_params"] == k1k2["n_params"] == 5
+        # the same free set on the same observations from the same start: the same adjustment
+        assert r["sigma0"] == pytest.approx(k1k2["sigma0"], rel=1e-9)
+        assert r["fit_floor_rms_px"] == pytest.approx(k1k2["fit_floor_rms_px"], rel=1e-6)
+    assert "p3_per_mm2 fixed" in (out / "report.md").read_text()
+
+
+# the traced wide-angle (wide-22mm scaled to the quick scene's 20 mm, f/8, focused on the
+# network), K1-K2 and the model that follows it; --quick's 16 spp, 2 folds
+WIDE = DistortionConfig(
+    scene="quick", truths=("wide-22mm@scene",), models=("brown-k1k2", "brown-k1k3p1p2"), spp=16, folds=2
+)
+
+
+@pytest.fixture(scope="module")
+def wide(tmp_path_factory):
+    out = tmp_path_factory.mktemp("distortion_wide")
+    with LocalExecutor(2) as ex:
+        res = run_distortion_study(WIDE, out, progress=False, executor=ex)
+    return out, res
+
+
+@pytest.mark.slow
+def test_k1k2_on_the_traced_wide_angle_is_judged_at_the_noise_of_the_images(wide):
+    """The issue's "K1-K2 only on the traced wide-angle is inadequate" does not hold at --quick's
+    noise, and the verdict says why: K1-K2 follows wide-22mm at 20 mm on the 1200 x 800 px
+    sensor to 0.004 px RMS noise-free (its floor; 0.0004 px with K3, P1, P2), a fifth of the
+    noise σ of these images (0.022 px measured), and 180 image points cannot show a pattern of
+    that size (a cell mean's standard error is ~0.008 px).  Before issue 12's pupil ellipse
+    and F test it came out inadequate by pattern_p = 0.003 alone: the render's Monte Carlo
+    noise, 1.5-1.8 x the detector's σ, read as a pattern (docs/distortion.md)."""
+    out, res = wide
+    assert not res.failures
+    k1k2, full = (
+        _detail(out, "wide-22mm@scene", "brown-k1k2"),
+        _detail(out, "wide-22mm@scene", "brown-k1k3p1p2"),
+    )
+    # the noise of the traced images is measured, not the σ model's: σ0 of the best fit
+    # (1.14-1.16 at 16 spp with the pupil ellipse; 1.7 before)
+    assert 1.0 <= k1k2["noise_scale"] < 1.4
+    # K1-K2 has a misfit, but below half the noise: it can follow the lens at this noise
+    assert k1k2["fit_floor_rms_px"] > 5 * full["fit_floor_rms_px"]
+    assert k1k2["fit_floor_rms_px"] < 0.5 * k1k2["noise_px"]
+    # and the residuals show no pattern (F test against the measured noise); both adequate
+    for r in (k1k2, full):
+        assert r["pattern_p"] >= 0.01
+        assert r["verdict"] == "adequate", r["verdict"]
+        assert r["fit_floor_rms_px"] <= r["proj_diff_rms_px"]
 
 
 @pytest.mark.slow
