@@ -21,6 +21,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -557,8 +558,8 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     )
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy up to a
-    # common factor, which the F test measures from the residuals' scatter about the cell means
-    # (not σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)
+    # common factor, which judge_rows takes from the truth's best fit (σ0 of the fit of smallest
+    # σ0; not this fit's own: a misfit that inflates σ0 would hide its own pattern)
     # (with a 2x2 covariance the redundancy is of the whitened pair W v: back through W^-1)
     W = obs.whitening[idx]
     rr = np.clip(res.redundancy, 1e-12, None)
@@ -670,7 +671,9 @@ def _failure_cause(folder: Path) -> dict:
     return meta.get("cause") or {} if not meta.get("ok", True) else {}
 
 
-def _fit_removing_singular(fit, folder: Path, free: dict, *, job: dict, scene: Scene) -> list:
+def _fit_removing_singular(
+    fit: Callable[[Any, Path], Any], folder: Path, free: dict, *, job: dict, scene: Scene
+) -> list:
     """Adjust with ``fit(None, folder)``; while the normal equations are singular, fix the
     camera parameters the singularity names (each when each is undetermined on its own, else
     the one latest in the model's order: :func:`adjust.solver.parameters_to_drop`, the first
