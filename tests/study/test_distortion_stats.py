@@ -15,6 +15,7 @@ from facadebench.study.distortion_stats import (
     insignificant_params,
     max_abs_correlation,
     pattern_p,
+    pattern_p_against,
     pattern_test,
     proj_diff,
     resect,
@@ -92,7 +93,7 @@ def test_pattern_p_is_uniform_when_every_sigma_is_too_small_by_a_common_factor()
     and the noise scale it measures is the factor."""
     rng = np.random.default_rng(7)
     seeds = 200
-    ps, pa, k = [], [], []
+    ps, pa, pk, k = [], [], [], []
     for _ in range(seeds):
         pix = _points(300, rng)
         sigma = rng.uniform(0.05, 0.2, 300)
@@ -100,11 +101,13 @@ def test_pattern_p_is_uniform_when_every_sigma_is_too_small_by_a_common_factor()
         ps.append(t.p)
         pa.append(t.p_apriori)
         k.append(t.noise_scale)
-    ps = np.array(ps)
+        # the study's test: the statistic against a scale measured elsewhere (here the true one)
+        pk.append(pattern_p_against(t.statistic, t.rank, noise_scale=1.7, noise_dof=math.inf))
     # as test_pattern_p_is_uniform_on_white_noise: Binomial(200, 0.05) range, KS at 0.1 %
     lo, hi = scipy.stats.binom.ppf([0.0005, 0.9995], seeds, 0.05)
-    assert lo <= np.sum(ps < 0.05) <= hi
-    assert scipy.stats.kstest(ps, "uniform").pvalue > 1e-3
+    for p in (np.array(ps), np.array(pk)):
+        assert lo <= np.sum(p < 0.05) <= hi
+        assert scipy.stats.kstest(p, "uniform").pvalue > 1e-3
     # the a-priori χ² test rejects most of them at 1 % (χ²(58) scaled by 1.7² = 2.9)
     assert np.mean(np.array(pa) < 0.01) > 0.9
     # √(W / dof) with dof ≈ 540: relative σ 1/√(2 · 540) = 3 %; the mean of 200 within 1 %
