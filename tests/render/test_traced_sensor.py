@@ -201,6 +201,7 @@ def test_the_exit_pupil_bounds_hold_every_passing_ray(f_number):
         assert not (alive2 & ~b.inside(r, u2, v2)).any(), (name, f_number, "rim")
 
 
+@pytest.mark.slow  # 3-4 s each: the bounds of each stopped-down design (1.9 s) and 100 000 traces
 @pytest.mark.parametrize("name", ["wide-22mm", "dgauss-50mm", "telephoto-250mm"])
 def test_a_stopped_down_pupil_wastes_few_samples(name):
     """Issue 12: a ray lost in the pupil sample has weight 0 and adds Monte Carlo variance (the
