@@ -21,6 +21,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -55,6 +56,7 @@ __all__ = [
     "distortion_jobs",
     "distortion_job",
     "fit_floor_rms_px",
+    "judge_rows",
     "run_distortion_study",
 ]
 
@@ -404,6 +406,12 @@ def covers(model: str, truth: LensModel, sensor: Sensor) -> bool:
 # ------------------------------------------------------------------------------- jobs
 
 
+#: the version of the fit's evaluation, part of every job's key: a rerun after a change of the
+#: statistics or the verdict (2: the F test of the residual pattern, the measured noise, the
+#: removals of a singular system) redoes the fits instead of reusing their rows
+EVALUATION_VERSION = 2
+
+
 def _sha(path: Path) -> str | None:
     from facadebench.scenes.io import sha256_file
 
@@ -442,6 +450,7 @@ def distortion_jobs(
                     "control": case,
                     "folds": int(config.folds),
                     "eccentricity": bool(config.eccentricity),
+                    "evaluation": EVALUATION_VERSION,
                 }
             )
     return jobs
@@ -504,21 +513,25 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     start = _start_camera(job, imageset, scene, out)
     groups = tuple(job["groups"])
     opts = SolverOptions(weak="drop")
+    # the free set: the candidate's groups, less what a singular system named (--ap auto's
+    # first rule, below); the a-priori σ of a removed parameter goes with it
+    free = {"ap": groups, "prior": dict(job.get("prior_sigma") or {})}
 
     def fit(images, folder):
         return run_adjustment(
             imageset,
             images=images,
             control=job["control"],
-            ap=groups,
+            ap=free["ap"],
             out=folder,
             options=opts,
             eccentricity=job["eccentricity"],
             camera=start,
-            ap_sigma=job.get("prior_sigma") or None,
+            ap_sigma=free["prior"] or None,
         )
 
-    res = fit(None, out / "adjustment")
+    removals = _fit_removing_singular(fit, out / "adjustment", free, job=job, scene=scene)
+    res = removals.pop()
     prob = res.problem
     obs = prob.observations
     idx = res.obs_index
@@ -537,15 +550,16 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     # as proj_diff (the implied rotation), on the same grid: floor ≤ proj_diff_rms_px
     floor = fit_floor_rms_px(
         job["lens_model"],
-        groups,
+        tuple(free["ap"]),  # the free set as fitted (less a singular system's removals)
         pixels=pd.pixels[ok],
         rays=rays[ok],
         sensor=sensor,
         focal_mm=scene.camera.nominal_focal_mm,
     )
 
-    # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy (not
-    # × σ0: a misfit that inflates σ0 would hide its own pattern; chi2_p tests σ0)
+    # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy up to a
+    # common factor, which judge_rows takes from the truth's best fit (σ0 of the fit of smallest
+    # σ0; not this fit's own: a misfit that inflates σ0 would hide its own pattern)
     # (with a 2x2 covariance the redundancy is of the whitened pair W v: back through W^-1)
     W = obs.whitening[idx]
     rr = np.clip(res.redundancy, 1e-12, None)
@@ -553,7 +567,7 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     rsig = np.sqrt(
         np.stack([rr[:, 0] / W[:, 0, 0] ** 2 + rr[:, 1] * w01**2, rr[:, 1] / W[:, 1, 1] ** 2], axis=1)
     )
-    pattern = ds.pattern_p(pix, res.reprojection_px, rsig, sensor=sensor)
+    pt = ds.pattern_test(pix, res.reprojection_px, rsig, sensor=sensor)
 
     ev = evaluate_points(read_points_csv(out / "adjustment" / "points.csv"), read_truth_targets(imageset))
     n_params = int(np.count_nonzero(np.diag(res.camera_cov[0]) > 0))
@@ -580,27 +594,123 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "proj_diff_hull_rms_px": pd.hull_rms_px,
         "proj_diff_hull_max_px": pd.hull_max_px,
         "fit_floor_rms_px": floor,
-        "pattern_p": pattern,
+        # judged per truth against the truth's measured noise (judge_rows): until then, this
+        # fit's own F test
+        "pattern_p": pt.p,
         "aic": ds.aic(cost, n_params),
         "bic": ds.bic(cost, n_params, 2 * len(idx)),
         "cv_rmse_px": cv,
         "max_abs_correlation": ds.max_abs_correlation(cov),
         "insignificant_params": " ".join(insig) or "none",
-        "verdict": ds.verdict(
-            pattern_p=pattern,
-            proj_diff_rms_px=pd.rms_px,
-            proj_diff_sigma_px=pd.sigma_px,
-            fit_floor_rms_px=floor,
-            sigma_px=sigma_px,
-        ),
+        # beside results.csv: the parameters fixed because the system was singular with them
+        "ap_removals": removals,
+        "verdict": "",  # judge_rows
         # beside results.csv (row.json, the report): the noise level and the predicted σ
         "sigma_px": sigma_px,
+        "redundancy": int(res.redundancy_total),
+        "pattern_statistic": pt.statistic,
+        "pattern_rank": pt.rank,
+        "pattern_p_within": pt.p,
+        "pattern_p_apriori": pt.p_apriori,
+        "within_noise_scale": pt.noise_scale,
         "proj_diff_sigma_px": pd.sigma_px,
         "proj_diff_hull_sigma_px": pd.hull_sigma_px,
         "implied_rotation_deg": float(np.degrees(np.linalg.norm(pd.implied_rotation_rad))),
     }
     _write_detail(out, res, pd, fitted, truth, sensor)
     return row
+
+
+def judge_rows(rows: list[dict]) -> list[dict]:
+    """The rows with ``pattern_p``, the measured noise and the ``verdict`` of the study's rule
+    (docs/distortion.md, "The verdict rule"), judged per truth lens: the truth's noise is
+    measured by the σ0 of its best fit (the smallest σ0 among its fits: the residuals nearest
+    to pure noise; ``noise_model``, ``noise_scale`` = that σ0 with its redundancy as degrees
+    of freedom, ``noise_px`` = σ0 × the detector's median σ); each fit's pattern statistic is
+    tested against that scale (:func:`~facadebench.study.distortion_stats.pattern_p_against`),
+    and the verdict's noise σ is ``noise_px``.  Pure: the rows read from ``row.json`` are
+    judged again on every run."""
+    from facadebench.study import distortion_stats as ds
+
+    best: dict[str, dict] = {}
+    for r in rows:
+        t = r["truth_lens"]
+        if math.isfinite(r["sigma0"]) and (t not in best or r["sigma0"] < best[t]["sigma0"]):
+            best[t] = r
+    out = []
+    for r in rows:
+        ref = best.get(r["truth_lens"])
+        r = dict(r)
+        if ref is None or "pattern_statistic" not in r:
+            out.append(r)
+            continue
+        k, dof = float(ref["sigma0"]), float(ref.get("redundancy", math.inf))
+        r["noise_model"] = ref["model"]
+        r["noise_scale"] = k
+        r["noise_px"] = k * float(r["sigma_px"])
+        r["pattern_p"] = ds.pattern_p_against(
+            float(r["pattern_statistic"]), int(r["pattern_rank"]), noise_scale=k, noise_dof=dof
+        )
+        r["verdict"] = ds.verdict(
+            pattern_p=r["pattern_p"],
+            proj_diff_rms_px=r["proj_diff_rms_px"],
+            proj_diff_sigma_px=r["proj_diff_sigma_px"],
+            fit_floor_rms_px=r["fit_floor_rms_px"],
+            sigma_px=r["noise_px"],
+        )
+        out.append(r)
+    return out
+
+
+def _failure_cause(folder: Path) -> dict:
+    """The ``cause`` a failed adjustment recorded in ``folder/adjustment.json`` ({} when none)."""
+    try:
+        meta = json.loads((folder / "adjustment.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return meta.get("cause") or {} if not meta.get("ok", True) else {}
+
+
+def _fit_removing_singular(
+    fit: Callable[[Any, Path], Any], folder: Path, free: dict, *, job: dict, scene: Scene
+) -> list:
+    """Adjust with ``fit(None, folder)``; while the normal equations are singular, fix the
+    camera parameters the singularity names (each when each is undetermined on its own, else
+    the one latest in the model's order: :func:`adjust.solver.parameters_to_drop`, the first
+    rule of ``--ap auto``), from the candidate's free set ``free`` (``{"ap": groups or
+    parameter names, "prior": {name: σ}}``, updated), and adjust again.  Returns the removals
+    (``{"parameter", "reason"}``) followed by the result; a failure that names no camera
+    parameter (no convergence: a flat valley, its reason naming the most correlated pair)
+    raises :class:`AdjustError`, with the removals made before it."""
+    from facadebench.adjust.io import AdjustError
+    from facadebench.adjust.solver import parameters_to_drop
+
+    lens = model_prior(job["lens_model"], focal_mm=scene.camera.nominal_focal_mm, sensor=scene.camera.sensor)
+    removals: list = []
+    for _ in range(len(lens.param_names)):
+        try:
+            return removals + [fit(None, folder)]
+        except AdjustError as e:
+            cause = _failure_cause(folder)
+            named = [(int(c), str(n)) for c, n in cause.get("singular") or []]
+            if not named:
+                # no convergence (its reason names the most correlated pair: the valley), a
+                # datum defect, ...: a listed failure, after the removals made so far
+                if removals:
+                    fixed = ", ".join(a["parameter"] for a in removals)
+                    raise AdjustError(f"{str(e).splitlines()[0]} (after fixing {fixed}: singular)") from None
+                raise
+            drop = {n for _, n in parameters_to_drop(named, [lens], every=bool(cause.get("every")))}
+            names = []
+            for g in free["ap"]:
+                names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+            if not drop & set(names):
+                raise
+            free["ap"] = tuple(n for n in names if n not in drop)
+            free["prior"] = {k: v for k, v in free["prior"].items() if k not in drop}
+            why = str(e).splitlines()[0].removeprefix("adjustment failed: ")
+            removals += [{"parameter": n, "reason": why} for n in sorted(drop, key=lens.param_names.index)]
+    raise AdjustError(f"adjustment failed: still singular after fixing {len(removals)} parameters")
 
 
 def fit_floor_rms_px(
@@ -814,7 +924,16 @@ def run_distortion_study(
         if own:
             ex.close()
     seconds["fit"] = time.perf_counter() - t0
-    rows = [r for r in results if r.get("ok")]
+    rows = judge_rows([r for r in results if r.get("ok")])
+    # each fit's record gets its judged row (pattern_p, the measured noise, the verdict); its
+    # key is kept, so a rerun still reuses it and judges it again
+    by_out = {(j["truth_lens"], j["model"]): Path(j["out"]) for j in jobs}
+    for r in rows:
+        folder = by_out.get((r["truth_lens"], r["model"]))
+        if folder is not None and (folder / "row.json").is_file():
+            rec = json.loads((folder / "row.json").read_text())
+            if rec.get("row") != r:
+                atomic_write_json(folder / "row.json", {**rec, "row": r})
     failures += [r for r in results if not r.get("ok")]
     write_distortion_results(out / "results.csv", rows)
     t0 = time.perf_counter()
