@@ -735,6 +735,27 @@ class LensModel:
         every registered model."""
         return None
 
+    @classmethod
+    def from_colmap_layout(
+        cls, model: str, params: Sequence[float], layout: Sequence[str] | None
+    ) -> LensModel | None:
+        """For :meth:`from_colmap_camera`: the lens whose parameters ``layout`` names in COLMAP's
+        order (``f`` for one focal length in x and y, ``cx_px``/``cy_px`` in COLMAP's pixel
+        convention, shifted by −0.5 into ours); None when ``layout`` is None; ValueError for a
+        wrong number of parameters."""
+        if layout is None:
+            return None
+        if len(params) != len(layout):
+            raise ValueError(
+                f"COLMAP {model} camera: expected {len(layout)} parameters {tuple(layout)}, got {len(params)}"
+            )
+        v = dict(zip(layout, map(float, params)))
+        if "f" in v:
+            v["fx_px"] = v["fy_px"] = v.pop("f")
+        v["cx_px"] -= 0.5
+        v["cy_px"] -= 0.5
+        return cls(**v)
+
     def colmap_camera(self, sensor: Sensor) -> ColmapCamera:
         """This lens as a COLMAP FULL_OPENCV camera: by default a least-squares fit
         (:func:`facadebench.camera.opencv.fit_full_opencv`) started at the pinhole's focal

@@ -383,18 +383,7 @@ class OpenCVLens(LensModel):
         principal point is ours: OpenCV's = COLMAP's − 0.5.  None for another model; a wrong
         number of parameters raises ValueError."""
         layout = _COLMAP_LAYOUTS.get(model)
-        if layout is None:
-            return None
-        if len(params) != len(layout):
-            raise ValueError(
-                f"COLMAP {model} camera: expected {len(layout)} parameters {layout}, got {len(params)}"
-            )
-        v = dict(zip(layout, map(float, params)))
-        if "f" in v:
-            v["fx_px"] = v["fy_px"] = v.pop("f")
-        v["cx_px"] -= 0.5
-        v["cy_px"] -= 0.5
-        return cls(**v)
+        return cls.from_colmap_layout(model, params, layout)
 
     def colmap_camera(self, sensor: Sensor) -> ColmapCamera:
         """Exact when s1-s4 are 0: COLMAP FULL_OPENCV has the other parameters in this order,

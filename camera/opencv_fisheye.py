@@ -360,18 +360,7 @@ class OpenCVFisheyeLens(LensModel):
             "SIMPLE_RADIAL_FISHEYE": ("f", "cx_px", "cy_px", "k1"),
             "RADIAL_FISHEYE": ("f", "cx_px", "cy_px", "k1", "k2"),
         }.get(model)
-        if layout is None:
-            return None
-        if len(params) != len(layout):
-            raise ValueError(
-                f"COLMAP {model} camera: expected {len(layout)} parameters {layout}, got {len(params)}"
-            )
-        v = dict(zip(layout, map(float, params)))
-        if "f" in v:
-            v["fx_px"] = v["fy_px"] = v.pop("f")
-        v["cx_px"] -= 0.5
-        v["cy_px"] -= 0.5
-        return cls(**v)
+        return cls.from_colmap_layout(model, params, layout)
 
     def colmap_camera(self, sensor: Sensor) -> ColmapCamera:
         """Exact: COLMAP OPENCV_FISHEYE has these parameters in this order; its principal point

@@ -31,7 +31,6 @@ naming the file, the field and what is wrong.
 
 from __future__ import annotations
 
-import json
 import numbers
 import os
 from collections.abc import Mapping
@@ -43,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from facadebench.camera import LENS_MODELS, LensModel, Sensor, lens_from_dict
-from facadebench.scenes.io import atomic_write_json
+from facadebench.scenes.io import atomic_write_json, read_json
 
 __all__ = [
     "CameraFile",
@@ -89,12 +88,7 @@ class CameraFile:
 def read_camera_file(path: str | os.PathLike) -> CameraFile:
     """Read a camera JSON file (module docstring); ``ValueError`` naming file and field."""
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ValueError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{p}: not valid JSON: {e}") from None
+    doc = read_json(p)
     if isinstance(doc, dict) and "cameras" in doc:
         extra = sorted(set(doc) - {"cameras", "images"})  # truth/cameras.json: images ignored
         if extra:
@@ -117,12 +111,7 @@ def read_camera_poses(path: str | os.PathLike) -> dict[str, tuple[np.ndarray, np
     world-from-camera rotation of the photogrammetric camera frame (docs/conventions.md).
     ``ValueError`` (one line naming the file and the field)."""
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ValueError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{p}: not valid JSON: {e}") from None
+    doc = read_json(p)
     images = doc.get("images") if isinstance(doc, dict) else None
     if not isinstance(images, dict):
         raise ValueError(f"{p}: images: missing; give the truth/cameras.json of an image set")
@@ -161,12 +150,7 @@ def read_camera_set(path: str | os.PathLike) -> CameraSet:
     ``camera_nominal.json`` and ``truth/cameras.json`` of such a set). ``ValueError`` naming
     file and field."""
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ValueError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{p}: not valid JSON: {e}") from None
+    doc = read_json(p)
     if not (isinstance(doc, dict) and "cameras" in doc):
         return CameraSet(
             cameras=MappingProxyType({SINGLE_CAMERA_ID: parse_camera(doc, where=str(p))}), image_camera={}

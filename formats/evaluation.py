@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from facadebench.scenes.io import atomic_write_text
+from facadebench.scenes.io import atomic_write_text, read_json
 
 from .table import FormatError
 
@@ -80,12 +80,7 @@ def read_evaluation_json(path: str | os.PathLike) -> dict[str, Any]:
     """Read an ``evaluation.json``; :class:`FormatError` (one line naming the file and the
     key) when it is no JSON object with every key of :data:`REQUIRED_KEYS`."""
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FormatError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise FormatError(f"{p}: not valid JSON: {str(e).splitlines()[0]}") from None
+    doc = read_json(p, error=FormatError)
     if not isinstance(doc, dict):
         raise FormatError(f"{p}: expected a JSON object (an evaluation.json of facadebench evaluate)")
     key = _missing(doc)

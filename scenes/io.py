@@ -59,6 +59,18 @@ def atomic_write_csv(path: str | os.PathLike, header: Sequence[str], rows: Itera
     return atomic_write_text(path, buf.getvalue())
 
 
+def read_json(path: str | os.PathLike, *, error: type[Exception] = ValueError) -> Any:
+    """The parsed JSON of a file; ``error`` (one line naming the file) when it is missing,
+    unreadable or not JSON. What the document must hold is the caller's to check."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{p}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise error(f"{p}: not valid JSON: {str(e).splitlines()[0]}") from None
+
+
 def sha256_file(path: str | os.PathLike, *, chunk: int = 1 << 20) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
