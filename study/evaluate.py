@@ -21,7 +21,7 @@ Readers (thin wrappers of :mod:`facadebench.formats`, which owns the files):
 :func:`read_points_csv` (:mod:`formats.points`: ``target_id,x_m,y_m,z_m[,sigma_x_m,sigma_y_m,
 sigma_z_m][,role]``), :func:`read_colmap_points` (a COLMAP model, text or binary, whose
 POINT3D_ID is the target id), :func:`read_truth_targets`, :func:`read_truth_image_points`,
-:func:`read_truth_camera`, :func:`read_truth_poses`, :func:`read_truth_scene`. Each raises
+:func:`read_truth_camera`, :func:`read_truth_body` (one body of several), :func:`read_truth_poses`, :func:`read_truth_scene`. Each raises
 :class:`EvaluateError` with a one-line message naming the file and the problem.
 """
 
@@ -74,6 +74,7 @@ __all__ = [
     "SurfaceScore",
     "LoadedResult",
     "Evaluation",
+    "read_truth_body",
     "read_truth_camera",
     "read_truth_poses",
     "read_truth_scene",
@@ -640,6 +641,39 @@ def read_truth_camera(image_set: str | os.PathLike, *, accept_changed: bool = Fa
         raise EvaluateError(str(e)) from None
 
 
+def read_truth_body(
+    image_set: str | os.PathLike,
+    *,
+    sensor: Sensor,
+    camera: str | None = None,
+    accept_changed: bool = False,
+) -> CameraFile:
+    """The truth camera body of an image set (``truth/cameras.json``, checked against the
+    manifest) that a result's camera on ``sensor`` is to be scored against: the named body
+    ``camera``; else the only body; else the only body with ``sensor``'s size in pixels.
+    :class:`EvaluateError` (one line) when the name is unknown or the choice is ambiguous."""
+    tpath = _truth_dir(image_set) / "cameras.json"
+    check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
+    try:
+        bodies = read_camera_set(tpath).cameras
+    except ValueError as e:
+        raise EvaluateError(str(e)) from None
+    if camera is not None:
+        if camera not in bodies:
+            raise EvaluateError(f"{tpath}: no camera {camera!r}; its cameras are {', '.join(bodies)}")
+        return bodies[camera]
+    if len(bodies) == 1:
+        return next(iter(bodies.values()))
+    size = (sensor.width_px, sensor.height_px)
+    same = [cid for cid, c in bodies.items() if (c.sensor.width_px, c.sensor.height_px) == size]
+    if len(same) == 1:
+        return bodies[same[0]]
+    raise EvaluateError(
+        f"{tpath}: {len(same) or 'none'} of its cameras ({', '.join(bodies)}) have a "
+        f"{size[0]} x {size[1]} px sensor; name the body the result's camera is to be scored against"
+    )
+
+
 def read_truth_poses(
     image_set: str | os.PathLike, *, accept_changed: bool = False
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -663,15 +697,19 @@ def evaluate_intrinsics(
     model_rotation: bool = True,
     columns: int = 61,
     accept_changed: bool = False,
+    truth_camera: str | None = None,
 ) -> IntrinsicsScore:
     """``lens`` (any registered model, on ``sensor``) against the truth lens of the image set
     ``truth_folder`` (parametric or traced): no conversion, both project the same rays
     (:class:`IntrinsicsScore`).  ``model_rotation``: fit the implied rotation first (a
     principal point trades against the exterior orientation's rotation; docs/evaluate.md).
-    ``sensor`` must have the truth's size in pixels (:class:`EvaluateError` else)."""
+    An image set of several camera bodies: ``truth_camera`` names the body (its id in
+    ``truth/cameras.json``); None: the one body whose sensor has ``sensor``'s size in pixels.
+    ``sensor`` must have the truth body's size (:class:`EvaluateError` else, and when several
+    bodies have that size and none is named)."""
     from facadebench.study.distortion_stats import proj_diff
 
-    truth = read_truth_camera(truth_folder, accept_changed=accept_changed)
+    truth = read_truth_body(truth_folder, sensor=sensor, camera=truth_camera, accept_changed=accept_changed)
     ts = truth.sensor
     if (sensor.width_px, sensor.height_px) != (ts.width_px, ts.height_px):
         raise EvaluateError(
