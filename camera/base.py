@@ -298,6 +298,21 @@ class ColmapCamera:
     model: str = "FULL_OPENCV"  # COLMAP's camera model name (e.g. OPENCV_FISHEYE)
 
 
+@dataclass(frozen=True)
+class OpenCVLayout:
+    """How a lens model stands in an OpenCV camera file (``cv::FileStorage``:
+    ``camera_matrix`` from ``fx_px, fy_px, cx_px, cy_px``, then ``distortion_coefficients``):
+    ``terms`` the model's distortion parameters in OpenCV's ``distCoeffs`` order,
+    ``lengths`` the numbers of coefficients a file may hold (ascending; the writer writes the
+    shortest of ``written_lengths`` that holds every non-zero term), ``fisheye`` whether it is
+    ``cv2.fisheye``'s model (the file's ``fisheye_model`` flag)."""
+
+    terms: tuple[str, ...]
+    lengths: tuple[int, ...]
+    written_lengths: tuple[int, ...]
+    fisheye: bool = False
+
+
 class LensModel:
     """Base class of the lens models: a frozen dataclass of the parameters plus the model's code.
 
@@ -340,6 +355,9 @@ class LensModel:
     ``adjustable``
         False for a truth-only model (a traced lens design): an adjustment refuses it, and
         fits of parametric models to lenses (``facadebench lens``) skip it.  Default True.
+    ``opencv_layout``
+        None (default: the model is no OpenCV camera), or its :class:`OpenCVLayout` (an
+        OpenCV camera file, :mod:`facadebench.formats.opencv_yaml`, holds it exactly).
     ``scene_table``
         None (default: a scene gives the parameters in ``[camera.params]``), or the name of the
         model's own scene table ``[camera.NAME]``, read by the classmethod
@@ -398,6 +416,7 @@ class LensModel:
     perturbation_floor: ClassVar[Mapping[str, float]] = MappingProxyType({})
     adjustable: ClassVar[bool] = True
     scene_table: ClassVar[str | None] = None
+    opencv_layout: ClassVar[OpenCVLayout | None] = None
     #: the Mitsuba sensor plugin that renders the model (render/: ``facadebench_lens`` maps a
     #: pixel through ``unproject_components``; ``facadebench_traced`` traces a lens design)
     sensor_plugin: ClassVar[str] = "facadebench_lens"

@@ -20,6 +20,7 @@ from .base import (
     ColmapCamera,
     Components,
     LensModel,
+    OpenCVLayout,
     Sensor,
     newton_2d,
     split_pixels,
@@ -120,6 +121,13 @@ class OpenCVLens(LensModel):
     """
 
     name: ClassVar[str] = "opencv"
+    #: ``cv2.calibrateCamera``'s distCoeffs (4, 5, 8 or 12 of them; 14, with the tilted
+    #: sensor's tau_x, tau_y, is no model here); OpenCV's default length is 5
+    opencv_layout: ClassVar[OpenCVLayout] = OpenCVLayout(
+        terms=("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4"),
+        lengths=(4, 5, 8, 12),
+        written_lengths=(5, 8, 12),
+    )
     param_names: ClassVar[tuple[str, ...]] = (
         "fx_px",
         "fy_px",

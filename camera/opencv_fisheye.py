@@ -26,6 +26,7 @@ from .base import (
     Components,
     LensInverseError,
     LensModel,
+    OpenCVLayout,
     Sensor,
     split_pixels,
     split_points,
@@ -101,6 +102,10 @@ class OpenCVFisheyeLens(LensModel):
     """
 
     name: ClassVar[str] = "opencv_fisheye"
+    #: ``cv2.fisheye``'s four coefficients
+    opencv_layout: ClassVar[OpenCVLayout] = OpenCVLayout(
+        terms=("k1", "k2", "k3", "k4"), lengths=(4,), written_lengths=(4,), fisheye=True
+    )
     param_names: ClassVar[tuple[str, ...]] = ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "k3", "k4")
     param_units: ClassVar[Mapping[str, str]] = MappingProxyType(
         {

@@ -26,28 +26,27 @@ from pathlib import Path
 
 import numpy as np
 
-from facadebench.camera import ColmapCamera, LensModel, Sensor, lens_from_colmap_camera, lens_from_dict
+from facadebench.camera import (
+    LENS_MODELS,
+    ColmapCamera,
+    LensModel,
+    OpenCVLayout,
+    Sensor,
+    lens_from_colmap_camera,
+    lens_from_dict,
+)
 from facadebench.scenes.io import atomic_write_text
 
 from .table import FormatError
 
 __all__ = [
-    "OPENCV_MODELS",
+    "opencv_models",
     "OpenCVCameraFile",
     "opencv_camera_of",
     "read_opencv_yaml",
     "write_opencv_yaml",
 ]
 
-#: The registered lens models an OpenCV camera file holds, and their distortion terms in
-#: OpenCV's ``distCoeffs`` order (the model's parameters after fx, fy, cx, cy).
-OPENCV_MODELS = {
-    "opencv": ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4"),
-    "opencv_fisheye": ("k1", "k2", "k3", "k4"),
-}
-#: How many distortion coefficients a file may hold, per model (OpenCV's accepted lengths;
-#: 14, with the tilted-sensor tau_x, tau_y, has no registered model).
-_LENGTHS = {"opencv": (4, 5, 8, 12), "opencv_fisheye": (4,)}
 CONVENTION = "integer"
 
 
@@ -65,11 +64,17 @@ class OpenCVCameraFile:
     comment: str = ""
 
 
+def opencv_models() -> dict[str, OpenCVLayout]:
+    """The registered lens models an OpenCV camera file holds, by name, with their layout
+    (:attr:`facadebench.camera.LensModel.opencv_layout`)."""
+    return {n: m.opencv_layout for n, m in LENS_MODELS.items() if m.opencv_layout is not None}
+
+
 def _model_of(lens: LensModel) -> str:
     name = type(lens).name
-    if name not in OPENCV_MODELS:
+    if type(lens).opencv_layout is None:
         raise ValueError(
-            f"lens model {name!r}: an OpenCV camera file holds {' or '.join(OPENCV_MODELS)}; "
+            f"lens model {name!r}: an OpenCV camera file holds {' or '.join(opencv_models())}; "
             "convert the lens first (opencv_camera_of)"
         )
     return name
@@ -79,12 +84,12 @@ def opencv_camera_of(
     lens: LensModel, sensor: Sensor, *, colmap: ColmapCamera | None = None, note: str = ""
 ) -> OpenCVCameraFile:
     """The OpenCV camera of ``lens`` on ``sensor``: the lens itself when its model is one of
-    :data:`OPENCV_MODELS` (exact, thin prism included); a lens with an exact ``to_opencv(sensor)``
+    :func:`opencv_models` (exact, thin prism included); a lens with an exact ``to_opencv(sensor)``
     conversion (``metashape`` without B2, K4, P3, P4); else the COLMAP fit ``colmap`` (the
     lens model's ``colmap_camera``, computed when None: the same camera as the image set's
     COLMAP model, FULL_OPENCV or OPENCV_FISHEYE), not exact, its maximum error over the image
     recorded.  ``note``: the comment of a fitted camera (default: what was fitted)."""
-    if type(lens).name in OPENCV_MODELS:
+    if type(lens).opencv_layout is not None:
         return OpenCVCameraFile(lens=lens, sensor=sensor, comment="exact")
     convert = getattr(lens, "to_opencv", None)
     if convert is not None:
@@ -105,15 +110,13 @@ def opencv_camera_of(
     )
 
 
-def _distortion(lens: LensModel, model: str) -> np.ndarray:
+def _distortion(lens: LensModel) -> np.ndarray:
+    layout = type(lens).opencv_layout
     d = lens.to_dict()
-    terms = np.array([float(d[n]) for n in OPENCV_MODELS[model]])
-    if model == "opencv_fisheye":
-        return terms
+    terms = np.array([float(d[n]) for n in layout.terms])
     nonzero = np.flatnonzero(terms)
     last = int(nonzero[-1]) + 1 if len(nonzero) else 0
-    n = next(k for k in (5, 8, 12) if k >= last)  # OpenCV's default length is 5
-    return terms[:n]
+    return terms[: next(k for k in layout.written_lengths if k >= last)]
 
 
 def write_opencv_yaml(path: str | os.PathLike, camera: OpenCVCameraFile) -> Path:
@@ -123,12 +126,12 @@ def write_opencv_yaml(path: str | os.PathLike, camera: OpenCVCameraFile) -> Path
     model = _model_of(camera.lens)
     d = camera.lens.to_dict()
     K = np.array([[d["fx_px"], 0.0, d["cx_px"]], [0.0, d["fy_px"], d["cy_px"]], [0.0, 0.0, 1.0]])
-    dist = _distortion(camera.lens, model).reshape(-1, 1)
+    dist = _distortion(camera.lens).reshape(-1, 1)
     fs = cv2.FileStorage(".yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
     fs.writeComment(f"facadebench camera, lens model {model}: {camera.comment or 'exact'}")
     fs.writeComment("pixel centres at integer coordinates (OpenCV); facadebench pixel = OpenCV pixel + 0.5")
     fs.write("model", model)
-    fs.write("fisheye_model", int(model == "opencv_fisheye"))
+    fs.write("fisheye_model", int(type(camera.lens).opencv_layout.fisheye))
     fs.write("image_width", int(camera.sensor.width_px))
     fs.write("image_height", int(camera.sensor.height_px))
     fs.write("pixel_pitch_mm", float(camera.sensor.pixel_pitch_mm))
@@ -161,15 +164,18 @@ def read_opencv_yaml(path: str | os.PathLike, *, pixel_pitch_mm: float | None = 
         if K.shape != (3, 3):
             raise FormatError(f"{path}: camera_matrix: must be 3 x 3, got {K.shape[0]} x {K.shape[1]}")
         dist = _mat(fs, path, "distortion_coefficients").reshape(-1)
+        models = opencv_models()
         model = _string(fs, "model")
-        if model is None:
-            model = "opencv_fisheye" if _number(fs, path, "fisheye_model") == 1 else "opencv"
-        if model not in OPENCV_MODELS:
-            raise FormatError(f"{path}: model: {model!r} is not one of {', '.join(OPENCV_MODELS)}")
-        if len(dist) not in _LENGTHS[model]:
+        if model is None:  # a file of another tool: OpenCV's calibration sample's flag
+            fisheye = _number(fs, path, "fisheye_model") == 1
+            model = next(n for n, lay in models.items() if lay.fisheye == fisheye)
+        if model not in models:
+            raise FormatError(f"{path}: model: {model!r} is not one of {', '.join(models)}")
+        layout = models[model]
+        if len(dist) not in layout.lengths:
             raise FormatError(
                 f"{path}: distortion_coefficients: {len(dist)} values; the {model} model takes "
-                f"{' or '.join(map(str, _LENGTHS[model]))}"
+                f"{' or '.join(map(str, layout.lengths))}"
             )
         if not (K[0, 1] == 0 and K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1):
             raise FormatError(
@@ -197,7 +203,7 @@ def read_opencv_yaml(path: str | os.PathLike, *, pixel_pitch_mm: float | None = 
     finally:
         fs.release()
     params = {"fx_px": K[0, 0], "fy_px": K[1, 1], "cx_px": K[0, 2], "cy_px": K[1, 2]}
-    params |= dict(zip(OPENCV_MODELS[model], dist))
+    params |= dict(zip(layout.terms, dist))
     try:
         lens = lens_from_dict(model, {k: float(v) for k, v in params.items()})
         sensor = Sensor(width_px=int(w), height_px=int(h), pixel_pitch_mm=float(pitch))
