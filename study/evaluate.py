@@ -441,11 +441,7 @@ def evaluate_camera(
     except (OSError, ValueError, KeyError, IndexError):
         raise EvaluateError(f"{adjustment_dir}: no adjustment.json with a camera {camera}") from None
     tpath = _truth_dir(image_set) / "cameras.json"
-    check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
-    try:
-        truths = read_camera_set(tpath).cameras
-    except ValueError as e:
-        raise EvaluateError(str(e)) from None
+    truths = _read_truth_cameras(image_set, read_camera_set, accept_changed=accept_changed).cameras
     if body is None and len(truths) != 1:
         raise EvaluateError(f"{adjustment_dir}: adjustment.json names no camera body; {tpath} has several")
     truth = (truths[body] if body is not None else next(iter(truths.values()))).lens
@@ -633,10 +629,16 @@ class IntrinsicsScore:
 def read_truth_camera(image_set: str | os.PathLike, *, accept_changed: bool = False) -> CameraFile:
     """The truth camera of an image set (``truth/cameras.json``: a
     :class:`facadebench.formats.cameras.CameraFile`), checked against the manifest."""
+    return _read_truth_cameras(image_set, read_camera_file, accept_changed=accept_changed)
+
+
+def _read_truth_cameras(image_set, reader, *, accept_changed: bool):
+    """``reader`` (a :mod:`facadebench.formats.cameras` reader) of the image set's
+    ``truth/cameras.json``, checked against the manifest; its errors as :class:`EvaluateError`."""
     tpath = _truth_dir(image_set) / "cameras.json"
     check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
     try:
-        return read_camera_file(tpath)
+        return reader(tpath)
     except ValueError as e:
         raise EvaluateError(str(e)) from None
 
@@ -653,11 +655,7 @@ def read_truth_body(
     ``camera``; else the only body; else the only body with ``sensor``'s size in pixels.
     :class:`EvaluateError` (one line) when the name is unknown or the choice is ambiguous."""
     tpath = _truth_dir(image_set) / "cameras.json"
-    check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
-    try:
-        bodies = read_camera_set(tpath).cameras
-    except ValueError as e:
-        raise EvaluateError(str(e)) from None
+    bodies = _read_truth_cameras(image_set, read_camera_set, accept_changed=accept_changed).cameras
     if camera is not None:
         if camera not in bodies:
             raise EvaluateError(f"{tpath}: no camera {camera!r}; its cameras are {', '.join(bodies)}")
@@ -681,12 +679,7 @@ def read_truth_poses(
     ``(X0_m, R_wc)``; checked against the manifest."""
     from facadebench.formats.cameras import read_camera_poses
 
-    tpath = _truth_dir(image_set) / "cameras.json"
-    check_truth_file(image_set, "cameras.json", accept_changed=accept_changed)
-    try:
-        return read_camera_poses(tpath)
-    except ValueError as e:
-        raise EvaluateError(str(e)) from None
+    return _read_truth_cameras(image_set, read_camera_poses, accept_changed=accept_changed)
 
 
 def evaluate_intrinsics(
