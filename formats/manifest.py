@@ -92,7 +92,9 @@ class Settings:
     """``settings.json``: ``render_sha256`` (the resolved scene without its survey, SHA-256
     of its canonical JSON), ``variant`` and ``facadebench`` (version) decide the images;
     ``survey_sha256`` only the survey files; ``spp`` is the sample count Mitsuba used
-    (informational: it is part of the scene that ``render_sha256`` hashes)."""
+    (informational: it is part of the scene that ``render_sha256`` hashes); ``scene_sha256``
+    the SHA-256 of the ``scene.toml`` written with it (None in a file of an older version), so
+    that a rerun can compare its scene key by key with the one the images were rendered from."""
 
     render_sha256: str
     survey_sha256: str
@@ -100,6 +102,7 @@ class Settings:
     facadebench: str | None
     spp: int | None = None
     format: str = IMAGE_SET_FORMAT
+    scene_sha256: str | None = None
 
     #: the fields that decide the images (a rerun that differs in one is refused)
     RENDER_FIELDS = ("format", "render_sha256", "variant", "facadebench")
@@ -116,6 +119,7 @@ class Settings:
             "variant": self.variant,
             "facadebench": self.facadebench,
             "spp": self.spp,
+            **({"scene_sha256": self.scene_sha256} if self.scene_sha256 is not None else {}),
         }
 
 
@@ -131,6 +135,7 @@ def read_settings(path: str | os.PathLike) -> Settings:
             variant=str(d["variant"]),
             facadebench=d.get("facadebench"),
             spp=d.get("spp"),
+            scene_sha256=d.get("scene_sha256"),
         )
     except KeyError as e:
         raise FormatError(f"{p}: missing key {e.args[0]!r}") from None

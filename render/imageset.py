@@ -13,7 +13,10 @@ same settings skips the images already there, but only those whose SHA-256 is th
 recorded when they were written (the render log ``.images.json``, else the manifest): an
 edited or truncated image is rendered again (``ImageSetResult.replaced``, and one line to
 ``say``). A rerun with other settings is refused, so two renders never mix in one folder,
-unless the folder holds no image yet (a render that failed before its first image).  The
+unless the folder holds no image yet (a render that failed before its first image); where only
+the scene's fingerprint differs, the set's ``scene.toml`` (read by this version: a key an older
+version did not write takes its documented default) is compared key by key, so a set of an
+older version resumes and a refusal names each key with both values.  The
 settings are two fingerprints: of what the images depend on (the scene without its control
 cases and survey seed, the variant, the version) and of the survey (control cases, survey
 seed); a rerun that changes only the survey keeps the images and writes the survey files,
@@ -80,6 +83,7 @@ __all__ = [
     "render_station_image",
     "noise_seed",
     "image_relpath",
+    "scene_differences",
 ]
 
 
@@ -176,12 +180,9 @@ def _sha256_json(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def _settings(resolved: Scene, variant: str) -> Settings:
-    """``settings.json``: a fingerprint of what the images depend on (the scene without its
-    control cases, survey seed and prior calibration, the variant, the version) and one of
-    what the user knows beside the images (control cases, survey seed, the camera's prior
-    calibration), so that a new survey or prior does not need new images."""
-    d = scene_to_dict(resolved)
+def _split_survey(d: dict) -> tuple[dict, dict]:
+    """A scene's dict (:func:`scene_to_dict`, taken apart) -> (what the images depend on: the
+    scene without its control cases, survey seed and priors; what only the survey files do)."""
     survey = {
         "control": d.pop("control", None),
         "survey_seed": d["render"].pop("survey_seed", None),
@@ -189,6 +190,15 @@ def _settings(resolved: Scene, variant: str) -> Settings:
     }
     if "cameras" in d:  # the other bodies' priors too (written only when there are)
         survey["priors"] = {n: c.pop("prior", None) for n, c in d["cameras"].items()}
+    return d, survey
+
+
+def _settings(resolved: Scene, variant: str) -> Settings:
+    """``settings.json``: a fingerprint of what the images depend on (the scene without its
+    control cases, survey seed and prior calibration, the variant, the version) and one of
+    what the user knows beside the images (control cases, survey seed, the camera's prior
+    calibration), so that a new survey or prior does not need new images."""
+    d, survey = _split_survey(scene_to_dict(resolved))
     return Settings(
         render_sha256=_sha256_json(d),
         survey_sha256=_sha256_json(survey),
@@ -196,6 +206,82 @@ def _settings(resolved: Scene, variant: str) -> Settings:
         facadebench=_versions()["facadebench"],
         spp=int(resolved.render.spp),
     )
+
+
+def _flat_items(obj, prefix: str = ""):
+    """(dotted key, value) of every leaf of a scene dict; a list of tables by its items' names
+    (``stations[ST1].height_m``), else by index; a list of values is one value."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _flat_items(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(obj, list) and obj and all(isinstance(x, dict) for x in obj):
+        for i, x in enumerate(obj):
+            yield from _flat_items(x, f"{prefix}[{x.get('name', x.get('id', i))}]")
+    else:
+        yield prefix, obj
+
+
+def scene_differences(old: dict, new: dict) -> list[str]:
+    """The keys in which two scene dicts (:func:`scene_to_dict`) differ, each as
+    ``"key: OLD in the set, NEW now"`` (values as JSON; ``absent`` where one has no such key).
+    Both come from the same loader, so a key an older ``scene.toml`` did not write holds its
+    documented default in ``old`` and differs only when ``new`` sets another value."""
+    a, b = dict(_flat_items(old)), dict(_flat_items(new))
+    absent = object()
+
+    def show(v) -> str:
+        return "absent" if v is absent else json.dumps(v)
+
+    keys = list(b) + [k for k in a if k not in b]
+    pairs = [(k, a.get(k, absent), b.get(k, absent)) for k in keys]
+    return [f"{k}: {show(x)} in the set, {show(y)} now" for k, x, y in pairs if x != y]
+
+
+def _old_scene_dict(out: Path) -> dict | None:
+    """The image set's ``scene.toml`` read by this version's loader (a key it does not hold
+    takes its documented default), as :func:`scene_to_dict`; None when it cannot be read."""
+    from facadebench.scenes.loader import SceneError
+    from facadebench.scenes.scene import load_scene
+
+    if not (out / "scene.toml").is_file():
+        return None
+    try:
+        return scene_to_dict(load_scene(str(out / "scene.toml")))
+    except (SceneError, OSError, ValueError):
+        return None
+
+
+def _scene_file_is_recorded(out: Path, old: Settings) -> bool:
+    """The image set's ``scene.toml`` is the one written with ``old`` (its SHA-256 in
+    ``settings.json``, else in the manifest; a folder of an older version with neither: taken
+    as written)."""
+    recorded = old.scene_sha256
+    if recorded is None and (out / "manifest.json").is_file():
+        try:
+            recorded = read_manifest(out / "manifest.json").files.get("scene.toml")
+        except FormatError:
+            return False
+    return recorded is None or sha256_file(out / "scene.toml") == recorded
+
+
+def _compare_settings(
+    out: Path, old: Settings | None, new: Settings, *, old_scene: dict | None, resolved: Scene
+) -> tuple[list[str], bool]:
+    """(what differs between the image set's settings and a rerun's, whether only its survey
+    does). When the scene's fingerprint alone differs, the scenes are compared key by key
+    (:func:`scene_differences`): a set rendered by an older version, whose ``scene.toml``
+    lacks keys this version writes with their defaults, resumes."""
+    if old is None:
+        return ["unreadable settings.json"], False
+    diff = old.differences(new)
+    if diff != ["render_sha256"]:
+        return diff, not diff and old.survey_sha256 != new.survey_sha256
+    if old_scene is None or not _scene_file_is_recorded(out, old):
+        return ["render_sha256 (the set's scene.toml is not the one rendered)"], False
+    old_render, old_survey = _split_survey(json.loads(json.dumps(old_scene)))
+    new_render, new_survey = _split_survey(scene_to_dict(resolved))
+    keys = scene_differences(old_render, new_render)
+    return keys, not keys and _sha256_json(old_survey) != _sha256_json(new_survey)
 
 
 def _check_station_names(scene: Scene, stations: Sequence[str] | None) -> None:
@@ -425,27 +511,39 @@ def _prepare(
         n_spp = sample_count(resolved.render.spp, variant=var)
     resolved = resolved.replace(render=dataclasses.replace(resolved.render, spp=n_spp))
     _check_reads_back(resolved, out)
-    settings = _settings(resolved, var)
     settings_path = out / "settings.json"
     if out.exists() and not out.is_dir():
         raise RenderError(f"{out}: exists and is not a folder")
+    scene_text = scene_to_toml(resolved)
+    old_scene = _old_scene_dict(out) if settings_path.exists() else None
+    # a scene.toml that reads back as this scene is kept as it is (an older version's file too):
+    # what hashed it (the adjustments' inputs, the studies' job keys) stays current
+    keep_scene = old_scene is not None and old_scene == scene_to_dict(resolved)
+    scene_sha256 = (
+        sha256_file(out / "scene.toml")
+        if keep_scene
+        else hashlib.sha256(scene_text.encode("utf-8")).hexdigest()
+    )
+    settings = dataclasses.replace(_settings(resolved, var), scene_sha256=scene_sha256)
     survey_updated = False
     if settings_path.exists():
         old = _old_settings(out)
-        diff = ["unreadable settings.json"] if old is None else old.differences(settings)
+        diff, survey_updated = _compare_settings(out, old, settings, old_scene=old_scene, resolved=resolved)
         if diff and _has_images(out):
+            shown = "; ".join(diff[:3]) + (f"; and {len(diff) - 3} more" if len(diff) > 3 else "")
             raise RenderError(
-                f"{out}: holds an image set rendered with other settings ({', '.join(diff)}); "
+                f"{out}: holds an image set rendered with other settings ({shown}); "
                 "render into another folder or delete this one"
             )
         # no image yet (a render that failed before its first image): nothing to mix, the
         # new settings replace the old. Else the same images with perhaps another control
         # survey: the survey files (and scene.toml) are written again below, the images kept
-        survey_updated = not diff and old.survey_sha256 != settings.survey_sha256
+        survey_updated = survey_updated and not diff
     elif out.exists() and any(out.iterdir()):
         raise RenderError(f"{out}: is not empty and is not an image set; choose an empty folder")
     _guard_disk(write_settings, settings_path, settings, what=str(settings_path))
-    _guard_disk(atomic_write_text, out / "scene.toml", scene_to_toml(resolved), what=str(out / "scene.toml"))
+    if not keep_scene:
+        _guard_disk(atomic_write_text, out / "scene.toml", scene_text, what=str(out / "scene.toml"))
     truth_facts = _guard_disk(write_truth, resolved, resolved.station_names, out, what=str(out / "truth"))
 
     recorded = _recorded_images(out)
