@@ -70,8 +70,9 @@ def run(args: argparse.Namespace) -> int:
 
     from facadebench.formats.observations import read_observations
     from facadebench.scenes.codebook import RING_FAMILIES
+    from facadebench.scenes.io import os_error_message
     from facadebench.scenes.loader import SceneError
-    from facadebench.scenes.outputs import OutputError, check_output, os_error_message
+    from facadebench.study.outputs import OutputError, check_output
 
     from .aruco import is_marker_family
     from .observations import ImageReadError, NothingDetectedError, detect_folder, image_set_family

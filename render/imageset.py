@@ -34,7 +34,6 @@ the station's camera body and writes its PNG): here, one after another, or on an
 from __future__ import annotations
 
 import dataclasses
-import errno
 import hashlib
 import json
 import math
@@ -62,7 +61,7 @@ from facadebench.formats.manifest import (
     write_render_log,
     write_settings,
 )
-from facadebench.scenes.io import atomic_write_bytes, atomic_write_text, sha256_file
+from facadebench.scenes.io import atomic_write_bytes, atomic_write_text, os_error_message, sha256_file
 from facadebench.scenes.scene import Scene, scene_to_dict, scene_to_toml
 from facadebench.scenes.truth import image_points
 
@@ -386,16 +385,13 @@ def check_render_memory(resolved: Scene) -> None:
 
 
 def _guard_disk(fn, *args, what: str, **kw):
+    """``fn(*args, **kw)``, a write of ``what``: an ``OSError`` (a full disk, a permission
+    refused) becomes a :class:`RenderError` of one line naming ``what`` and the fix
+    (:func:`~facadebench.scenes.io.os_error_message`, every verb's wording); a rerun resumes."""
     try:
         return fn(*args, **kw)
     except OSError as e:
-        if e.errno in (errno.ENOSPC, errno.EDQUOT):
-            raise RenderError(
-                f"{what}: the disk is full; free space and rerun (finished images are kept and skipped)"
-            ) from None
-        if e.errno in (errno.EACCES, errno.EROFS, errno.EPERM):
-            raise RenderError(f"{what}: cannot write ({e.strerror})") from None
-        raise
+        raise RenderError(os_error_message(e, path=what)) from None
 
 
 @dataclass(frozen=True)

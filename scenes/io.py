@@ -3,11 +3,14 @@
 A write goes to a temporary file in the destination folder, is flushed to disk, and replaces
 the destination with ``os.replace``: a reader sees the old file or the new one, never half
 of one, and an interrupted write leaves no file a later stage could take for finished.
+:func:`os_error_message` words an ``OSError`` of a write (a full disk, a permission refused)
+as one line naming the file and the fix.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
 import hashlib
 import io
 import json
@@ -17,7 +20,14 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_csv", "sha256_file"]
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_write_json",
+    "atomic_write_csv",
+    "sha256_file",
+    "os_error_message",
+]
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
@@ -77,3 +87,23 @@ def sha256_file(path: str | os.PathLike, *, chunk: int = 1 << 20) -> str:
         while block := f.read(chunk):
             h.update(block)
     return h.hexdigest()
+
+
+def os_error_message(e: OSError, *, path: str | os.PathLike | None = None) -> str:
+    """One line ``file: what is wrong; fix`` for an ``OSError`` (no traceback), the one wording
+    of every verb: the CLI's last resort and the render's writes. ``path``: the file being
+    written, named instead of ``e.filename`` (an atomic write's temporary file)."""
+    name = str(path) if path is not None else (e.filename if e.filename is not None else "")
+    what = e.strerror or str(e)
+    fix = {
+        errno.EACCES: "make it writable or choose another output path (-o)",
+        errno.EPERM: "make it writable or choose another output path (-o)",
+        errno.EROFS: "the file system is read-only; choose another output path (-o)",
+        errno.ENOTDIR: "a part of the path is a file, not a folder; choose another path",
+        errno.EEXIST: "it exists and is a file; choose a folder",
+        errno.EISDIR: "it is a folder; give a file name",
+        errno.ENOSPC: "the disk is full; free space and rerun",
+        errno.EDQUOT: "the disk quota is used up; free space and rerun",
+        errno.ENOENT: "check the path",
+    }.get(e.errno, "check the path and its permissions")
+    return f"{name}: {what}; {fix}" if name else f"{what}; {fix}"

@@ -22,9 +22,10 @@ from typing import TYPE_CHECKING
 from rich.markup import escape
 
 import facadebench
+from facadebench.scenes.io import os_error_message
 from facadebench.scenes.llvm import LLVMNotFound
 from facadebench.scenes.loader import SceneError
-from facadebench.scenes.outputs import OutputError, check_output, os_error_message
+from facadebench.study.outputs import OutputError, check_output
 
 if TYPE_CHECKING:
     from facadebench.study.paper import StudyConfig

@@ -249,3 +249,30 @@ def test_cli_render_and_its_errors(tmp_path, capsys):
 
 def test_noise_seed_differs_per_station(quick):
     assert imageset.noise_seed(quick, "ST1") != imageset.noise_seed(quick, "ST3")
+
+
+@pytest.mark.parametrize(
+    ("code", "strerror", "fix"),
+    [
+        (errno.ENOSPC, "No space left on device", "the disk is full; free space and rerun"),
+        (errno.EACCES, "Permission denied", "make it writable or choose another output path (-o)"),
+    ],
+)
+def test_a_failed_write_is_the_one_os_error_line(quick, tmp_path, monkeypatch, code, strerror, fix):
+    # a full disk or a refused permission while writing an image is the wording every verb
+    # uses (facadebench.scenes.io.os_error_message): the image's path (not the temporary
+    # file's), what the system said, the fix
+    from facadebench.render import imaging
+    from facadebench.scenes.io import os_error_message
+
+    def refused(path, *a, **k):
+        raise OSError(code, strerror, str(path) + ".part")
+
+    monkeypatch.setattr(imaging, "write_image", refused)
+    png = tmp_path / "set" / "images" / "ST1.png"
+    with pytest.raises(RenderError) as e:
+        render_image_set(
+            quick, tmp_path / "set", stations=["ST1"], spp=4, resolution_scale=0.25, progress=False
+        )
+    assert str(e.value) == f"{png}: {strerror}; {fix}"
+    assert os_error_message(OSError(code, strerror, "x"), path=png) == str(e.value)

@@ -178,7 +178,7 @@ def test_output_file_that_is_a_folder(tmp_path, capsys, verb):
 
 @pytest.mark.parametrize("verb", ["render", "adjust", "detect", "targets"])
 def test_read_only_output_folder_is_refused_before_starting(tmp_path, capsys, monkeypatch, verb):
-    from facadebench.scenes import outputs
+    from facadebench.study import outputs
 
     # the tests run as root, for whom every folder is writable: the folder is made read-only
     # for the check by answering os.access as a read-only file system would

@@ -1,20 +1,19 @@
-"""Output paths checked before a command starts, and OS errors as one line.
+"""Output paths checked before a command starts.
 
 Every verb that writes (``render``, ``detect``, ``adjust``, ``study``, ``targets``) checks its
 output path first with :func:`check_output`: a folder that is a file, a file that is a folder,
 a path under a file, or a folder that cannot be written is refused before anything is made,
 with an :class:`OutputError` of one line naming the path, the option and the fix.
-:func:`os_error_message` words an ``OSError`` that still happens later (a disk that turns
-read-only, a permission changed meanwhile) the same way, for the CLI's last resort.
+:func:`facadebench.scenes.io.os_error_message` words an ``OSError`` that still happens later (a
+disk that turns read-only, a permission changed meanwhile) the same way, for the CLI's last resort.
 """
 
 from __future__ import annotations
 
-import errno
 import os
 from pathlib import Path
 
-__all__ = ["OutputError", "check_output", "os_error_message"]
+__all__ = ["OutputError", "check_output"]
 
 
 class OutputError(ValueError):
@@ -51,20 +50,3 @@ def check_output(path: str | os.PathLike, *, option: str, folder: bool) -> Path:
             f"choose another path with -o"
         )
     return path
-
-
-def os_error_message(e: OSError) -> str:
-    """One line ``file: what is wrong; fix`` for an ``OSError`` (no traceback)."""
-    name = e.filename if e.filename is not None else ""
-    what = e.strerror or str(e)
-    fix = {
-        errno.EACCES: "make it writable or choose another output path (-o)",
-        errno.EPERM: "make it writable or choose another output path (-o)",
-        errno.EROFS: "the file system is read-only; choose another output path (-o)",
-        errno.ENOTDIR: "a part of the path is a file, not a folder; choose another path",
-        errno.EEXIST: "it exists and is a file; choose a folder",
-        errno.EISDIR: "it is a folder; give a file name",
-        errno.ENOSPC: "the disk is full; free space and rerun",
-        errno.ENOENT: "check the path",
-    }.get(e.errno, "check the path and its permissions")
-    return f"{name}: {what}; {fix}" if name else f"{what}; {fix}"
