@@ -142,7 +142,9 @@ class Design:
 
     Per surface (n,): ``radius_mm`` (0: flat), ``thickness_mm`` (to the next vertex),
     ``ior_after`` (1 after the stop), ``aperture_diameter_mm``; ``stop_index``; ``source``;
-    ``name`` (the shipped name or the file).  Build it with :func:`facadebench.formats.prescription.read_design`; :meth:`scaled` and
+    ``name`` (the shipped name or the file).  The one record of a design: a prescription CSV
+    reads into it (:func:`facadebench.formats.prescription.read_prescription`, by name or path
+    :func:`~facadebench.formats.prescription.read_design`); :meth:`scaled` and
     :meth:`with_f_number` return new designs.
     """
 
@@ -153,20 +155,6 @@ class Design:
     stop_index: int
     source: str = ""
     name: str = ""
-
-    @classmethod
-    def from_prescription(cls, p: object, *, name: str = "") -> Design:
-        """The design of a prescription (a :class:`facadebench.formats.prescription.Prescription`,
-        or anything with its fields)."""
-        return cls(
-            radius_mm=np.array(p.radius_mm, float),
-            thickness_mm=np.array(p.thickness_mm, float),
-            ior_after=np.array(p.ior_after, float),
-            aperture_diameter_mm=np.array(p.aperture_diameter_mm, float),
-            stop_index=int(p.stop_index),
-            source=p.source,
-            name=name,
-        )
 
     # ---- geometry ----------------------------------------------------------------------------
 

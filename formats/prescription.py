@@ -7,14 +7,15 @@ row: the film distance is not part of the design), the refractive index after th
 air; 0 marks the aperture stop, flat and in air) and the clear diameter. Lines starting with
 ``#`` before the header name the source. Exactly one stop; the image space is air; a surface
 cannot be smaller than its clear aperture (``|radius| >= diameter / 2``). No other columns are
-allowed. :func:`read_design` reads a shipped design by name or a file by path into a
-:class:`facadebench.camera.optics.Design`.
+allowed. The file's one record is :class:`facadebench.camera.optics.Design` (the surfaces, the
+stop, the source and a name): :func:`read_prescription` reads a file into one,
+:func:`write_prescription` writes one, :func:`read_design` reads a shipped design by name or a
+file by path.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -28,7 +29,7 @@ from facadebench.scenes.io import atomic_write_text
 
 from .table import Column, FormatError, format_repr, header_names, read_table
 
-__all__ = ["COLUMNS", "Prescription", "read_prescription", "write_prescription", "read_design"]
+__all__ = ["COLUMNS", "read_prescription", "write_prescription", "read_design"]
 
 _SPEC = (
     Column("radius_mm"),
@@ -40,26 +41,13 @@ _SPEC = (
 COLUMNS = header_names(_SPEC)
 
 
-@dataclass(frozen=True, eq=False)
-class Prescription:
-    """A lens design: per surface (n,) float64 arrays ``radius_mm`` (0: flat), ``thickness_mm``
-    (to the next vertex), ``ior_after`` (the stop's row holds 1, air), ``aperture_diameter_mm``;
-    ``stop_index`` the row of the aperture stop; ``source`` the comment lines (the citation)."""
+def read_prescription(path: str | os.PathLike, *, name: str = "") -> Design:
+    """Read a prescription strictly (module docstring) into a
+    :class:`~facadebench.camera.optics.Design` named ``name``: per surface (n,) float64 arrays,
+    the stop's ``ior_after`` 1 (air), the comment lines as its ``source``.
+    :class:`FormatError` in one line naming the file, the line and the column."""
+    from facadebench.camera.optics import Design
 
-    radius_mm: np.ndarray
-    thickness_mm: np.ndarray
-    ior_after: np.ndarray
-    aperture_diameter_mm: np.ndarray
-    stop_index: int
-    source: str = ""
-
-    def __len__(self) -> int:
-        return len(self.radius_mm)
-
-
-def read_prescription(path: str | os.PathLike) -> Prescription:
-    """Read a prescription strictly (module docstring); :class:`FormatError` in one line naming
-    the file, the line and the column."""
     t = read_table(path, _SPEC, extra=False, comments=True)
     v = t.values
     if len(t) < 2:
@@ -106,20 +94,22 @@ def read_prescription(path: str | os.PathLike) -> Prescription:
         )
     ior = np.array(v["ior_after"], float)
     ior[stop] = 1.0
-    return Prescription(
+    return Design(
         radius_mm=np.array(v["radius_mm"], float),
         thickness_mm=np.array(v["thickness_mm"], float),
         ior_after=ior,
         aperture_diameter_mm=np.array(v["aperture_diameter_mm"], float),
         stop_index=stop,
         source=" ".join(t.comments),
+        name=name,
     )
 
 
-def write_prescription(path: str | os.PathLike, prescription: Prescription | Design) -> Path:
-    """Write ``prescription`` (or a :class:`~facadebench.camera.optics.Design`) to ``path`` atomically (the source as a ``#`` comment line, the
-    stop's ``ior_after`` as 0); returns the path."""
-    p = prescription
+def write_prescription(path: str | os.PathLike, design: Design) -> Path:
+    """Write ``design`` (:class:`~facadebench.camera.optics.Design`) to ``path`` atomically (the
+    source as a ``#`` comment line, the stop's ``ior_after`` as 0; the name is not written);
+    returns the path."""
+    p = design
     rows = []
     for i in range(len(p)):
         ior = 0.0 if i == p.stop_index else float(p.ior_after[i])
@@ -141,15 +131,15 @@ def read_design(name_or_path: str | os.PathLike) -> Design:
     ``"wide-22mm"``) or a prescription CSV by path (a name ending in ``.csv`` or containing a
     path separator), as a :class:`~facadebench.camera.optics.Design`.  An unknown name raises
     ``ValueError`` naming the shipped designs; a bad file raises :class:`FormatError`."""
-    from facadebench.camera.optics import DESIGN_NAMES, Design
+    from facadebench.camera.optics import DESIGN_NAMES
 
     text = os.fspath(name_or_path)
     if text.endswith(".csv") or os.sep in text or "/" in text:
-        return Design.from_prescription(read_prescription(text), name=text)
+        return read_prescription(text, name=text)
     if text not in DESIGN_NAMES:
         raise ValueError(
             f"unknown lens design {text!r}; the shipped designs are {', '.join(DESIGN_NAMES)}, "
             f"or give the path of a prescription CSV (docs/lenses.md)"
         )
     with resources.as_file(resources.files("facadebench.camera.designs") / f"{text}.csv") as p:
-        return Design.from_prescription(read_prescription(p), name=text)
+        return read_prescription(p, name=text)

@@ -68,3 +68,16 @@ def test_unknown_design_names_the_shipped_ones():
         ValueError, match=r"unknown lens design 'wide-24mm'; the shipped designs are dgauss-50mm"
     ):
         design("wide-24mm")
+
+
+def test_a_prescription_reads_into_the_one_record_of_a_design(tmp_path):
+    # one record of a lens design's surfaces: the file reads into camera.optics.Design (no
+    # second dataclass holding the same surfaces, no copy from one into the other)
+    from facadebench.camera.optics import Design
+    from facadebench.formats import prescription
+
+    path = write_prescription(tmp_path / "lens.csv", design("dgauss-50mm"))
+    d = read_prescription(path, name="mine")
+    assert type(d) is Design and d.name == "mine"
+    assert type(design(str(path))) is Design and design(str(path)).name == str(path)
+    assert not hasattr(prescription, "Prescription") and not hasattr(Design, "from_prescription")
