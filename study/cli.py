@@ -606,13 +606,6 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     from facadebench.study.paper import StudyConfig, run_paper_study
 
-    if args.name not in STUDIES:
-        raise CLIError(f"study {args.name!r}: unknown study; choose one of {', '.join(STUDIES)}")
-    if args.name == "distortion":
-        return cmd_study_distortion(args)
-    for opt, given in (("--truth", args.truth), ("--models", args.models), ("--quick", args.quick)):
-        if given:
-            raise CLIError(f"{opt}: an option of the distortion study only; drop it or run study distortion")
     args.scene = args.scene or "paper"
     if args.surveys < 1:
         raise CLIError(f"--surveys: at least 1, got {args.surveys}")
@@ -800,6 +793,31 @@ def cmd_lens(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_study_output_and_scene(p: argparse.ArgumentParser, *, scene_help: str) -> None:
+    p.add_argument("-o", "--output", required=True, help="study folder (a rerun resumes)")
+    p.add_argument("--scene", help=scene_help)
+
+
+def _add_study_render(p: argparse.ArgumentParser, *, cases_help: str) -> None:
+    p.add_argument("--scale", type=float, default=1.0, help="resolution scale of the sensor")
+    p.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
+    p.add_argument("--cases", help=cases_help)
+
+
+def _add_study_run(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--no-eccentricity",
+        action="store_true",
+        help="adjust the raw centres once (default: correct their eccentricity from a first "
+        "adjustment and adjust again)",
+    )
+    p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    p.add_argument(
+        "--scheduler",
+        help="Dask scheduler address (tcp://host:8786): run the renders (one task per image) and the sweep there",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     from facadebench.study.clihelp import finish_help
 
@@ -967,28 +985,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     v.add_argument("dir", help="an image set, a study folder, or any folder holding them")
     v.set_defaults(func=cmd_verify)
-    st = sub.add_parser("study", help="run a study: render, detect, adjust, evaluate, tables, plots, report")
-    st.add_argument("name", help="the study: paper or distortion (docs/distortion.md)")
-    st.add_argument("-o", "--output", required=True, help="study folder (a rerun resumes)")
-    st.add_argument("--scene", help="preset name or scene .toml (default paper; distortion --quick: quick)")
-    st.add_argument(
+    study = sub.add_parser(
+        "study", help="run a study: render, detect, adjust, evaluate, tables, plots, report"
+    )
+    # one parser per study, with only its options (its --help lists no other study's)
+    studies = study.add_subparsers(dest="name", required=True, metavar="STUDY")
+    st = studies.add_parser(
+        "paper", help="the paper study: 25 station pairs x 4 control cases x with and without APs"
+    )
+    sd = studies.add_parser("distortion", help="the distortion-model validation study (docs/distortion.md)")
+    _add_study_output_and_scene(st, scene_help="preset name or scene .toml (default paper)")
+    _add_study_output_and_scene(
+        sd, scene_help="preset name or scene .toml (default paper; with --quick: quick)"
+    )
+    sd.add_argument(
         "--truth",
-        help="distortion: truth lenses, comma-separated (default brown,opencv,wide-22mm@scene,"
+        help="truth lenses, comma-separated (default brown,opencv,wide-22mm@scene,"
         "dgauss-50mm@scene,fisheye-10mm); a traced design is set to f/8 focused on the network, "
         "NAME[@F|@scene][:fN][:focus=D|inf] overrides",
     )
-    st.add_argument(
-        "--models", help="distortion: candidate models, comma-separated (default: every named candidate)"
-    )
-    st.add_argument(
-        "--quick", action="store_true", help="distortion: the quick scene, 16 spp, 3 folds (a few minutes)"
-    )
-    st.add_argument(
-        "--folds", type=int, help="distortion: folds of the cross-validation by images (default 4)"
-    )
-    st.add_argument("--scale", type=float, default=1.0, help="resolution scale of the sensor")
-    st.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
-    st.add_argument("--cases", help="comma-separated control cases (default: all of the scene)")
+    sd.add_argument("--models", help="candidate models, comma-separated (default: every named candidate)")
+    sd.add_argument("--quick", action="store_true", help="the quick scene, 16 spp, 3 folds (a few minutes)")
+    sd.add_argument("--folds", type=int, help="folds of the cross-validation by images (default 4)")
+    _add_study_render(st, cases_help="comma-separated control cases (default: all of the scene)")
+    _add_study_render(sd, cases_help="the one control case (default: the scene's first)")
     st.add_argument(
         "--ap",
         default="none,auto",
@@ -1014,24 +1034,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="independent image sets: the measurement again with other sampler, sensor-noise and "
         "survey seeds (rendered and detected each); accuracy is averaged over them (default 1)",
     )
-    st.add_argument(
-        "--no-eccentricity",
-        action="store_true",
-        help="adjust the raw centres once (default: correct their eccentricity from a first "
-        "adjustment and adjust again)",
-    )
-    st.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
-    st.add_argument(
-        "--scheduler",
-        help="Dask scheduler address (tcp://host:8786): run the renders (one task per image) and the sweep there",
-    )
+    for q in (st, sd):
+        _add_study_run(q)
     st.add_argument(
         "--reference",
         metavar="STUDY_DIR",
         help="a recorded study folder (e.g. a full-resolution run) shown beside this run in the report",
     )
-    st.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    for q in (st, sd):
+        q.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     st.set_defaults(func=cmd_study)
+    sd.set_defaults(func=cmd_study_distortion)
     ln = sub.add_parser(
         "lens", help="a real lens design: figures, plots, and the best fit of every lens model"
     )
@@ -1120,6 +1133,14 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) > 1 and argv[0] == "study" and not argv[1].startswith("-") and argv[1] not in STUDIES:
+        # one line, as every bad input (argparse would print its usage text)
+        print(
+            f"facadebench: study {argv[1]!r}: unknown study; choose one of {', '.join(STUDIES)}",
+            file=sys.stderr,
+        )
+        return 2
     args = build_parser().parse_args(argv)
     with _SigintSeen() as sigint, warnings.catch_warnings():
         warnings.showwarning = _show_warning

@@ -46,10 +46,22 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
 
 def finish_help(subparsers: argparse._SubParsersAction) -> None:
-    """Give each verb's parser the :class:`HelpFormatter` and its example as the epilog
-    (a verb without an entry in :data:`EXAMPLES` gets none)."""
+    """Give each verb's parser, and each of its sub-modes' (``study paper``, ``external
+    colmap``), the :class:`HelpFormatter` and its example as the epilog (a sub-mode's: its own
+    entry ``"verb mode"`` in :data:`EXAMPLES`, else the verb's when that runs this mode; a verb
+    without an entry gets none)."""
     for name, parser in subparsers.choices.items():
         parser.formatter_class = HelpFormatter
         more = [v for k, v in EXAMPLES.items() if k.startswith(f"{name} ")]  # a verb's sub-modes
         if name in EXAMPLES:
             parser.epilog = f"example{'s' if more else ''}:\n  " + "\n  ".join([EXAMPLES[name]] + more)
+        for action in parser._actions:
+            if not isinstance(action, argparse._SubParsersAction):
+                continue
+            for mode, modeparser in action.choices.items():
+                modeparser.formatter_class = HelpFormatter
+                own = EXAMPLES.get(f"{name} {mode}")
+                if own is None and EXAMPLES.get(name, "").startswith(f"facadebench {name} {mode} "):
+                    own = EXAMPLES[name]
+                if own is not None:
+                    modeparser.epilog = f"example:\n  {own}"
