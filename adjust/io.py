@@ -141,6 +141,102 @@ def read_camera(path: str | os.PathLike) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 
 
+def ap_by_body(
+    ap: str | Iterable[str] | Mapping[str, Any] | None,
+    bodies: Sequence[str],
+    *,
+    known: Sequence[str] | None = None,
+) -> dict[str, str | tuple[str, ...] | None]:
+    """The self-calibration choice of each camera body: ``{body id: choice}`` for ``bodies``
+    (the ids of the adjusted images' bodies, ``camera_nominal.json``).
+
+    ``ap``: one choice for every body (``"brown"``, ``"auto"``, ``"c,radial"``, a list of group
+    names, None), or per body: ``"cam0=brown,tele=none"`` — ``BODY=CHOICE`` items, where the
+    comma-separated items without ``=`` after one continue its group list
+    (``"cam0=c,principal_point,tele=none"``) and those before the first ``BODY=`` are the
+    choice of every body not named (``"brown,tele=none"``) — or a mapping ``{body: choice}``.
+    A per-body choice must name every body of ``bodies`` unless a choice for the others is
+    given first.  ``known``: every body id of the image set (default ``bodies``); a known body
+    without adjusted images may be named and is ignored.  :class:`AdjustError` (one line,
+    naming ``--ap``, the body and the fix) on an unknown or repeated body or a missing choice.
+    """
+    known = list(known if known is not None else bodies)
+    have = ", ".join(known)
+    default: Any = None
+    if isinstance(ap, Mapping):
+        per = {str(k): v for k, v in ap.items()}
+        default_given = False
+    elif isinstance(ap, str) and "=" in ap:
+        per, tokens, current = {}, [], None
+        for item in (t.strip() for t in ap.split(",")):
+            if not item:
+                continue
+            name, eq, value = item.partition("=")
+            if eq:
+                name, value = name.strip(), value.strip()
+                if name in per:
+                    raise AdjustError(
+                        f"--ap: body {name!r} is given twice; give each body once, e.g. {name}=none"
+                    )
+                if not value:
+                    raise AdjustError(f"--ap: body {name!r}: give a choice after '=', e.g. {name}=brown")
+                per[name], current = [value], name
+            elif current is None:
+                tokens.append(item)
+            else:
+                per[current].append(item)
+        per = {k: ",".join(v) for k, v in per.items()}
+        default_given = bool(tokens)
+        default = ",".join(tokens) if tokens else None
+    else:
+        return {b: ap if isinstance(ap, str) or ap is None else tuple(ap) for b in bodies}
+    for name in per:
+        if name not in known:
+            raise AdjustError(
+                f"--ap: body {name!r} is not a camera body of these images ({have}); "
+                f"name one of them, e.g. --ap {known[0]}=brown"
+            )
+    out: dict[str, str | tuple[str, ...] | None] = {}
+    for b in bodies:
+        if b in per:
+            v = per[b]
+            out[b] = v if isinstance(v, str) or v is None else tuple(v)
+        elif default_given:
+            out[b] = default
+        else:
+            raise AdjustError(
+                f"--ap: body {b!r} has no choice; add {b}=CHOICE or give the other bodies' choice first "
+                f"(e.g. --ap none,{next(iter(per), b)}=brown)"
+            )
+    return out
+
+
+def _per_body(ap: object) -> bool:
+    """Whether an ``ap`` choice is given per body (a mapping, or ``BODY=CHOICE`` items)."""
+    return isinstance(ap, Mapping) or (isinstance(ap, str) and "=" in ap)
+
+
+def _ap_prior_by_body(
+    ap_prior: Mapping[str, float] | None, bodies: Sequence[str], *, known: Sequence[str]
+) -> dict[str, dict[str, float]]:
+    """``--ap-sigma``'s ``{NAME: σ}`` for every body and ``{BODY:NAME: σ}`` for one body ->
+    ``{body id: {NAME: σ}}`` (the body's own entries after the common ones)."""
+    common = {k: v for k, v in (ap_prior or {}).items() if ":" not in k}
+    out = {b: dict(common) for b in bodies}
+    for key, v in (ap_prior or {}).items():
+        if ":" not in key:
+            continue
+        body, _, name = (t.strip() for t in key.partition(":"))
+        if body not in known:
+            raise AdjustError(
+                f"--ap-sigma: body {body!r} (in {key!r}) is not a camera body of these images "
+                f"({', '.join(known)}); use BODY:NAME=σ with one of them"
+            )
+        if body in out:
+            out[body][name] = v
+    return out
+
+
 def _split_names(images) -> list[str] | None:
     if images is None:
         return None
@@ -343,10 +439,18 @@ def build_problem(
     cov_px2 = obs.covariance_px2()[sel]  # NaN rows: isotropic sigma_px
 
     # the cameras (one per body) and the self-calibration choice of each
-    try:
-        sigs = [ap_sigma(c.lens, ap, weighted={**c.sigma, **(ap_prior or {})}) for c in cams]
-    except ValueError as e:
-        raise AdjustError(f"ap: {e}") from None
+    known = list(cam_set.cameras)
+    choice = ap_by_body(ap, bodies, known=known)
+    prior = _ap_prior_by_body(ap_prior, bodies, known=known)
+    per_body = _per_body(ap)
+    sigs = []
+    for b, c in zip(bodies, cams):
+        try:
+            sigs.append(ap_sigma(c.lens, choice[b], weighted={**c.sigma, **prior[b]}))
+        except ValueError as e:
+            if per_body or len(bodies) > 1:
+                raise AdjustError(f"--ap: body {b!r} ({c.lens.name} lens): {e}") from None
+            raise AdjustError(f"ap: {e}") from None
     cameras = tuple(
         Camera(lens=c.lens, sensor=c.sensor, sigma=sig, name=c.name) for c, sig in zip(cams, sigs)
     )
@@ -405,7 +509,10 @@ def build_problem(
         "control_points": str(cp_path) if cp is not None else None,
         "sha256": input_hashes(d, control=control, control_points=cp_path if cp is not None else None),
         "control_ids": [int(i) for i in ids[np.isfinite(psig).any(axis=1)]] if cp is not None else [],
-        "ap": ap if isinstance(ap, str) or ap is None else list(ap),
+        "ap": ap
+        if isinstance(ap, str) or ap is None
+        else (dict(ap) if isinstance(ap, Mapping) else list(ap)),
+        "ap_by_camera": {b: v if isinstance(v, str) or v is None else list(v) for b, v in choice.items()},
         "ap_sigma": {k: float(v) for k, v in (ap_prior or {}).items()},
         "datum": datum,
         "initial_values": list(iv.log),
@@ -479,11 +586,15 @@ def _adjustment_json(res, info) -> str:
     d["inputs"] = {k: v for k, v in info.items() if k != "eccentricity"}
     d["eccentricity"] = info.get("eccentricity", {"applied": False})
     cams = []
+    choices = list((info.get("ap_by_camera") or {}).items())
     for c, cam in enumerate(pr.cameras):
         free = [k for k, t in enumerate(cam.treatment) if t != "fixed"]
         R = res.camera_correlation(c)
+        body, choice = choices[c] if c < len(choices) else (None, info.get("ap"))
         cams.append(
             {
+                "id": body,
+                "ap": choice,
                 "name": cam.name,
                 "model": cam.lens.name,
                 "sensor": {
@@ -568,8 +679,13 @@ def _report_md(res, info) -> str:
         )
     L.append(f"| flagged observations (\\|w\\| > {res.critical_w:g}) | {int(np.sum(res.flagged))} |")
     L.append(f"| time | {res.elapsed_s:.2f} s |\n")
+    choices = list((info.get("ap_by_camera") or {}).items())
     for c, cam in enumerate(pr.cameras):
         L.append(f"## Camera {cam.name} ({cam.lens.name})\n")
+        if len(pr.cameras) > 1 or _per_body(info.get("ap")):  # a one-body report is unchanged
+            body, choice = choices[c]
+            text = choice if isinstance(choice, str) or choice is None else ",".join(choice)
+            L.append(f"Body `{body}`; self-calibration `{text or 'none'}`.\n")
         L.append(
             "| parameter | treatment | nominal | estimate | σ | t | significant |\n|---|---|---|---|---|---|---|"
         )
@@ -730,11 +846,14 @@ def run_adjustment(
         opts = dataclasses.replace(
             opts, progress=lambda it, cost, lam: say(f"iteration {it}: vᵀPv = {2 * cost:.6g}, λ = {lam:.1e}")
         )
-    if ap == "auto":
+    auto = [c for c, v in enumerate(info["ap_by_camera"].values()) if v == "auto"]
+    if auto:  # --ap auto (for every body, or per body: only those bodies' parameters are searched)
         from .selfcal import adjust_auto
 
+        searched = None if len(auto) == len(problem.cameras) else auto
+
         def solve(p):
-            return adjust_auto(p, opts)
+            return adjust_auto(p, opts, cameras=searched)
     else:
 
         def solve(p):

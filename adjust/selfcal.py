@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Collection
 
 import numpy as np
 
@@ -55,7 +56,9 @@ def _fix(problem: Problem, c: int, name: str) -> Problem:
     return problem.replace(cameras=tuple(cams))
 
 
-def _weakest(res: AdjustmentResult, correlation_limit: float) -> tuple[int, str, str] | None:
+def _weakest(
+    res: AdjustmentResult, correlation_limit: float, cameras: Collection[int] | None = None
+) -> tuple[int, str, str] | None:
     """The camera parameter to remove next from a converged result: ``(camera, name, reason)``,
     or None when every remaining one is significant and none is correlated above the limit.
 
@@ -66,6 +69,8 @@ def _weakest(res: AdjustmentResult, correlation_limit: float) -> tuple[int, str,
     correlated: dict[tuple[int, str], tuple[float, str]] = {}
     insignificant: dict[tuple[int, str], tuple[float, str]] = {}
     for c, cam in enumerate(res.problem.cameras):
+        if cameras is not None and c not in cameras:
+            continue
         rows = {r["name"]: r for r in res.camera_table(c) if r["treatment"] != "fixed"}
         t = {n: abs(r["t"]) if math.isfinite(r["t"]) else 0.0 for n, r in rows.items()}
         for n, r in rows.items():
@@ -91,7 +96,9 @@ def _weakest(res: AdjustmentResult, correlation_limit: float) -> tuple[int, str,
     return c, n, why
 
 
-def _correlated_in_failure(problem: Problem, cause: dict, correlation_limit: float) -> list:
+def _correlated_in_failure(
+    problem: Problem, cause: dict, correlation_limit: float, cameras: Collection[int] | None = None
+) -> list:
     """A run that did not converge (or stalled): ``[(camera, name, reason)]`` for the camera
     parameter to remove — of those correlated above the limit with another unknown at the last
     estimates (``cause["correlated_camera"]``), the one latest in its model's parameter order
@@ -103,6 +110,7 @@ def _correlated_in_failure(problem: Problem, cause: dict, correlation_limit: flo
         (e["camera"], e["param"], e["partner"], e["r"])
         for e in cause.get("correlated_camera", ())
         if e["param"] in problem.cameras[e["camera"]].param_names
+        and (cameras is None or e["camera"] in cameras)
     ]
     if not rows:
         return []
@@ -122,21 +130,26 @@ def adjust_auto(
     *,
     correlation_limit: float = CORRELATION_LIMIT,
     max_removals: int = 64,
+    cameras: Collection[int] | None = None,
 ) -> AdjustmentResult:
     """Adjust ``problem``, removing weak camera parameters one at a time (module docstring).
 
+    ``cameras``: the indices (into ``problem.cameras``) of the cameras whose parameters are
+    searched (``--ap BODY=auto`` for some bodies of several); the others keep their choice
+    (a failure that names only their parameters ends the loop with it).  Default: every camera.
     Returns the last :class:`AdjustmentResult` with ``ap_removals`` (each removal in order:
     ``{"camera", "parameter", "reason"}``) and one warning per removal.
     """
     options = options if options is not None else SolverOptions()
+    searched = set(range(len(problem.cameras)) if cameras is None else (int(c) for c in cameras))
     removals: list[dict] = []
     while True:
         res = adjust(problem, dataclasses.replace(options, staged_fallback=False))
         drop: list[tuple[int, str, str]] = []
         if not res.ok:
             cause = res.cause or {}
-            drop += _correlated_in_failure(problem, cause, correlation_limit)
-            params = [(int(c), str(n)) for c, n in cause.get("singular", ())]
+            drop += _correlated_in_failure(problem, cause, correlation_limit, searched)
+            params = [(int(c), str(n)) for c, n in cause.get("singular", ()) if int(c) in searched]
             every = bool(cause.get("every"))
             for c, n in parameters_to_drop(params, problem.cameras, every=every):
                 others = ", ".join(m for k, m in params if (k, m) != (c, n))
@@ -147,7 +160,7 @@ def adjust_auto(
                 )
                 drop.append((c, n, why))
         elif options.covariance:
-            w = _weakest(res, correlation_limit)
+            w = _weakest(res, correlation_limit, searched)
             if w is not None:
                 drop.append(w)
                 problem = res.warm_start(problem)

@@ -26,12 +26,15 @@ __all__ = ["Truth", "synthetic_network", "ring_stations"]
 
 @dataclass(frozen=True)
 class Truth:
-    """Exact values: eo (M, 6), lens, xyz (K, 3), exact pixels (N, 2) of the observations."""
+    """Exact values: eo (M, 6), lens, xyz (K, 3), exact pixels (N, 2) of the observations;
+    ``lenses``: the true lens of each of the problem's cameras (one per body; ``lens`` is the
+    first's)."""
 
     eo: np.ndarray
     lens: LensModel
     xyz: np.ndarray
     pixel: np.ndarray
+    lenses: tuple[LensModel, ...] = ()
 
 
 def ring_stations(
@@ -84,12 +87,11 @@ def synthetic_network(
     free parameters perturbed when ``perturb``.  ``sigma_px``: image noise σ (the same value
     is the a-priori σ).  With ``control_noise`` the weighted control coordinates are drawn
     around the truth with their σ (fixed control is exact).  ``points``: optional (K, 3)
-    object points and ids instead of the scene's targets, as ``(ids, xyz)``.
+    object points and ids instead of the scene's targets, as ``(ids, xyz)``.  A station that
+    names a camera body (``Station.camera``, ``[cameras.NAME]``) is imaged by that body: the
+    problem has one camera per body of the stations (in order of first use), each with ``ap``.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
-    cam = scene.camera
-    sensor = cam.sensor
-    true_lens = lens if lens is not None else cam.lens
     if points is None:
         ids = scene.targets.ids
         X = scene.target_points()
@@ -106,9 +108,19 @@ def synthetic_network(
             st_list.append((s, 0.0))
         else:
             st_list.append(tuple(s))
+    # the camera bodies of the stations (Station.camera), in order of first use: one camera each
+    body_ids = list(dict.fromkeys(scene.camera_id(st) for st, _ in st_list))
+    if lens is not None and len(body_ids) > 1:
+        raise ValueError(
+            "synthetic_network: lens replaces the one camera's lens; these stations use several bodies"
+        )
+    bodies = [scene.cameras[b] for b in body_ids]
+    true_lenses = [lens if lens is not None else c.lens for c in bodies]
+    cam_of = np.array([body_ids.index(scene.camera_id(st)) for st, _ in st_list], np.int64)
     names, eo_true = [], []
     obs_img, obs_pt, pix = [], [], []
     for m, (st, roll) in enumerate(st_list):
+        true_lens, sensor = true_lenses[cam_of[m]], bodies[cam_of[m]].sensor
         eo = scene.orientation(st)
         R = eo.R_wc @ frames.rot_z(np.radians(roll))
         om, ph, ka = frames.opk_from_rotation(R)
@@ -157,39 +169,49 @@ def synthetic_network(
         X0 = X + rng.normal(0, 0.02, X.shape)
     else:
         eo0, X0 = eo_true.copy(), X.copy()
-    camera = Camera.with_ap(true_lens, sensor, ap, name=cam.name)
-    if perturb:
-        v = true_lens.to_vector()
-        free = np.isinf(camera.sigma)
-        floor = np.array([true_lens.perturbation_floor.get(n, 0.0) for n in true_lens.param_names])
-        scale = np.abs(v) * 0.01 + floor
-        v = np.where(free, v + scale * rng.standard_normal(len(v)), v)
-        camera = Camera(lens=type(true_lens).from_vector(v), sensor=sensor, sigma=camera.sigma, name=cam.name)
+    cameras = []
+    for cam, true_lens in zip(bodies, true_lenses):
+        camera = Camera.with_ap(true_lens, cam.sensor, ap, name=cam.name)
+        if perturb:
+            v = true_lens.to_vector()
+            free = np.isinf(camera.sigma)
+            floor = np.array([true_lens.perturbation_floor.get(n, 0.0) for n in true_lens.param_names])
+            scale = np.abs(v) * 0.01 + floor
+            v = np.where(free, v + scale * rng.standard_normal(len(v)), v)
+            camera = Camera(
+                lens=type(true_lens).from_vector(v), sensor=cam.sensor, sigma=camera.sigma, name=cam.name
+            )
+        cameras.append(camera)
     problem = Problem(
         observations=Observations(obs_img, obs_pt, noisy, sig),
-        images=Images(names=tuple(names), camera=np.zeros(len(names), int), X0=eo0[:, :3], opk=eo0[:, 3:]),
-        cameras=(camera,),
+        images=Images(names=tuple(names), camera=cam_of, X0=eo0[:, :3], opk=eo0[:, 3:]),
+        cameras=tuple(cameras),
         points=Points(ids=ids, xyz=X0, observed=observed, sigma=psig),
         datum=datum,
     )
-    return problem, Truth(eo=eo_true, lens=true_lens, xyz=X.copy(), pixel=exact)
+    truth = Truth(eo=eo_true, lens=true_lenses[0], xyz=X.copy(), pixel=exact, lenses=tuple(true_lenses))
+    return problem, truth
 
 
 def write_image_set(
     problem: Problem,
     directory: str | os.PathLike,
     *,
-    nominal_lens: LensModel | None = None,
+    nominal_lens: LensModel | Sequence[LensModel] | None = None,
     camera_name: str | None = None,
     scene_toml: str | os.PathLike | None = None,
     control_sigma: object = None,
+    camera_ids: Sequence[str] | None = None,
 ) -> None:
     """Write ``problem`` as the adjust stage's input files (observations.csv,
     camera_nominal.json, survey/control_points.csv, optionally scene.toml) in ``directory``.
 
-    ``nominal_lens``: the lens written as nominal (default: the problem camera's); control
-    points are the problem's control points with their observed coordinates and σ
-    (``control_sigma`` is accepted and ignored).
+    ``nominal_lens``: the lens written as nominal (default: the problem camera's; a problem of
+    several cameras: one lens per camera, or None); control points are the problem's control
+    points with their observed coordinates and σ (``control_sigma`` is accepted and ignored).
+    ``camera_ids``: the body id of each of the problem's cameras; with several cameras
+    ``camera_nominal.json`` is the set of bodies (``{"cameras": {id: camera}, "images":
+    {name: {"camera": id}}}``, docs/formats.md).
     """
     import shutil
     from pathlib import Path
@@ -222,18 +244,38 @@ def write_image_set(
             sigma_major_px=nan,
         ),
     )
-    cam = problem.cameras[0]
-    lens = nominal_lens if nominal_lens is not None else cam.lens
-    write_camera_file(
-        d / "camera_nominal.json",
-        camera_entry(
-            name=camera_name or cam.name,
-            lens=lens,
-            width_px=cam.sensor.width_px,
-            height_px=cam.sensor.height_px,
-            pixel_pitch_mm=cam.sensor.pixel_pitch_mm,
-        ),
-    )
+    if len(problem.cameras) == 1:
+        cam = problem.cameras[0]
+        lens = nominal_lens if nominal_lens is not None else cam.lens
+        lens = lens[0] if isinstance(lens, Sequence) else lens
+        write_camera_file(
+            d / "camera_nominal.json",
+            camera_entry(
+                name=camera_name or cam.name,
+                lens=lens,
+                width_px=cam.sensor.width_px,
+                height_px=cam.sensor.height_px,
+                pixel_pitch_mm=cam.sensor.pixel_pitch_mm,
+            ),
+        )
+    else:
+        if camera_ids is None or len(camera_ids) != len(problem.cameras):
+            raise ValueError("write_image_set: a problem of several cameras needs camera_ids, one per camera")
+        lenses = nominal_lens if nominal_lens is not None else [c.lens for c in problem.cameras]
+        doc = {
+            "cameras": {
+                cid: camera_entry(
+                    name=cam.name,
+                    lens=lens,
+                    width_px=cam.sensor.width_px,
+                    height_px=cam.sensor.height_px,
+                    pixel_pitch_mm=cam.sensor.pixel_pitch_mm,
+                )
+                for cid, cam, lens in zip(camera_ids, problem.cameras, lenses)
+            },
+            "images": {n: {"camera": camera_ids[c]} for n, c in zip(names, problem.images.camera)},
+        }
+        write_camera_file(d / "camera_nominal.json", doc)
     pts = problem.points
     k = np.flatnonzero(pts.is_control)
     write_control_points(
