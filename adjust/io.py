@@ -70,6 +70,7 @@ from .solver import SolverOptions, adjust
 
 __all__ = [
     "AdjustError",
+    "ap_by_body",
     "check_inputs",
     "read_camera",
     "input_hashes",
@@ -189,7 +190,8 @@ def ap_by_body(
         default_given = bool(tokens)
         default = ",".join(tokens) if tokens else None
     else:
-        return {b: ap if isinstance(ap, str) or ap is None else tuple(ap) for b in bodies}
+        one = ap if isinstance(ap, str) or ap is None else tuple(ap)  # an iterable read once
+        return dict.fromkeys(bodies, one)
     for name in per:
         if name not in known:
             raise AdjustError(
@@ -360,8 +362,10 @@ def build_problem(
 ) -> tuple[Problem, dict[str, Any]]:
     """Read the inputs of ``directory`` and build the :class:`Problem` with initial values.
 
+    ``ap``: the self-calibration choice, for every body or per body (:func:`ap_by_body`);
     ``ap_prior``: ``{parameter or group: σ}`` a-priori σ on camera parameters, applied after the
-    camera file's ``sigma``.  ``camera``: a camera file to start from instead of
+    camera file's ``sigma`` (``{"BODY:NAME": σ}``: that body's only).  ``info["ap_by_camera"]``
+    is ``{body id: choice}`` of the problem's cameras, in their order.  ``camera``: a camera file to start from instead of
     ``directory/camera_nominal.json`` (e.g. another lens model's printed prior: the distortion
     study; the image set's own file is still checked).  Returns ``(problem, info)`` with ``info`` describing the inputs
     (files, control ids, initial-value log).  Raises :class:`AdjustError`; the inputs are first
@@ -812,9 +816,12 @@ def run_adjustment(
     (default ``directory/survey/control_points.csv``; all its points, or with ``control`` the
     case's points from it, e.g. another survey of the same targets).  ``ap``: ``none``,
     ``brown``, ``brown_full``, ``opencv``, ``all``, ``auto`` (the model's ``auto_groups``,
-    weak parameters removed one at a time: :func:`adjust.selfcal.adjust_auto`) or group names.
+    weak parameters removed one at a time: :func:`adjust.selfcal.adjust_auto`) or group names,
+    for every camera body; or per body, ``"cam0=brown,tele=none"`` or ``{body: choice}``
+    (:func:`ap_by_body`; ``BODY=auto`` searches only that body's parameters).
     ``ap_sigma``: ``{parameter or group: σ}``, weak a-priori σ on those parameters (weighted
-    observations of their nominal values; after the camera file's ``sigma``).  ``datum``: ``control`` or
+    observations of their nominal values; after the camera file's ``sigma``); a key
+    ``"BODY:NAME"`` applies to that body only.  ``datum``: ``control`` or
     ``free``.  ``out``: output folder (default ``directory/adjustment``).  ``progress``:
     called with one-line messages.  ``accept_changed``: use input files that differ from the
     image set's records (:func:`check_inputs`).  ``eccentricity``: after the adjustment, correct

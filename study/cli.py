@@ -868,13 +868,16 @@ def build_parser() -> argparse.ArgumentParser:
         default="brown",
         help="additional parameters: none, brown, brown_full, opencv, opencv_full, all, "
         "auto (the model's groups, weak parameters removed one at a time), or group names "
-        "like c,radial (default brown)",
+        "like c,radial (default brown); for every camera body, or per body "
+        "BODY=CHOICE,... (e.g. cam0=brown,tele=none; first a choice for the bodies not named: "
+        "none,tele=auto)",
     )
     a.add_argument(
         "--ap-sigma",
         metavar="NAME=SIGMA,...",
         help="weak a-priori σ on camera parameters or groups (their unit), e.g. "
-        "k3_per_mm6=1e-9,decentering_ext=1e-6: weighted observations of the nominal values",
+        "k3_per_mm6=1e-9,decentering_ext=1e-6: weighted observations of the nominal values; "
+        "BODY:NAME=SIGMA for one camera body only (e.g. tele:c_mm=0.01)",
     )
     a.add_argument(
         "--datum",
