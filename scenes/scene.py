@@ -269,6 +269,26 @@ class Camera:
     def focal_px(self) -> float:
         return self.nominal_focal_mm / self.pixel_pitch_mm
 
+    @property
+    def lens_label(self) -> str:
+        """The lens in words: its model, and the design a model with its own scene table
+        (``[camera.traced]``) names, e.g. ``"brown lens"``, ``"traced lens (design wide-22mm)"``."""
+        table = type(self.lens).scene_table
+        design = self.lens.scene_entries().get(table, {}).get("design") if table else None
+        return f"{self.lens.name} lens" + (f" (design {design})" if design else "")
+
+    def describe(self) -> str:
+        """One line: name, lens, nominal focal length with the lens's principal distance (mm),
+        sensor (px, pitch in µm, size in mm), e.g. ``APS-C ..., brown lens, 20 mm (c 20.35 mm),
+        1200 × 800 px of 19.6 µm (23.52 × 15.68 mm)``."""
+        sn = self.sensor
+        c_mm = self.lens.focal_mm(sn)
+        return (
+            f"{self.name}, {self.lens_label}, {self.nominal_focal_mm:g} mm (c {c_mm:.4g} mm), "
+            f"{self.width_px} × {self.height_px} px of {1000 * self.pixel_pitch_mm:.4g} µm "
+            f"({sn.width_mm:.4g} × {sn.height_mm:.4g} mm)"
+        )
+
     def scaled(self, resolution_scale: float) -> Camera:
         """The same camera with ``resolution_scale`` times the pixels across the same sensor.
 
@@ -418,6 +438,27 @@ class Scene:
             dataclasses.replace(s, camera=None) for s in self.stations if self.camera_id(s) == camera_id
         )
         return dataclasses.replace(self, camera=self.cameras[camera_id], other_cameras=(), stations=sts)
+
+    def stations_of(self, camera_id: str) -> tuple[str, ...]:
+        """The names of the stations that use body ``camera_id`` (:attr:`cameras`), in order."""
+        return tuple(s.name for s in self.stations if self.camera_id(s) == camera_id)
+
+    def describe(self) -> str:
+        """The scene in a few lines: its name and description, then every camera body (id:
+        :meth:`Camera.describe`; the stations that use it), e.g.::
+
+            quick: Slope 6 m x 3 m at 70 deg, ...
+            1 camera body:
+              cam0: APS-C ..., brown lens, 20 mm (c 20.35 mm), 1200 × 800 px of 19.6 µm (23.52 × 15.68 mm); stations ST1, ST3, ST5
+        """
+        n = len(self.cameras)
+        lines = [f"{self.name}: {self.description}", f"{n} camera bod{'y' if n == 1 else 'ies'}:"]
+        for cid, cam in self.cameras.items():
+            used = self.stations_of(cid)
+            lines.append(
+                f"  {cid}: {cam.describe()}; " + (f"stations {', '.join(used)}" if used else "no station")
+            )
+        return "\n".join(lines)
 
     def station(self, name: str) -> Station:
         for s in self.stations:

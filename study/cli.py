@@ -76,7 +76,8 @@ def _print_summary(summary, *, console=None) -> None:
     t = Table(
         title=escape(
             f"scene {summary.scene}: {summary.n_targets} targets, distortion up to "
-            f"{summary.corner_distortion_px:.1f} px at the image border"
+            f"{max([summary.corner_distortion_px, *(c.corner_distortion_px for c in summary.cameras)]):.1f} "
+            "px at the image border"
         )
     )
     for col in (
@@ -89,6 +90,9 @@ def _print_summary(summary, *, console=None) -> None:
         "incidence [deg]",
     ):
         t.add_column(escape(col), justify="right")
+    several = len(summary.cameras) > 1  # a station column "camera" only then: one body's table unchanged
+    if several:
+        t.add_column("camera")
     for s in summary.stations:
         t.add_row(
             s.name,
@@ -98,8 +102,28 @@ def _print_summary(summary, *, console=None) -> None:
             str(s.n_visible),
             f"{s.dot_radius_px[0]:.1f}-{s.dot_radius_px[1]:.1f}",
             f"{s.incidence_deg[0]:.0f}-{s.incidence_deg[1]:.0f}",
+            *([s.camera] if several else []),
         )
     console.print(t)
+    if summary.cameras:
+        n = len(summary.cameras)
+        b = Table(title=f"{n} camera bod{'y' if n == 1 else 'ies'}")
+        for col in ("body", "name", "lens", "focal [mm]", "c [mm]", "sensor [px]", "pixel [µm]", "stations"):
+            b.add_column(escape(col), justify="right" if "[" in col else "left")
+        b.add_column(escape("distortion [px]"), justify="right")
+        for c in summary.cameras:
+            b.add_row(
+                c.id,
+                escape(c.name),
+                escape(c.lens),
+                f"{c.nominal_focal_mm:g}",
+                f"{c.c_mm:.4g}",
+                f"{c.width_px} × {c.height_px}",
+                f"{1000 * c.pixel_pitch_mm:.4g}",
+                ", ".join(c.stations) or "-",
+                f"{c.corner_distortion_px:.1f}",
+            )
+        console.print(b)
     if summary.pairs:
         p = Table(title=f"{len(summary.pairs)} station pairs: actual convergence angle")
         p.add_column("fixed")

@@ -1,4 +1,5 @@
-"""A scene's design figures: stations, convergence angles, imaged target sizes, distortion."""
+"""A scene's design figures: camera bodies, stations, convergence angles, imaged target sizes,
+distortion (what ``facadebench scene`` prints)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,26 @@ import numpy as np
 from facadebench.scenes.scene import Scene, convergence_angle_deg
 from facadebench.scenes.truth import corner_distortion_px, image_points
 
-__all__ = ["StationFigures", "SceneSummary", "summarize_scene", "station_pairs"]
+__all__ = ["CameraFigures", "StationFigures", "SceneSummary", "summarize_scene", "station_pairs"]
+
+
+@dataclass(frozen=True)
+class CameraFigures:
+    """A camera body: its id (``cam0``, a ``[cameras.NAME]`` NAME), name, lens in words
+    (model, or traced design), nominal focal length and the lens's principal distance (mm),
+    sensor (px, pitch mm), the stations that use it, its largest distortion (px) over the image
+    corners and edge midpoints."""
+
+    id: str
+    name: str
+    lens: str
+    nominal_focal_mm: float
+    c_mm: float
+    width_px: int
+    height_px: int
+    pixel_pitch_mm: float
+    stations: tuple[str, ...]
+    corner_distortion_px: float
 
 
 @dataclass(frozen=True)
@@ -21,6 +41,7 @@ class StationFigures:
     n_visible: int
     dot_radius_px: tuple[float, float]  # min, max over the visible targets
     incidence_deg: tuple[float, float]
+    camera: str = "cam0"  # the id of the body it uses
 
 
 @dataclass(frozen=True)
@@ -29,7 +50,8 @@ class SceneSummary:
     n_targets: int
     stations: tuple[StationFigures, ...]
     pairs: tuple[tuple[str, str, float], ...]  # fixed, other, convergence angle (deg)
-    corner_distortion_px: float
+    corner_distortion_px: float  # the default body's
+    cameras: tuple[CameraFigures, ...] = ()
 
 
 def station_pairs(
@@ -53,6 +75,8 @@ def station_pairs(
 
 
 def summarize_scene(scene: Scene, *, min_partners: int = 1) -> SceneSummary:
+    """The figures of ``scene``: every camera body, every station (with its body), the pairs of
+    :func:`station_pairs` with their convergence angles."""
     figs = []
     for st in scene.stations:
         eo = scene.orientation(st)
@@ -71,8 +95,24 @@ def summarize_scene(scene: Scene, *, min_partners: int = 1) -> SceneSummary:
                 incidence_deg=(float(np.min(ip.incidence_deg[v])), float(np.max(ip.incidence_deg[v])))
                 if v.any()
                 else (float("nan"), float("nan")),
+                camera=scene.camera_id(st),
             )
         )
+    bodies = tuple(
+        CameraFigures(
+            id=cid,
+            name=cam.name,
+            lens=cam.lens_label,
+            nominal_focal_mm=cam.nominal_focal_mm,
+            c_mm=float(cam.lens.focal_mm(cam.sensor)),
+            width_px=cam.width_px,
+            height_px=cam.height_px,
+            pixel_pitch_mm=cam.pixel_pitch_mm,
+            stations=scene.stations_of(cid),
+            corner_distortion_px=corner_distortion_px(scene.body_scene(cid)),
+        )
+        for cid, cam in scene.cameras.items()
+    )
     pairs = tuple(
         (a, b, convergence_angle_deg(scene.orientation(a), scene.orientation(b)))
         for a, b in station_pairs(scene, min_partners=min_partners)
@@ -83,4 +123,5 @@ def summarize_scene(scene: Scene, *, min_partners: int = 1) -> SceneSummary:
         stations=tuple(figs),
         pairs=pairs,
         corner_distortion_px=corner_distortion_px(scene),
+        cameras=bodies,
     )
