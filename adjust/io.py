@@ -648,13 +648,23 @@ def _adjustment_json(res, info) -> str:
     return json.dumps(_json_safe(d), indent=2, ensure_ascii=False) + "\n"
 
 
+def _cameras_phrase(pr: Problem, info: Mapping[str, Any]) -> str:
+    """``camera *NAME*`` (one camera: as before), ``2 camera bodies: cam0 *NAME*, tele *NAME*``."""
+    if len(pr.cameras) == 1:
+        return f"camera *{info['camera']}*"
+    ids = list(info.get("ap_by_camera") or {})
+    return f"{len(pr.cameras)} camera bodies: " + ", ".join(
+        f"{cid} *{cam.name}*" for cid, cam in zip(ids, pr.cameras)
+    )
+
+
 def _report_md(res, info) -> str:
     pr = res.problem
     L = []
     L.append("# Bundle adjustment report\n")
     L.append(
         f"Folder `{info['directory']}`; images {', '.join(info['images'])}; datum **{pr.datum}**; "
-        f"self-calibration `{info['ap']}`; camera *{info['camera']}*.\n"
+        f"self-calibration `{info['ap']}`; {_cameras_phrase(pr, info)}.\n"
     )
     ch = res.chi2
     L.append("## Summary\n")

@@ -11,7 +11,9 @@
   with the critical value ±``critical_w`` and the N(0, 1) density;
 - ``distortion.png``: the radial distortion (px) against the radius (px from the principal
   point, and in mm on the sensor) out to the sensor's half diagonal, of the estimated lens and
-  of a reference lens (the prior, or the truth), from the lens models' own functions.
+  of a reference lens (the prior, or the truth), from the lens models' own functions; an
+  adjustment of several camera bodies: each body's curves, labelled with its id, each on its
+  own sensor (residuals.png then frames every image in the largest body's format).
 
 Each function writes one PNG and returns the numbers it plotted (:class:`Plotted`), so that a
 test checks them rather than the pixels.
@@ -20,6 +22,7 @@ test checks them rather than the pixels.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -263,35 +266,49 @@ def w_histogram_plot(residuals: Residuals, path: str | Path, *, critical_w: floa
 
 
 def distortion_curve_plot(
-    lenses: dict[str, LensModel], sensor: Sensor, path: str | Path, *, n: int = 200
+    lenses: dict[str, LensModel],
+    sensor: Sensor,
+    path: str | Path,
+    *,
+    n: int = 200,
+    sensors: Mapping[str, Sensor] | None = None,
 ) -> Plotted:
     """The distortion |Δ| (px, :func:`facadebench.camera.distortion_px`) along the diagonal from
     the image centre to the corner (the radius in px, and in mm with the sensor's pitch) of each
-    lens in ``lenses`` (label -> model on ``sensor``). Values: ``radius_px`` (n,),
-    ``distortion_px`` {label: (n,)}."""
+    lens in ``lenses`` (label -> model on ``sensor``; ``sensors``: label -> the sensor of that
+    lens where the lenses are of several camera bodies). Values: ``radius_px`` (n,) of
+    ``sensor``, ``radius_px_by_lens`` {label: (n,)}, ``distortion_px`` {label: (n,)}."""
     plt = pyplot()
-    w, h = sensor.width_px, sensor.height_px
-    centre = np.array([w / 2.0, h / 2.0])
-    corner = np.array([w - 0.5, h - 0.5])
     t = np.linspace(0.0, 1.0, n)
-    pix = centre + t[:, None] * (corner - centre)
-    radius = t * float(np.linalg.norm(corner - centre))
-    curves = {
-        k: np.linalg.norm(distortion_px(lens, pix, sensor=sensor), axis=1) for k, lens in lenses.items()
-    }
+
+    def diagonal(sn: Sensor) -> tuple[np.ndarray, np.ndarray]:
+        w, h = sn.width_px, sn.height_px
+        centre = np.array([w / 2.0, h / 2.0])
+        corner = np.array([w - 0.5, h - 0.5])
+        return centre + t[:, None] * (corner - centre), t * float(np.linalg.norm(corner - centre))
+
+    on = {k: (sensors or {}).get(k, sensor) for k in lenses}
+    radius = diagonal(sensor)[1]
+    radii, curves = {}, {}
+    for k, lens in lenses.items():
+        pix, radii[k] = diagonal(on[k])
+        curves[k] = np.linalg.norm(distortion_px(lens, pix, sensor=on[k]), axis=1)
     fig, ax = plt.subplots(figsize=(6, 4))
     for k, d in curves.items():
-        ax.plot(radius, d, label=k)
+        ax.plot(radii[k], d, label=k)
     ax.set_xlabel("radius from the image centre [px]")
     ax.set_ylabel("distortion [px]")
-    pitch = getattr(sensor, "pixel_pitch_mm", None)
+    pitches = {getattr(sn, "pixel_pitch_mm", None) for sn in on.values()} | {
+        getattr(sensor, "pixel_pitch_mm", None)
+    }
+    pitch = next(iter(pitches)) if len(pitches) == 1 else None  # a mm axis only for one pitch
     if pitch:
         sec = ax.secondary_xaxis("top", functions=(lambda r: r * pitch, lambda m: m / pitch))
         sec.set_xlabel("radius on the sensor [mm]")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     p = _save(fig, Path(path))
-    return Plotted(p, {"radius_px": radius, "distortion_px": curves})
+    return Plotted(p, {"radius_px": radius, "radius_px_by_lens": radii, "distortion_px": curves})
 
 
 #: the files :func:`write_adjustment_plots` writes (without ``prefix``)
@@ -335,26 +352,44 @@ def write_adjustment_plots(
     res = read_residuals(d / "residuals.csv")
     pts = read_points(d / "points.csv")
     doc = json.loads((d / "adjustment.json").read_text(encoding="utf-8"))
-    cam = doc["cameras"][0]  # the first camera (of several bodies: its body, inputs.cameras[0])
-    body = ((doc.get("inputs") or {}).get("cameras") or [None])[0]
-    est, sensor = _camera_lens(cam, "estimate", f"{d / 'adjustment.json'}: cameras[0]")
+    # one camera per body (of several bodies: their ids in inputs.cameras, in the same order)
+    bodies = (doc.get("inputs") or {}).get("cameras") or [None] * len(doc["cameras"])
+    several = len(doc["cameras"]) > 1
     truth_xyz = None
-    lenses = {"estimated": est}
+    true_cams = None
     if truth is not None:
         t = read_targets(Path(truth) / "truth" / "targets.csv")
         by_id = {int(i): k for k, i in enumerate(t.target_id)}
         if all(int(i) in by_id for i in pts.ids):
             truth_xyz = np.asarray(t.xyz_m)[[by_id[int(i)] for i in pts.ids]]
         true_cams = read_camera_set(Path(truth) / "truth" / "cameras.json").cameras
-        lenses["truth"] = (true_cams[body] if body is not None else next(iter(true_cams.values()))).lens
-    else:
-        lenses["prior"] = _camera_lens(cam, "nominal", f"{d / 'adjustment.json'}: cameras[0]")[0]
+    lenses, sensors = {}, {}
+    for k, (cam, body) in enumerate(zip(doc["cameras"], bodies)):
+        where = f"{d / 'adjustment.json'}: cameras[{k}]"
+        est, sn = _camera_lens(cam, "estimate", where)
+        tag = f" {body if body is not None else cam.get('name', k)}" if several else ""  # one body: as before
+        lenses[f"estimated{tag}"] = est
+        if true_cams is not None:
+            lenses[f"truth{tag}"] = (
+                true_cams[body] if body is not None else next(iter(true_cams.values()))
+            ).lens
+        else:
+            lenses[f"prior{tag}"] = _camera_lens(cam, "nominal", where)[0]
+        for label in list(lenses)[-2:]:
+            sensors[label] = sn
+        if k == 0:
+            sensor = sn
+    # the residual panels on the largest body's frame (one body: its own)
+    width = max(sn.width_px for sn in sensors.values())
+    height = max(sn.height_px for sn in sensors.values())
     name = {f: f"{prefix}{f}" for f in PLOT_FILES}
     return {
         name["residuals.png"]: residual_vectors_plot(
-            res, out / name["residuals.png"], width_px=sensor.width_px, height_px=sensor.height_px
+            res, out / name["residuals.png"], width_px=width, height_px=height
         ),
         name["points.png"]: point_ellipses_plot(pts, out / name["points.png"], truth_xyz_m=truth_xyz),
         name["w_test.png"]: w_histogram_plot(res, out / name["w_test.png"], critical_w=critical_w),
-        name["distortion.png"]: distortion_curve_plot(lenses, sensor, out / name["distortion.png"]),
+        name["distortion.png"]: distortion_curve_plot(
+            lenses, sensor, out / name["distortion.png"], sensors=sensors if several else None
+        ),
     }

@@ -56,24 +56,46 @@ def why_errors_differ(scene: Scene, tables: dict, *, resolution_scale: float) ->
     """The report's paragraph (Markdown) on why our absolute errors differ from the paper's,
     from ``scene`` (the image set's, as rendered), the run's ``tables`` and its scale."""
     ratios = paper_ratios(tables)
-    w, h = scene.camera.width_px, scene.camera.height_px
     pw, ph = paper_image_px()
-    pixel_factor = pw / w  # object-space size of our pixel over the paper camera's
-    im = scene.camera.imaging
-    white_e = im.white_fraction * im.full_well_e
-    snr = white_e / math.sqrt(white_e + im.read_noise_e**2)
+
+    def noise_of(im) -> str:
+        white_e = im.white_fraction * im.full_well_e
+        snr = white_e / math.sqrt(white_e + im.read_noise_e**2)
+        return (
+            f"sensor noise on (a white surface at {white_e:.0f} e⁻: SNR {snr:.0f}, read noise "
+            f"{im.read_noise_e:g} e⁻, {im.bit_depth} bit)"
+            if im.noise
+            else "no sensor noise"
+        )
 
     def spread(v):
         if v.size == 0:
             return "no cell of Table 1 to compare"
         return f"{np.median(v):.1f} × the paper's Sp (median of {v.size} cells, {v.min():.1f}–{v.max():.1f})"
 
-    noise = (
-        f"sensor noise on (a white surface at {white_e:.0f} e⁻: SNR {snr:.0f}, read noise "
-        f"{im.read_noise_e:g} e⁻, {im.bit_depth} bit)"
-        if im.noise
-        else "no sensor noise"
-    )
+    cams = scene.cameras
+    if len(cams) == 1:
+        w, h = scene.camera.width_px, scene.camera.height_px
+        pixel_factor = pw / w  # object-space size of our pixel over the paper camera's
+        noise = noise_of(scene.camera.imaging)
+        resolution = (
+            f"- resolution: these images are {w} × {h} px (resolution scale {resolution_scale:g}), "
+            f"the paper camera's {pw} × {ph} px (as the `paper` preset models it): a pixel covers {pixel_factor:.1f} × as much of the "
+            f"facade, and a centre error of the same size in pixels is {pixel_factor:.1f} × larger on "
+            "the object;"
+        )
+    else:  # several camera bodies: each body's format and noise, named
+        sizes = ", ".join(f"{cid} {c.width_px} × {c.height_px} px" for cid, c in cams.items())
+        factors = ", ".join(f"{pw / c.width_px:.1f} × ({cid})" for cid, c in cams.items())
+        noises = {cid: noise_of(c.imaging) for cid, c in cams.items()}
+        one = len(set(noises.values())) == 1
+        noise = next(iter(noises.values())) if one else "; ".join(f"{k}: {v}" for k, v in noises.items())
+        resolution = (
+            f"- resolution: these images are of {len(cams)} camera bodies, {sizes} (resolution scale "
+            f"{resolution_scale:g}), the paper camera's {pw} × {ph} px (as the `paper` preset models it): "
+            f"a pixel covers {factors} as much of the facade, and a centre "
+            "error of the same size in pixels is as many times larger on the object;"
+        )
     return "\n".join(
         [
             "## Why the absolute errors differ from the paper's\n",
@@ -81,10 +103,7 @@ def why_errors_differ(scene: Scene, tables: dict, *, resolution_scale: float) ->
             f"{spread(ratios['accuracy'])}. The paper's columns in the tables (`paper_Sp_*`, "
             "`paper_S*`) are its precision, the standard errors of its adjustment: it had no truth. "
             "What sets ours apart:\n",
-            f"- resolution: these images are {w} × {h} px (resolution scale {resolution_scale:g}), "
-            f"the paper camera's {pw} × {ph} px (as the `paper` preset models it): a pixel covers {pixel_factor:.1f} × as much of the "
-            f"facade, and a centre error of the same size in pixels is {pixel_factor:.1f} × larger on "
-            "the object;",
+            resolution,
             f"- samples per pixel: {scene.render.spp} spp; the rendering noise of the dot edges falls "
             "as 1/√spp, and the paper's photographs have none of it;",
             f"- image noise: {noise}, with the render's noise, sets how well a centre is measured "
@@ -110,6 +129,14 @@ def _means(rows: list[dict]) -> dict[tuple[str, str], tuple[float, float, int]]:
     return out
 
 
+def _formats(scene: Scene) -> str:
+    """``"1200 × 800 px"`` (one body), ``"cam0 1200 × 800 px, tele 1000 × 800 px"`` (several)."""
+    cams = scene.cameras
+    if len(cams) == 1:
+        return f"{scene.camera.width_px} × {scene.camera.height_px} px"
+    return ", ".join(f"{cid} {c.width_px} × {c.height_px} px" for cid, c in cams.items())
+
+
 def reference_section(reference: str | Path, scene: Scene, rows: list[dict]) -> str:
     """The report's section (Markdown) comparing this run's mean Sp and true 3-D RMSE per control
     case and AP mode with those of the recorded study folder ``reference`` (its ``results.csv``
@@ -127,8 +154,8 @@ def reference_section(reference: str | Path, scene: Scene, rows: list[dict]) -> 
     )
     lines = [
         "## Beside a recorded reference run\n",
-        f"This run: {scene.camera.width_px} × {scene.camera.height_px} px, {scene.render.spp} spp; "
-        f"the reference `{ref}`: {ref_scene.camera.width_px} × {ref_scene.camera.height_px} px, "
+        f"This run: {_formats(scene)}, {scene.render.spp} spp; "
+        f"the reference `{ref}`: {_formats(ref_scene)}, "
         f"{ref_scene.render.spp} spp. Means over the pairs, 10⁻⁴ m.\n",
         head,
     ]

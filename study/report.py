@@ -25,6 +25,7 @@ from facadebench.scenes.scene import CONTROL_RULES, ControlCase, Scene
 from facadebench.study.markdown import md_table
 
 __all__ = [
+    "camera_text",
     "conclusions",
     "conclusions_markdown",
     "write_figures",
@@ -703,6 +704,27 @@ def _adjustment_plots(out: Path, rows: list[dict[str, Any]], ap: str) -> tuple[s
     return None
 
 
+def camera_text(scene: Scene) -> tuple[str, str]:
+    """The report's phrases on the camera: the images' size and what the user knows before the
+    adjustment. One body: ``("images 1200 × 800 px", "the prior the user has (...)")``; several
+    bodies (``[cameras.NAME]``) name each: ``("images of 2 camera bodies, cam0 (NAME) 1200 ×
+    800 px and tele (NAME) 1000 × 800 px", "the prior the user has of each body (cam0: ...;
+    tele: ...)")``."""
+    cams = scene.cameras
+    if len(cams) == 1:
+        cam = scene.camera
+        return (
+            f"images {cam.width_px} × {cam.height_px} px",
+            f"the prior the user has ({cam.prior.describe()})",
+        )
+    sizes = [f"{cid} ({c.name}) {c.width_px} × {c.height_px} px" for cid, c in cams.items()]
+    priors = "; ".join(f"{cid}: {c.prior.describe()}" for cid, c in cams.items())
+    return (
+        f"images of {len(cams)} camera bodies, {', '.join(sizes[:-1])} and {sizes[-1]}",
+        f"the prior the user has of each body ({priors})",
+    )
+
+
 def write_report(
     out: Path,
     scene: Scene,
@@ -745,6 +767,7 @@ def write_report(
         )
         if t
     )
+    images_text, prior_text = camera_text(scene)
     L = [
         f"# The paper study on `{scene.name}`\n",
         f"{len(rows) * n_draws} adjustments ({n_fail} of the {len(rows)} combinations failed): "
@@ -752,12 +775,11 @@ def write_report(
         f"{len({r['case'] for r in rows})} control cases × {len({r['ap'] for r in rows})} AP modes"
         + (f" × {draws} (precision averaged, accuracy the RMS over the draws)" if n_draws > 1 else "")
         + "; "
-        f"images {scene.camera.width_px} × {scene.camera.height_px} px "
+        f"{images_text} "
         f"(resolution scale {config.resolution_scale:g}), {scene.render.spp} spp. "
         "Precision: the adjustment's a-posteriori σ at the check points (RMS of Sx, Sy, Sz, Sp). "
         "Accuracy: the true error at the same check points (RMSE). Units 10⁻⁴ m unless stated.\n",
-        f"Without APs the interior orientation is the prior the user has ({scene.camera.prior.describe()}); "
-        "with APs it is self-calibrated from there.\n",
+        f"Without APs the interior orientation is {prior_text}; with APs it is self-calibrated from there.\n",
         conclusions_markdown(concl),
         why_errors_differ(scene, tables, resolution_scale=config.resolution_scale),
     ]

@@ -200,3 +200,29 @@ def test_cli_per_body_exit_codes(two_body_set, tmp_path, capsys):
         str(tmp_path / "c"),
     ]
     assert main(args) == 0
+
+
+def test_report_and_plots_name_each_body(two_body_set, tmp_path):
+    from facadebench.adjust.plots import write_adjustment_plots
+    from facadebench.camera import distortion_px
+
+    d, problem, truth = two_body_set
+    run_adjustment(d, control="case1", ap="cam0=brown,tele=none", out=tmp_path / "adj")
+    report = (tmp_path / "adj" / "report.md").read_text()
+    assert (
+        "; 2 camera bodies: cam0 *APS-C format at 1200 x 800 px, 20 mm lens*, tele *second body, 28 mm*."
+        in report
+    )
+    plotted = write_adjustment_plots(tmp_path / "adj")
+    v = plotted["distortion.png"].values
+    assert set(v["distortion_px"]) == {"estimated cam0", "prior cam0", "estimated tele", "prior tele"}
+    # each body's curve on its own sensor, out to its own corner: the tele's 1000 x 800 frame
+    # (half diagonal of the pixel centres 499.5, 399.5), and its prior (= its calibration,
+    # fixed by tele=none) the lens's own distortion there
+    tele = problem.cameras[1].sensor
+    assert v["radius_px_by_lens"]["prior tele"][-1] == np.hypot(499.5, 399.5)
+    corner = distortion_px(truth.lenses[1], np.array([[999.5, 799.5]]), sensor=tele)
+    assert v["distortion_px"]["prior tele"][-1] == np.linalg.norm(corner)
+    assert v["distortion_px"]["estimated tele"][-1] == v["distortion_px"]["prior tele"][-1]
+    # the residual panels frame every image in the largest body's format (1200 x 800)
+    assert v["radius_px"][-1] == np.hypot(599.5, 399.5)
