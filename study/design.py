@@ -29,7 +29,7 @@ import numpy as np
 
 from facadebench.camera.chain import observation_jacobians_from_rotation
 from facadebench.scenes import frames
-from facadebench.scenes.scene import ControlCase, Scene, Station, parse_scene, scene_to_dict
+from facadebench.scenes.scene import DEFAULT_CAMERA, ControlCase, Scene, Station, parse_scene, scene_to_dict
 
 __all__ = [
     "DELTA0",
@@ -149,7 +149,9 @@ def default_region(scene: Scene) -> Region:
 class CandidateStation:
     """One image of a candidate network: a station position (as the scene's stations) aimed
     at ``aim`` (object coordinates, m; None: the slope centre) and a roll about the optical
-    axis ``roll_deg``; ``name``: the scene station it is, where it is one ("": a candidate)."""
+    axis ``roll_deg``; ``name``: the scene station it is, where it is one ("": a candidate);
+    ``camera``: the camera body that takes it (a ``[cameras.NAME]`` NAME; None: the scene's
+    default ``[camera]``)."""
 
     azimuth_deg: float
     distance_m: float
@@ -157,6 +159,7 @@ class CandidateStation:
     roll_deg: float = 0.0
     aim: tuple[float, float, float] | None = None
     name: str = ""
+    camera: str | None = None
 
     def station(self, name: str) -> Station:
         """The scene format's station, named ``name``."""
@@ -167,6 +170,7 @@ class CandidateStation:
             height_m=float(self.height_m),
             aim=self.aim,
             roll_deg=float(self.roll_deg),
+            camera=self.camera,
         )
 
     def orientation(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
@@ -366,14 +370,19 @@ class _Blocks:
     J_eo: np.ndarray  # (S, K, 2, 6)
     J_c: np.ndarray  # (S, K, 2, P)
     sigma_px: np.ndarray  # (S, K): 1, the rows above are whitened (WᵀW = Σ⁻¹)
+    cam_cols: np.ndarray  # (S, P) bool: the camera unknowns of each image's body
 
 
 class DesignModel:
-    """A scene's targets, camera and control σ, ready to score candidate networks.
+    """A scene's targets, camera bodies and control σ, ready to score candidate networks.
 
+    Each image is scored with its own body's lens and sensor (``CandidateStation.camera``;
+    the search places stations of the default ``[camera]``); the free parameters of every
+    body are unknowns (``P`` in all, ``cam_slices`` by body), those of a body no image of a
+    network uses drop out of that network.
     ``sigma_px``: the image noise σ (px, per coordinate); None: :func:`detector_sigma_px` at
-    each target's imaged size.  ``ap``: the self-calibration (as ``facadebench adjust --ap``;
-    ``none`` holds the camera fixed).  ``control_sigma_m``: the survey σ per axis (default the
+    each target's imaged size.  ``ap``: the self-calibration (as ``facadebench adjust --ap``,
+    for every body or per body, ``cam0=brown,tele=none``; ``none`` holds the camera fixed).  ``control_sigma_m``: the survey σ per axis (default the
     first control case's).  ``spp``: the render's samples per pixel for the detector σ
     (default the scene's ``render.spp``).  ``observed_sigma_px``: σ (px) by ``(station name,
     target id)`` of observations already made (e.g. an image set's ``observations.csv``):
@@ -391,6 +400,7 @@ class DesignModel:
         spp: int | None = None,
         observed_sigma_px: Mapping[tuple[str, int], float] | None = None,
     ) -> None:
+        from facadebench.adjust.io import AdjustError, ap_by_body
         from facadebench.adjust.problem import ap_sigma
         from facadebench.detect.ring import RingConfig
         from facadebench.scenes.codebook import get_family
@@ -399,17 +409,35 @@ class DesignModel:
         self.X = scene.target_points()
         self.ids = scene.targets.ids
         self.K = len(self.ids)
-        cam = scene.camera
+        cam = scene.camera  # the default body (the search's stations)
         self.lens, self.sensor = cam.lens, cam.sensor
         self.focal_px = float(cam.focal_px)
         self.sigma_px = sigma_px
         self.observed_sigma_px = dict(observed_sigma_px or {})
         self.spp = int(spp if spp is not None else scene.render.spp)
-        sig = ap_sigma(self.lens, ap)
-        self.free = np.flatnonzero(sig != 0)
-        self.P = len(self.free)
-        s = sig[self.free]
-        self.camera_weight = np.where(np.isfinite(s), 1.0 / np.where(np.isfinite(s), s, 1.0) ** 2, 0.0)
+        bodies = scene.cameras
+        try:
+            choice = ap_by_body(ap, list(bodies))
+        except AdjustError as e:
+            raise ValueError(str(e).removeprefix("--ap: ")) from None
+        # every body's free parameters, one after the other: body id -> (slice, indices)
+        self.cam_free: dict[str, np.ndarray] = {}
+        self.cam_slices: dict[str, slice] = {}
+        weights = []
+        for cid, body in bodies.items():
+            try:
+                sig = ap_sigma(body.lens, choice[cid])
+            except ValueError as e:
+                raise ValueError(f"body {cid!r}: {e}" if len(bodies) > 1 else str(e)) from None
+            free = np.flatnonzero(sig != 0)
+            start = sum(len(f) for f in self.cam_free.values())
+            self.cam_free[cid], self.cam_slices[cid] = free, slice(start, start + len(free))
+            s = sig[free]
+            weights.append(np.where(np.isfinite(s), 1.0 / np.where(np.isfinite(s), s, 1.0) ** 2, 0.0))
+        self.free = self.cam_free[DEFAULT_CAMERA]  # the default body's
+        self.P = sum(len(f) for f in self.cam_free.values())
+        self.P_default = len(self.free)
+        self.camera_weight = np.concatenate(weights)
         if control_sigma_m is None:
             control_sigma_m = scene.control_cases[0].sigma_m if scene.control_cases else (0.001,) * 3
         self.control_sigma_m = np.asarray(control_sigma_m, float)
@@ -424,6 +452,14 @@ class DesignModel:
         hit = self._cache.get(st)
         if hit is not None:
             return hit
+        cid = st.camera if st.camera is not None else DEFAULT_CAMERA
+        if cid not in self.cam_free:
+            raise DesignError(
+                f"station {st.name or '(candidate)'}: camera {cid!r} is not a body of the scene "
+                f"({', '.join(self.cam_free)}); add [cameras.{cid}]"
+            )
+        body = self.scene.cameras[cid]
+        lens, sensor, focal_px = body.lens, body.sensor, float(body.focal_px)
         X0, R = st.orientation(self.scene)
         p = frames.camera_from_world(self.X, X0=X0, R_wc=R)
         K = self.K
@@ -431,17 +467,17 @@ class DesignModel:
         q = np.full((K, 2), np.nan)
         with np.errstate(all="ignore"):
             if front.any():
-                q[front] = self.lens.project(p[front], sensor=self.sensor, on_failure="nan")
+                q[front] = lens.project(p[front], sensor=sensor, on_failure="nan")
         to_cam = X0[None, :] - self.X
         cos_inc = (to_cam @ self.scene.slope.normal) / np.linalg.norm(to_cam, axis=1)
-        w, h = self.sensor.width_px, self.sensor.height_px
+        w, h = sensor.width_px, sensor.height_px
         ok_q = front & np.isfinite(q).all(axis=1)
         qq = np.where(ok_q[:, None], q, 0.5 * np.array([w, h]))
         eo = np.array(frames.opk_from_rotation(R))
         rates = frames.angular_rates(R, frames.rotation_from_opk_derivatives(*eo))
         with np.errstate(all="ignore"):
             _, J_X, J_eo, J_c = observation_jacobians_from_rotation(
-                self.lens, qq, self.X, X0=X0, R_wc=R, rates=rates, sensor=self.sensor, reprojection=True
+                lens, qq, self.X, X0=X0, R_wc=R, rates=rates, sensor=sensor, reprojection=True
             )
             # the imaged dot: the projection's Jacobian on the slope's plane times the dot
             # radius; its singular values are the ellipse's semi-axes (px), to first order
@@ -460,7 +496,7 @@ class DesignModel:
             s_ax = detector_axis_sigma_px(
                 a_px=np.maximum(major, 1e-3),
                 b_px=np.maximum(minor, 1e-3),
-                focal_px=self.focal_px,
+                focal_px=focal_px,
                 spp=self.spp,
             )  # (K, 2): minor, major
             Wt = np.swapaxes(U, 1, 2) / np.stack([s_ax[:, 1], s_ax[:, 0]], axis=1)[:, :, None]
@@ -471,7 +507,12 @@ class DesignModel:
                 o = self.observed_sigma_px.get((st.name, int(t)))
                 if o is not None:
                     Wt[k] = np.eye(2) / float(o)
-        J_c = J_c[..., self.free]
+        # this body's free parameters, in their columns of all bodies' camera unknowns
+        cols = np.zeros(self.P, bool)
+        cols[self.cam_slices[cid]] = True
+        J_all = np.zeros((*J_c.shape[:-1], self.P))
+        J_all[..., self.cam_slices[cid]] = J_c[..., self.cam_free[cid]]
+        J_c = J_all
         good = vis & np.isfinite(J_X).all(axis=(1, 2)) & np.isfinite(J_eo).all(axis=(1, 2))
         good &= np.isfinite(J_c).all(axis=(1, 2)) & np.isfinite(Wt).all(axis=(1, 2))
         # whitened rows: the normal equations and the reliability take unit weights
@@ -492,6 +533,7 @@ class DesignModel:
             "J_eo": J_eo,
             "J_c": J_c,
             "sigma_px": sig,
+            "cam_cols": cols,
         }
         self._cache[st] = out
         return out
@@ -542,7 +584,11 @@ class DesignModel:
                 Nxx[:, 6 * M :, sl] = np.swapaxes(blocks.Nec[idx[:, m]], 1, 2)
         if P:
             Nxp[:, 6 * M :] = blocks.Ncp[idx].sum(axis=1)
+            # a body no image of the candidate uses: its parameters have no observation (and
+            # no bearing on the points): a unit diagonal keeps them out of the way
+            absent = ~blocks.cam_cols[idx].any(axis=1)  # (C, P)
             Nxx[:, 6 * M :, 6 * M :] = blocks.Ncc[idx].sum(axis=1) + np.diag(self.camera_weight)
+            Nxx[:, 6 * M :, 6 * M :] += absent[:, :, None] * np.eye(P)[None]
         Nxp *= ~lost[:, None, :, None]
         # B = N_xp N_pp⁻¹ per point: (C, D, K, 3)
         Ni = Ninv[:, None]
@@ -632,7 +678,8 @@ class DesignModel:
         target caused by the largest undetectable blunder of each image coordinate,
         ``Δx = Q Aᵀ P e_i ∇0_i`` with ``∇0_i = δ0 σ_i / √r_i``.  A dense inverse of the full
         normal matrix (for reported designs, not the search)."""
-        M, K, P = blocks.vis.shape[0], self.K, self.P
+        present = np.flatnonzero(blocks.cam_cols.any(axis=0))  # the bodies of these images
+        M, K, P = blocks.vis.shape[0], self.K, len(present)
         D = 6 * M + P
         U = D + 3 * K
         rows, sig = [], []
@@ -641,7 +688,7 @@ class DesignModel:
                 for c in range(2):
                     a = np.zeros(U)
                     a[6 * m : 6 * m + 6] = blocks.J_eo[m, k, c]
-                    a[6 * M : D] = blocks.J_c[m, k, c]
+                    a[6 * M : D] = blocks.J_c[m, k, c, present]
                     a[D + 3 * k : D + 3 * k + 3] = blocks.J_X[m, k, c]
                     rows.append(a)
                     sig.append(blocks.sigma_px[m, k])
@@ -652,12 +699,12 @@ class DesignModel:
                 a[D + 3 * k + c] = 1.0
                 rows.append(a)
                 sig.append(self.control_sigma_m[c])
-        for j in range(P):
-            if self.camera_weight[j] > 0:
+        for j, col in enumerate(present):
+            if self.camera_weight[col] > 0:
                 a = np.zeros(U)
                 a[6 * M + j] = 1.0
                 rows.append(a)
-                sig.append(1.0 / math.sqrt(self.camera_weight[j]))
+                sig.append(1.0 / math.sqrt(self.camera_weight[col]))
         A = np.array(rows)
         w = 1.0 / np.asarray(sig) ** 2
         Q = np.linalg.inv(A.T @ (w[:, None] * A))
@@ -774,7 +821,7 @@ def search_designs(
         else [region.height_m[0]]
     )
     # rolled images help self-calibration
-    roll_sets = [(0.0,)] + ([(0.0, 90.0)] if model.P else [])
+    roll_sets = [(0.0,)] + ([(0.0, 90.0)] if model.P_default else [])  # the search's stations: [camera]
     layouts = control_layouts(scene, max_control=max_control)
     if not layouts:
         raise DesignError(
@@ -981,7 +1028,9 @@ def evaluate_scene_networks(
 
 
 def _candidate(st: Station) -> CandidateStation:
-    return CandidateStation(st.azimuth_deg, st.distance_m, st.height_m, st.roll_deg, st.aim, name=st.name)
+    return CandidateStation(
+        st.azimuth_deg, st.distance_m, st.height_m, st.roll_deg, st.aim, name=st.name, camera=st.camera
+    )
 
 
 # -------------------------------------------------------------------------- output
@@ -1094,7 +1143,10 @@ def verify_design(
     import facadebench
     from facadebench.adjust.solver import SolverOptions
 
-    scaled = scene.replace(camera=scene.camera.scaled(resolution_scale))
+    scaled = scene.replace(
+        camera=scene.camera.scaled(resolution_scale),
+        other_cameras=tuple((n, c.scaled(resolution_scale)) for n, c in scene.other_cameras),
+    )
     model = DesignModel(scaled, sigma_px=sigma_px, ap=ap, spp=spp)
     case = scene.control_case("design")
     design = Design(stations=tuple(_candidate(s) for s in scene.stations), control_ids=tuple(case.target_ids))
