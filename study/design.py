@@ -1040,8 +1040,20 @@ def design_scene(
     scene: Scene, design: Design, *, control_sigma_m: Sequence[float] | None = None
 ) -> tuple[Scene, list[str]]:
     """The scene with the design's stations (``D01``, ...) and its control as case
-    ``design`` (rule ``ids``); notes (none so far: every design the search makes is a scene)."""
+    ``design`` (rule ``ids``); notes (a scene of several camera bodies: which body the
+    design's stations use, and that the others are kept unused)."""
     notes: list[str] = []
+    if scene.other_cameras:
+        used = sorted({s.camera if s.camera is not None else DEFAULT_CAMERA for s in design.stations})
+        unused = [c for c in scene.cameras if c not in used]
+        notes.append(
+            f"the design's stations use camera body {', '.join(used)} ({scene.cameras[used[0]].name}); "
+            + (
+                f"the scene's other bodies ({', '.join(unused)}) are kept in the file, unused"
+                if unused
+                else ""
+            )
+        )
     stations = [s.station(f"D{i + 1:02d}") for i, s in enumerate(design.stations)]
     sigma = (
         tuple(control_sigma_m)

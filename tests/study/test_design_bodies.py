@@ -127,3 +127,21 @@ def test_per_body_ap_errors_name_the_body(scene):
         dz.DesignModel(scene, ap="cam0=brown,tele=radial_x")
     with pytest.raises(ValueError, match=r"^body 'wide' is not a camera body of these images \(cam0, tele\)"):
         dz.DesignModel(scene, ap="wide=brown")
+
+
+def test_the_designed_scene_says_which_body_its_stations_use(scene):
+    # the search places stations of the default body (CandidateStation.camera None)
+    design = dz.Design(
+        stations=dz.place_stations("arc", 90.0, 60.0, 3, 6.0, 2.0),
+        control_ids=scene.control_case("case1").target_ids,
+    )
+    dscene, notes = dz.design_scene(scene, design)
+    assert {dscene.camera_id(s) for s in dscene.stations} == {"cam0"} and list(dscene.cameras) == [
+        "cam0",
+        "tele",
+    ]
+    assert notes == [
+        "the design's stations use camera body cam0 (APS-C format at 1200 x 800 px, 20 mm lens); the scene's "
+        "other bodies (tele) are kept in the file, unused"
+    ]
+    assert dz.design_scene(scene.body_scene("cam0"), design)[1] == []  # one body: no note, as before
