@@ -117,7 +117,7 @@ def _print_summary(summary, *, console=None) -> None:
                 escape(c.name),
                 escape(c.lens),
                 f"{c.nominal_focal_mm:g}",
-                f"{c.c_mm:.4g}",
+                f"{c.principal_distance_mm:.4g}",
                 f"{c.width_px} × {c.height_px}",
                 f"{1000 * c.pixel_pitch_mm:.4g}",
                 ", ".join(c.stations) or "-",

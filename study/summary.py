@@ -24,7 +24,7 @@ class CameraFigures:
     name: str
     lens: str
     nominal_focal_mm: float
-    c_mm: float
+    principal_distance_mm: float
     width_px: int
     height_px: int
     pixel_pitch_mm: float
@@ -104,7 +104,7 @@ def summarize_scene(scene: Scene, *, min_partners: int = 1) -> SceneSummary:
             name=cam.name,
             lens=cam.lens_label,
             nominal_focal_mm=cam.nominal_focal_mm,
-            c_mm=float(cam.lens.focal_mm(cam.sensor)),
+            principal_distance_mm=float(cam.lens.focal_mm(cam.sensor)),
             width_px=cam.width_px,
             height_px=cam.height_px,
             pixel_pitch_mm=cam.pixel_pitch_mm,
