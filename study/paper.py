@@ -239,12 +239,15 @@ def check_config(config: StudyConfig, scene: Scene) -> None:
             )
     if not config.ap_modes:
         raise StudyConfigError("ap modes: give at least one (e.g. none,auto)")
-    lens = scene.camera.lens  # the prior the adjustments start from is of the same lens model
-    for mode in config.ap_modes:
-        try:
-            ap_sigma(lens, mode)
-        except ValueError as e:
-            raise StudyConfigError(f"ap mode {mode!r}: {e}") from None
+    # the prior the adjustments start from is of the same lens model; every body's (a scene of
+    # several camera bodies: each mode applies to every body)
+    for cid, cam in scene.cameras.items():
+        for mode in config.ap_modes:
+            try:
+                ap_sigma(cam.lens, mode)
+            except ValueError as e:
+                body = f" (camera body {cid!r})" if len(scene.cameras) > 1 else ""
+                raise StudyConfigError(f"ap mode {mode!r}{body}: {e}") from None
 
 
 def _missing_on_worker(job: dict) -> str:

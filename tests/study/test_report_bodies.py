@@ -90,3 +90,22 @@ def test_a_report_of_two_bodies_names_each(tmp_path):
     # each body's own sensor noise: 0.8 x 25000 e- (SNR 141) and 0.8 x 40000 e- (SNR 179)
     assert "cam0: sensor noise on (a white surface at 20000 e⁻: SNR 141, read noise 3.5 e⁻" in why
     assert "tele: sensor noise on (a white surface at 32000 e⁻: SNR 179, read noise 2 e⁻" in why
+
+
+def test_the_study_checks_its_ap_modes_against_every_body():
+    import pytest
+
+    from facadebench.study.paper import StudyConfigError, check_config
+
+    d = scene_to_dict(load_scene("quick"))
+    # a second body with an OpenCV lens: the brown preset is not one of its choices
+    d["cameras"] = {
+        "cv": TELE
+        | {"lens": "opencv", "params": {"fx_px": 1430.0, "fy_px": 1430.0, "cx_px": 500.0, "cy_px": 400.0}}
+    }
+    scene = parse_scene(d)
+    check_config(StudyConfig(ap_modes=("none", "auto")), scene)  # every model has these
+    with pytest.raises(
+        StudyConfigError, match=r"^ap mode 'brown' \(camera body 'cv'\): ap 'brown' needs the 'brown'"
+    ):
+        check_config(StudyConfig(ap_modes=("none", "brown")), scene)
