@@ -750,9 +750,14 @@ def _report_md(res, info) -> str:
         L.append("")
     if res.ap_removals:
         L.append("## Self-calibration `auto`: parameters removed (one at a time, re-adjusted each time)\n")
-        L.append("| # | parameter | reason |\n|---|---|---|")
-        for k, r in enumerate(res.ap_removals, start=1):
-            L.append(f"| {k} | {r['parameter']} | {r['reason']} |")
+        if len(pr.cameras) > 1:  # several bodies: each removal's camera
+            L.append("| # | camera | parameter | reason |\n|---|---|---|---|")
+            for k, r in enumerate(res.ap_removals, start=1):
+                L.append(f"| {k} | {r['camera']} | {r['parameter']} | {r['reason']} |")
+        else:
+            L.append("| # | parameter | reason |\n|---|---|---|")
+            for k, r in enumerate(res.ap_removals, start=1):
+                L.append(f"| {k} | {r['parameter']} | {r['reason']} |")
         L.append("")
     if res.warnings:
         L.append("## Warnings\n")
@@ -879,7 +884,8 @@ def run_adjustment(
     dot_radius_m = _dot_radius_m(Path(directory)) if eccentricity else None
     res = solve(problem)
     for r in res.ap_removals:
-        say(f"ap auto: {r['parameter']} removed ({r['reason']})")
+        what = f"{r['parameter']} of camera {r['camera']!r}" if len(problem.cameras) > 1 else r["parameter"]
+        say(f"ap auto: {what} removed ({r['reason']})")
     out = Path(out) if out is not None else Path(directory) / "adjustment"
     if res.ok and eccentricity:
         from .eccentricity import adjust_with_eccentricity

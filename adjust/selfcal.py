@@ -124,6 +124,11 @@ def _correlated_in_failure(
     return [(c, n, f"correlated {r:+.4f} with {other} ({how}) where the adjustment did not converge")]
 
 
+def _of(removal: dict, *, several: bool) -> str:
+    """A removal's parameter, with its camera where there are several (``c_mm of camera 'X'``)."""
+    return f"{removal['parameter']} of camera {removal['camera']!r}" if several else removal["parameter"]
+
+
 def adjust_auto(
     problem: Problem,
     options: SolverOptions | None = None,
@@ -170,6 +175,6 @@ def adjust_auto(
             removals.append({"camera": problem.cameras[c].name, "parameter": n, "reason": why})
             problem = _fix(problem, c, n)
     warnings = tuple(res.warnings) + tuple(
-        f"ap auto: {r['parameter']} removed ({r['reason']})" for r in removals
+        f"ap auto: {_of(r, several=len(problem.cameras) > 1)} removed ({r['reason']})" for r in removals
     )
     return dataclasses.replace(res, ap_removals=tuple(removals), warnings=warnings)

@@ -131,6 +131,13 @@ def test_auto_per_body(two_body_set, tmp_path):
     assert c["treatment"] == "free" and abs(c["estimate"] - 20.35) < 4 * c["sigma"], c
     doc = json.loads((tmp_path / "adj" / "adjustment.json").read_text())
     assert [c["ap"] for c in doc["cameras"]] == ["auto", "none"]
+    # each removal names its camera: in the warnings and in report.md's table
+    wide = problem.cameras[0].name
+    first = res.ap_removals[0]
+    assert f"ap auto: {first['parameter']} of camera {wide!r} removed ({first['reason']})" in res.warnings
+    report = (tmp_path / "adj" / "report.md").read_text()
+    assert "| # | camera | parameter | reason |" in report
+    assert f"| 1 | {wide} | {first['parameter']} | {first['reason']} |" in report
 
 
 def test_ap_sigma_per_body(two_body_set, tmp_path):
