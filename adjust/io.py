@@ -648,6 +648,13 @@ def _adjustment_json(res, info) -> str:
     return json.dumps(_json_safe(d), indent=2, ensure_ascii=False) + "\n"
 
 
+def _ap_text(ap: object) -> object:
+    """The ``ap`` choice as given, a per-body mapping as its command-line form (``cam0=brown,tele=none``)."""
+    if isinstance(ap, Mapping):
+        return ",".join(f"{k}={v if isinstance(v, str) or v is None else ','.join(v)}" for k, v in ap.items())
+    return ap
+
+
 def _cameras_phrase(pr: Problem, info: Mapping[str, Any]) -> str:
     """``camera *NAME*`` (one camera: as before), ``2 camera bodies: cam0 *NAME*, tele *NAME*``."""
     if len(pr.cameras) == 1:
@@ -664,7 +671,7 @@ def _report_md(res, info) -> str:
     L.append("# Bundle adjustment report\n")
     L.append(
         f"Folder `{info['directory']}`; images {', '.join(info['images'])}; datum **{pr.datum}**; "
-        f"self-calibration `{info['ap']}`; {_cameras_phrase(pr, info)}.\n"
+        f"self-calibration `{_ap_text(info['ap'])}`; {_cameras_phrase(pr, info)}.\n"
     )
     ch = res.chi2
     L.append("## Summary\n")

@@ -140,6 +140,14 @@ def test_auto_per_body(two_body_set, tmp_path):
     assert f"| 1 | {wide} | {first['parameter']} | {first['reason']} |" in report
 
 
+def test_a_mapping_per_body(two_body_set, tmp_path):
+    d, problem, truth = two_body_set
+    res = run_adjustment(d, control="case1", ap={"cam0": "brown", "tele": ("c",)}, out=tmp_path / "adj")
+    assert [r["name"] for r in res.camera_table(1) if r["treatment"] != "fixed"] == ["c_mm"]
+    report = (tmp_path / "adj" / "report.md").read_text()
+    assert "self-calibration `cam0=brown,tele=c`" in report
+
+
 def test_ap_sigma_per_body(two_body_set, tmp_path):
     d, problem, truth = two_body_set
     # σ 0 on tele's c only: tele's c fixed at its nominal value, the wide body's c free
