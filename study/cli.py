@@ -77,7 +77,8 @@ def _print_summary(summary, *, console=None) -> None:
     t = Table(
         title=escape(
             f"scene {summary.scene}: {summary.n_targets} targets, distortion up to "
-            f"{summary.corner_distortion_px:.1f} px at the image border"
+            f"{max([summary.corner_distortion_px, *(c.corner_distortion_px for c in summary.cameras)]):.1f} "
+            "px at the image border"
         )
     )
     for col in (
@@ -90,6 +91,9 @@ def _print_summary(summary, *, console=None) -> None:
         "incidence [deg]",
     ):
         t.add_column(escape(col), justify="right")
+    several = len(summary.cameras) > 1  # a station column "camera" only then: one body's table unchanged
+    if several:
+        t.add_column("camera")
     for s in summary.stations:
         t.add_row(
             s.name,
@@ -99,8 +103,28 @@ def _print_summary(summary, *, console=None) -> None:
             str(s.n_visible),
             f"{s.dot_radius_px[0]:.1f}-{s.dot_radius_px[1]:.1f}",
             f"{s.incidence_deg[0]:.0f}-{s.incidence_deg[1]:.0f}",
+            *([s.camera] if several else []),
         )
     console.print(t)
+    if summary.cameras:
+        n = len(summary.cameras)
+        b = Table(title=f"{n} camera bod{'y' if n == 1 else 'ies'}")
+        for col in ("body", "name", "lens", "focal [mm]", "c [mm]", "sensor [px]", "pixel [µm]", "stations"):
+            b.add_column(escape(col), justify="right" if "[" in col else "left")
+        b.add_column(escape("distortion [px]"), justify="right")
+        for c in summary.cameras:
+            b.add_row(
+                c.id,
+                escape(c.name),
+                escape(c.lens),
+                f"{c.nominal_focal_mm:g}",
+                f"{c.principal_distance_mm:.4g}",
+                f"{c.width_px} × {c.height_px}",
+                f"{1000 * c.pixel_pitch_mm:.4g}",
+                ", ".join(c.stations) or "-",
+                f"{c.corner_distortion_px:.1f}",
+            )
+        console.print(b)
     if summary.pairs:
         p = Table(title=f"{len(summary.pairs)} station pairs: actual convergence angle")
         p.add_column("fixed")
@@ -887,13 +911,16 @@ def build_parser() -> argparse.ArgumentParser:
         default="brown",
         help="additional parameters: none, brown, brown_full, opencv, opencv_full, all, "
         "auto (the model's groups, weak parameters removed one at a time), or group names "
-        "like c,radial (default brown)",
+        "like c,radial (default brown); for every camera body, or per body "
+        "BODY=CHOICE,... (e.g. cam0=brown,tele=none; first a choice for the bodies not named: "
+        "none,tele=auto)",
     )
     a.add_argument(
         "--ap-sigma",
         metavar="NAME=SIGMA,...",
         help="weak a-priori σ on camera parameters or groups (their unit), e.g. "
-        "k3_per_mm6=1e-9,decentering_ext=1e-6: weighted observations of the nominal values",
+        "k3_per_mm6=1e-9,decentering_ext=1e-6: weighted observations of the nominal values; "
+        "BODY:NAME=SIGMA for one camera body only (e.g. tele:c_mm=0.01)",
     )
     a.add_argument(
         "--datum",
