@@ -57,6 +57,7 @@ __all__ = [
     "distortion_job",
     "fit_floor_rms_px",
     "judge_rows",
+    "NOT_CONVERGED",
     "run_distortion_study",
 ]
 
@@ -408,8 +409,9 @@ def covers(model: str, truth: LensModel, sensor: Sensor) -> bool:
 
 #: the version of the fit's evaluation, part of every job's key: a rerun after a change of the
 #: statistics or the verdict (2: the F test of the residual pattern, the measured noise, the
-#: removals of a singular system) redoes the fits instead of reusing their rows
-EVALUATION_VERSION = 2
+#: removals of a singular system; 3: a fit that does not converge is a row, inadequate)
+#: redoes the fits instead of reusing their rows
+EVALUATION_VERSION = 3
 
 
 def _sha(path: Path) -> str | None:
@@ -477,11 +479,74 @@ def distortion_job(job: dict[str, Any]) -> dict[str, Any]:
 
     try:
         row = _evaluate_fit(job, out)
-    except (AdjustError, LensInverseError, EvaluateError, ValueError, np.linalg.LinAlgError) as e:
+    except AdjustError as e:
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        cause = _failure_cause(out / "adjustment")
+        if str(cause.get("stop_rule", "")).startswith("did not converge"):
+            # a model whose adjustment does not converge on these images is a result: a row of
+            # the matrix, inadequate with that reason (docs/distortion.md, "The verdict rule")
+            row = _not_converged_row(job, reason)
+        else:
+            row = _fail(job, reason)
+    except (LensInverseError, EvaluateError, ValueError, np.linalg.LinAlgError) as e:
         # an expected failure of one fit is a result with its reason (one line)
         row = _fail(job, str(e).splitlines()[0] if str(e) else type(e).__name__)
     atomic_write_json(out / "row.json", {"key": key, "row": row})
     return row
+
+
+#: the verdict of a fit whose adjustment does not converge (docs/distortion.md): its reason follows
+NOT_CONVERGED = "inadequate: no convergence"
+
+
+def _not_converged_row(job: dict, reason: str) -> dict:
+    """The row of a (truth, model) whose adjustment does not converge (the stop rule of
+    ``adjust``, its reason naming the most correlated pair): ``n_params`` the candidate's free
+    set, ``n_images`` and ``n_observations`` the image points given to the adjustment,
+    ``fit_floor_rms_px`` (noise-free, no adjustment needed), every other statistic NaN (none
+    of the last iterate's — σ0, ``pattern_p``, the projection difference — is a solution's:
+    not meaningful), the verdict :data:`NOT_CONVERGED` with the reason."""
+    from facadebench.formats.observations import read_observations
+
+    imageset = Path(job["imageset"])
+    scene = load_scene(str(imageset / "scene.toml"))
+    lens = model_prior(job["lens_model"], focal_mm=scene.camera.nominal_focal_mm, sensor=scene.camera.sensor)
+    names: list[str] = []
+    for g in job["groups"]:
+        names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+    obs = read_observations(imageset / "observations.csv")
+    why = reason.removeprefix("adjustment failed: ")
+    row: dict[str, Any] = {c: math.nan for c in RESULT_COLUMNS}
+    row.update(
+        truth_lens=job["truth_lens"],
+        model=job["model"],
+        ok=True,
+        converged=False,
+        reason=reason,
+        n_params=len(names),
+        n_images=len(set(obs.image)),
+        n_observations=len(obs.image),
+        insignificant_params="—",
+        # the noise-free floor needs no adjustment: whether the model could follow the truth at all
+        fit_floor_rms_px=_floor_on_sensor(job["lens_model"], tuple(names), scene),
+        verdict=f"{NOT_CONVERGED} ({why}; the last iterate's statistics are not a solution's)",
+        ap_removals=[],
+    )
+    return row
+
+
+def _floor_on_sensor(model: str, names: tuple[str, ...], scene: Scene) -> float:
+    """:func:`fit_floor_rms_px` of ``model`` with ``names`` free against the scene's lens on the
+    sensor grid of the projection difference (:func:`~.distortion_stats.sensor_grid`)."""
+    from facadebench.study.distortion_stats import sensor_grid
+
+    truth, sensor = scene.camera.lens, scene.camera.sensor
+    g = sensor_grid(sensor)
+    rays = truth.unproject(g, sensor=sensor, on_failure="nan")
+    ok = np.all(np.isfinite(rays), axis=1)
+    return fit_floor_rms_px(
+        model, names, pixels=g[ok], rays=rays[ok], sensor=sensor, focal_mm=scene.camera.nominal_focal_mm
+    )
 
 
 def _start_camera(job: dict, imageset: Path, truth_scene_: Scene, out: Path) -> Path:

@@ -232,7 +232,10 @@ def write_distortion_report(
         "noise-free best) and (3) the fitted lens differs from the truth's over the sensor, after the implied "
         "rotation of the camera frame, by no more than the noise explains (`proj_diff_rms_px` ≤ "
         f"max({PROJ_DIFF_FRACTION:g} σ_noise, 2 × its σ predicted from the parameter covariance)); otherwise "
-        "**inadequate**, with every failed condition as the reason (docs/distortion.md).",
+        "**inadequate**, with every failed condition as the reason (docs/distortion.md). A model whose "
+        "adjustment does not converge on the images (the stop rule, with its most correlated pair) is "
+        "inadequate with that reason: the last iterate is no solution, so none of its statistics "
+        "(σ0, `pattern_p`, the projection difference) is meaningful and the row leaves them empty.",
         "",
         "## Verdicts (check-point RMSE in mm)",
         "",
@@ -247,6 +250,8 @@ def write_distortion_report(
                 line.append("—")
             else:
                 v = "adequate" if r["verdict"] == "adequate" else "**inadequate**"
+                if r.get("converged") is False:
+                    v += " (does not converge)"
                 line.append(f"{v}, {_f(r['check_rmse_mm'])}")
         table.append(line)
     lines += [md_table(header, table), ""]
@@ -297,7 +302,8 @@ def write_distortion_report(
         lines += [""]
     lines += ["## Figures", ""]
     for t in truths:
-        rs = [r for r in rows if r["truth_lens"] == t]
+        # a fit that did not converge has no figures (no solution)
+        rs = [r for r in rows if r["truth_lens"] == t and math.isfinite(float(r["proj_diff_rms_px"]))]
         if not rs:
             continue
         good = [r for r in rs if r["verdict"] == "adequate"]

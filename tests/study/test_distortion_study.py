@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 
 import pytest
 import scipy.stats
@@ -239,3 +240,45 @@ def test_the_report_states_each_truth_lens(study):
     # the paper camera's Brown lens, as its image set's scene.toml holds it (c = 20.35 mm)
     assert "- `brown`: `brown` lens; [params] c_mm 20.35" in text
     assert "- `opencv`: `opencv` lens; [params]" in text and "k4 0.2" in text
+
+
+# the traced fisheye (fisheye-10mm as designed: 74.8° at the corners of the quick sensor, f/8,
+# focused on the network), a perspective model without and with the rational terms; --quick's
+# 16 spp, 2 folds
+FISHEYE = DistortionConfig(
+    scene="quick", truths=("fisheye-10mm",), models=("opencv-5", "opencv-8"), spp=16, folds=2
+)
+
+
+@pytest.fixture(scope="module")
+def fisheye(tmp_path_factory):
+    out = tmp_path_factory.mktemp("distortion_fisheye")
+    with LocalExecutor(2) as ex:
+        res = run_distortion_study(FISHEYE, out, progress=False, executor=ex)
+    return out, res
+
+
+@pytest.mark.slow
+def test_a_perspective_model_on_the_fisheye_is_inadequate_and_a_fit_that_does_not_converge_is_a_row(fisheye):
+    """Issue 12: "a perspective model on the fisheye is inadequate, and pattern_p says so".
+    opencv-5 converges and its residual pattern says so.  opencv-8 does not converge on these
+    images (k1 and k4 correlated +1.0000: the rational terms' valley, 400 iterations do not end
+    it either): that is a result, a row of the matrix inadequate with the reason, not a listed
+    failure; its last iterate is no solution, so it has no pattern_p (NaN, not a number that
+    would look like a test)."""
+    out, res = fisheye
+    assert not res.failures
+    rows = {r["model"]: r for r in _rows(out)}
+    assert set(rows) == set(FISHEYE.models)
+    o5 = _detail(out, "fisheye-10mm", "opencv-5")
+    assert o5["verdict"].startswith("inadequate") and "pattern" in o5["verdict"]
+    assert o5["pattern_p"] < 0.01
+    o8 = rows["opencv-8"]
+    assert o8["verdict"].startswith("inadequate: no convergence (did not converge")
+    assert "k4" in o8["verdict"]
+    assert math.isnan(o8["pattern_p"]) and math.isnan(o8["sigma0"]) and math.isnan(o8["proj_diff_rms_px"])
+    # the noise-free floor needs no adjustment: the rational model can follow the fisheye's
+    # projection over the sensor far better than opencv-5 (no rational terms) can
+    assert o8["fit_floor_rms_px"] < o5["fit_floor_rms_px"]
+    assert o8["n_params"] == 12 and o8["n_images"] == 9 and o8["n_observations"] > 0
+    assert "inadequate** (does not converge)" in (out / "report.md").read_text()
