@@ -138,7 +138,10 @@ def test_k1k2_on_the_traced_wide_angle_is_judged_at_the_noise_of_the_images(wide
     noise σ of these images (0.022 px measured), and 180 image points cannot show a pattern of
     that size (a cell mean's standard error is ~0.008 px).  Before issue 12's pupil ellipse
     and F test it came out inadequate by pattern_p = 0.003 alone: the render's Monte Carlo
-    noise, 1.5-1.8 x the detector's σ, read as a pattern (docs/distortion.md)."""
+    noise, 1.5-1.8 x the detector's σ, read as a pattern (docs/distortion.md).  No --quick
+    setting within its budget makes the pattern see K1-K2's misfit (the design's full field,
+    64 spp, 9 x 6 targets: pattern_p 0.87; docs/distortion.md "K1-K2 on the traced
+    wide-angle: what --quick can show"): this test asserts what the physics gives."""
     out, res = wide
     assert not res.failures
     k1k2, full = (
@@ -262,8 +265,8 @@ def fisheye(tmp_path_factory):
 def test_a_perspective_model_on_the_fisheye_is_inadequate_and_a_fit_that_does_not_converge_is_a_row(fisheye):
     """Issue 12: "a perspective model on the fisheye is inadequate, and pattern_p says so".
     opencv-5 converges and its residual pattern says so.  opencv-8 does not converge on these
-    images (k1 and k4 correlated +1.0000: the rational terms' valley, 400 iterations do not end
-    it either): that is a result, a row of the matrix inadequate with the reason, not a listed
+    images (k1 and k4 correlated +1.0000: the rational terms' valley; on synthetic observations
+    of this network 400 iterations do not end it either): that is a result, a row of the matrix inadequate with the reason, not a listed
     failure; its last iterate is no solution, so it has no pattern_p (NaN, not a number that
     would look like a test)."""
     out, res = fisheye
