@@ -407,6 +407,34 @@ class TracedLens(LensModel):
         of a point"; the quadrature orders as :meth:`Design.point_image`)."""
         return self.point_images(p_cam_m, sensor=sensor, n_radius=n_radius, n_azimuth=n_azimuth)[0]
 
+    def entrance_pupil_shift_mm(self, field_deg: ArrayLike) -> np.ndarray:
+        """The real entrance pupil's axial position at the field angles ``field_deg`` (...) deg:
+        where the chief ray of an object at infinity at that field (through the stop centre)
+        crosses the optical axis in object space, mm along the camera frame's z from the
+        projection centre (the paraxial entrance pupil; > 0 toward the film, < 0 toward the
+        object).  A central lens would have 0 at every field (pupil aberration moves it:
+        docs/lenses.md, "How central is each design"); NaN at 0 (the limit is the slope there)
+        and beyond the lens's coverage."""
+        theta = np.radians(np.asarray(field_deg, np.float64))
+        ray = self.design.chief_ray_film_height(np.sin(theta), np.cos(theta), film_z_mm=self.film_z_mm)
+        with np.errstate(all="ignore"):
+            # the ray at height a (the paraxial pupil plane) heading toward +y at θ meets the
+            # axis a / tan θ before that plane
+            shift = -np.asarray(ray.aim_mm) / np.tan(theta)
+        return np.where(np.asarray(ray.alive) & (theta > 0), shift, np.nan)
+
+    def point_shift_px(self, direction: ArrayLike, *, distance_m: float, sensor: Sensor) -> np.ndarray:
+        """How far (px) the image of a point differs from the image of its direction: for
+        camera-frame directions ``direction`` (n, 3), the point at ``distance_m`` (m) along each
+        from the projection centre imaged as the truth files image it (the energy centroid,
+        :meth:`energy_centroid`) minus :meth:`project` of the direction, (n, 2) ``(col, row)``;
+        NaN beyond the coverage.  0 for a central lens; here pupil aberration (the chief ray),
+        coma and vignetting (the centroid) and defocus make it depend on the distance."""
+        d = np.asarray(direction, np.float64).reshape(-1, 3)
+        u = d / np.linalg.norm(d, axis=1, keepdims=True)
+        q = self.project(u, sensor=sensor, on_failure="nan")
+        return self.energy_centroid(u * float(distance_m), sensor=sensor).pixel_px - q
+
     # ---- the chief ray of a direction ------------------------------------------------------
 
     def _film_height(self, sin_theta, cos_theta):

@@ -36,6 +36,8 @@ DISTORTION_RESULT_COLUMNS = tuple(
         "proj_diff_hull_rms_px",
         "proj_diff_hull_max_px",
         "fit_floor_rms_px",
+        "noncentral_floor_rms_px",
+        "proj_diff_distance_m",
         "pattern_p",
         "aic",
         "bic",

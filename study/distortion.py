@@ -34,6 +34,7 @@ from facadebench.scenes.scene import Camera, Scene, load_scene, parse_scene, sce
 
 if TYPE_CHECKING:
     from facadebench.camera import LensModel, Sensor
+    from facadebench.study.distortion_stats import GridTruth
     from facadebench.study.executor import Executor
 
 __all__ = [
@@ -409,7 +410,7 @@ def covers(model: str, truth: LensModel, sensor: Sensor) -> bool:
 #: the version of the fit's evaluation, part of every job's key: a rerun after a change of the
 #: statistics or the verdict (2: the F test of the residual pattern, the measured noise, the
 #: removals of a singular system) redoes the fits instead of reusing their rows
-EVALUATION_VERSION = 2
+EVALUATION_VERSION = 3
 
 
 def _sha(path: Path) -> str | None:
@@ -541,21 +542,26 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     pix = obs.pixel[idx]
     sigma_px = float(np.median(obs.sigma_px))  # the detector's σ of the images: the noise level
 
-    # the lens against the truth: sensor, observed hull, predicted σ; the noise-free floor
-    pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov)
-    rays = truth.unproject(pd.pixels, sensor=sensor, on_failure="nan")
-    ok = np.all(np.isfinite(rays), axis=1)
+    # the lens against the truth at the network's working distance (a real lens is not
+    # central: the truth's image of each grid ray's point there, as truth/image_points.csv
+    # images it): sensor, observed hull, predicted σ; the noise-free floor on the same points
+    grid = working_grid(imageset, truth, sensor=sensor)
+    pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov, grid=grid)
+    ok = np.all(np.isfinite(grid.points_m), axis=1) & np.all(np.isfinite(grid.image_px), axis=1)
     # the noise-free floor: the continuation of `facadebench lens` (preset by preset, each from
     # the previous: a direct fit of rational / fisheye terms can stall), with the same freedom
     # as proj_diff (the implied rotation), on the same grid: floor ≤ proj_diff_rms_px
     floor = fit_floor_rms_px(
         job["lens_model"],
         tuple(free["ap"]),  # the free set as fitted (less a singular system's removals)
-        pixels=pd.pixels[ok],
-        rays=rays[ok],
+        pixels=grid.image_px[ok],
+        rays=grid.points_m[ok],
         sensor=sensor,
         focal_mm=scene.camera.nominal_focal_mm,
     )
+    # the non-central floor: the same model and every orientation fitted to the network's own
+    # noise-free truth image points (what no central model can follow at several distances)
+    nc_floor = noncentral_floor_rms_px(res, imageset)
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy up to a
     # common factor, which judge_rows takes from the truth's best fit (σ0 of the fit of smallest
@@ -594,6 +600,7 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "proj_diff_hull_rms_px": pd.hull_rms_px,
         "proj_diff_hull_max_px": pd.hull_max_px,
         "fit_floor_rms_px": floor,
+        "noncentral_floor_rms_px": nc_floor,
         # judged per truth against the truth's measured noise (judge_rows): until then, this
         # fit's own F test
         "pattern_p": pt.p,
@@ -616,6 +623,7 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "proj_diff_sigma_px": pd.sigma_px,
         "proj_diff_hull_sigma_px": pd.hull_sigma_px,
         "implied_rotation_deg": float(np.degrees(np.linalg.norm(pd.implied_rotation_rad))),
+        "proj_diff_distance_m": pd.distance_m,
     }
     _write_detail(out, res, pd, fitted, truth, sensor)
     return row
@@ -732,6 +740,116 @@ def fit_floor_rms_px(
         model, tuple(groups), pixels=pixels, rays=rays, sensor=sensor, focal_mm=focal_mm, rotation=True
     )
     return float(np.sqrt(np.nanmean(np.sum(err**2, axis=1))))
+
+
+def working_distance_m(imageset: Path) -> float:
+    """The network's working distance (m): the median distance from the projection centre
+    (``range_m`` of ``truth/image_points.csv``) of the target centres ``observations.csv``
+    observes, every image of the set; inf for an image set without observations."""
+    from facadebench.formats.image_points import read_image_points
+    from facadebench.formats.observations import read_observations
+    from facadebench.study.evaluate import check_truth_file
+
+    check_truth_file(imageset, "image_points.csv")
+    ip = read_image_points(Path(imageset) / "truth" / "image_points.csv")
+    obs = read_observations(Path(imageset) / "observations.csv")
+    rng = {(im, int(t)): float(r) for im, t, r in zip(ip.image, ip.target_id, ip.range_m)}
+    d = [rng[k] for k in zip(obs.image, (int(t) for t in obs.target_id)) if k in rng]
+    return float(np.median(d)) if d else math.inf
+
+
+def working_grid(imageset: Path, truth: LensModel, *, sensor: Sensor) -> GridTruth:
+    """The truth's images of the proj_diff grid's points at :func:`working_distance_m`
+    (:func:`facadebench.study.distortion_stats.truth_grid`), kept beside the image set
+    (``<truth>/working_grid.npz``, keyed by the SHA-256 of its scene.toml, the distance and
+    the grid: the energy centroids of a traced truth's 2501 points take seconds, and every fit
+    of the truth compares with the same); written atomically, recomputed when the key differs."""
+    import io
+
+    from facadebench.scenes.io import atomic_write_bytes
+    from facadebench.study import distortion_stats as ds
+
+    imageset = Path(imageset)
+    dist = working_distance_m(imageset)
+    key = json.dumps({"scene": _sha(imageset / "scene.toml"), "distance_m": dist, "columns": 61})
+    path = imageset.parent / "working_grid.npz"
+    try:
+        with np.load(path) as z:
+            if str(z["key"]) == key:
+                return ds.GridTruth(
+                    grid_px=z["grid_px"], points_m=z["points_m"], image_px=z["image_px"], distance_m=dist
+                )
+    except (OSError, KeyError, ValueError):
+        pass
+    g = ds.truth_grid(truth, sensor=sensor, distance_m=dist, columns=61)
+    buf = io.BytesIO()
+    np.savez(buf, key=np.array(key), grid_px=g.grid_px, points_m=g.points_m, image_px=g.image_px)
+    atomic_write_bytes(path, buf.getvalue())
+    return g
+
+
+def noncentral_floor_rms_px(res: Any, imageset: Path) -> float:
+    """The non-central floor (px): the adjustment ``res``'s problem (its model, free set,
+    a-priori σ, images and points) adjusted again, from ``res``'s solution, to the image set's
+    noise-free truth image points (``truth/image_points.csv``: each observed target centre's
+    image as the truth lens forms it, at its own distance) with the control points at their
+    true coordinates (``truth/targets.csv``); the RMS length of its reprojection residuals.
+    The best the central model can do on the network's own object points without noise: 0
+    (to rounding) for a truth of the model, and for a truth that is not central the part of
+    its images that no single central camera follows at the network's several distances.
+    NaN where that adjustment fails."""
+    from facadebench.adjust.solver import AdjustmentFailure, SolverOptions, adjust
+    from facadebench.study.evaluate import read_truth_image_points, read_truth_targets
+
+    prob = res.problem
+    truth_ip = read_truth_image_points(imageset)
+    names = prob.images.names
+    ids = prob.points.ids
+    o = prob.observations
+    pix = np.array(
+        [
+            truth_ip.get((names[i], int(ids[k])), (math.nan, math.nan, False))[:2]
+            for i, k in zip(o.image, o.point)
+        ],
+        float,
+    ).reshape(-1, 2)
+    keep = np.all(np.isfinite(pix), axis=1)
+    tt = read_truth_targets(imageset)
+    true_xyz = {int(t): x for t, x in zip(tt.ids, tt.xyz_m)}
+    pts = prob.points
+    observed = None
+    if pts.observed is not None:
+        observed = np.array(
+            [
+                true_xyz.get(int(t), np.full(3, np.nan)) if np.all(np.isfinite(c)) else c
+                for t, c in zip(ids, pts.observed)
+            ]
+        )
+    start_xyz = np.where(np.isfinite(res.xyz), res.xyz, pts.xyz)
+    cov = None if o.covariance_px2 is None else np.asarray(o.covariance_px2)[keep]
+    problem = dataclasses.replace(
+        prob,
+        observations=dataclasses.replace(
+            o,
+            image=o.image[keep],
+            point=o.point[keep],
+            pixel=pix[keep],
+            sigma_px=o.sigma_px[keep],
+            covariance_px2=cov,
+        ),
+        images=dataclasses.replace(prob.images, X0=res.eo[:, :3], opk=res.eo[:, 3:]),
+        cameras=tuple(dataclasses.replace(c, lens=lens) for c, lens in zip(prob.cameras, res.lenses)),
+        points=dataclasses.replace(pts, xyz=start_xyz, observed=observed),
+    )
+    try:
+        nf = adjust(problem, SolverOptions(weak="drop"))
+    except (AdjustmentFailure, ValueError, np.linalg.LinAlgError):
+        return math.nan
+    if not nf.ok or nf.reprojection_px is None or not len(nf.reprojection_px):
+        return math.nan
+    v = np.asarray(nf.reprojection_px, float)
+    v = v[np.all(np.isfinite(v), axis=1)]
+    return float(np.sqrt(np.mean(np.sum(v**2, axis=1)))) if len(v) else math.nan
 
 
 def _cross_validate(job: dict, res, fit, out: Path, *, sensor) -> float:

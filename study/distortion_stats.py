@@ -3,7 +3,8 @@
 * :func:`proj_diff`: the fitted lens against the truth lens over a dense grid of rays, after
   the implied rotation between the two camera frames, over the sensor and over the
   observed region's convex hull, with its standard deviation predicted from the parameter
-  covariance;
+  covariance; compared at a working distance (:func:`truth_grid`: the truth's image of each
+  grid ray's point there, as its truth files image it), since a real lens is not central;
 * :func:`pattern_test`, :func:`pattern_p`: an F test of systematic residuals (cell means over
   a grid on the sensor and radial / tangential means in rings about the centre against zero,
   their scatter against the residuals' own scatter about them: robust to a common error of
@@ -29,6 +30,9 @@ from facadebench.camera import LensModel, Sensor
 __all__ = [
     "ProjDiff",
     "proj_diff",
+    "GridTruth",
+    "truth_grid",
+    "truth_point_pixels",
     "sensor_grid",
     "pattern_p",
     "pattern_test",
@@ -62,11 +66,61 @@ def sensor_grid(sensor: Sensor, *, columns: int = 61) -> np.ndarray:
     return np.stack(g, -1).reshape(-1, 2)
 
 
+def truth_point_pixels(truth: LensModel, p_cam_m: np.ndarray, *, sensor: Sensor) -> np.ndarray:
+    """The truth's image (n, 2) px of camera-frame points ``p_cam_m`` (n, 3) m as an image set's
+    ``truth/image_points.csv`` records it: a lens that images points through their own rays
+    (a traced design's ``energy_centroid``: the energy centroid of the point's image over the
+    real pupil) that way, any other (central) lens by its projection.  NaN where it cannot."""
+    p = np.asarray(p_cam_m, float).reshape(-1, 3)
+    centroid = getattr(truth, "energy_centroid", None)
+    if centroid is not None:
+        return centroid(p, sensor=sensor).pixel_px
+    with np.errstate(all="ignore"):
+        return truth.project(p, sensor=sensor, on_failure="nan")
+
+
+@dataclass(frozen=True)
+class GridTruth:
+    """What :func:`proj_diff` compares a fitted lens with, on a :func:`sensor_grid`.
+
+    ``grid_px`` (n, 2): the grid; ``points_m`` (n, 3) camera frame: the point at
+    ``distance_m`` (m) along the truth's ray of each grid pixel (``unproject``, from the
+    projection centre), the unit ray itself for ``distance_m`` inf (a direction); NaN where the
+    truth has no ray; ``image_px`` (n, 2): the truth's image of each point
+    (:func:`truth_point_pixels`; for a direction, the grid pixel itself)."""
+
+    grid_px: np.ndarray
+    points_m: np.ndarray
+    image_px: np.ndarray
+    distance_m: float
+
+
+def truth_grid(
+    truth: LensModel, *, sensor: Sensor, distance_m: float = math.inf, columns: int = 61
+) -> GridTruth:
+    """The :class:`GridTruth` of ``truth`` at ``distance_m`` (m; inf: directions, the truth's
+    ``project``) on a :func:`sensor_grid` of ``columns``.  For a central lens the two agree (to
+    rounding); for a traced design the image of a point depends on its distance (the entrance
+    pupil moves with the field, and the centroid of the vignetted, defocused image moves with
+    it: docs/lenses.md, "How central is each design")."""
+    g = sensor_grid(sensor, columns=columns)
+    rays = truth.unproject(g, sensor=sensor, on_failure="nan")
+    if not math.isfinite(distance_m):
+        return GridTruth(grid_px=g, points_m=rays, image_px=g.copy(), distance_m=math.inf)
+    with np.errstate(all="ignore"):
+        pts = rays / np.linalg.norm(rays, axis=1, keepdims=True) * float(distance_m)
+    ok = np.all(np.isfinite(pts), axis=1)
+    img = np.full_like(g, np.nan)
+    img[ok] = truth_point_pixels(truth, pts[ok], sensor=sensor)
+    return GridTruth(grid_px=g, points_m=pts, image_px=img, distance_m=float(distance_m))
+
+
 @dataclass(frozen=True)
 class ProjDiff:
     """The fitted projection minus the truth's on a grid of rays.
 
-    ``pixels`` (n, 2): the grid (where the truth images each ray); ``diff_px`` (n, 2): fitted
+    ``pixels`` (n, 2): the grid (where the truth images each ray, or each point at
+    ``distance_m``); ``diff_px`` (n, 2): fitted
     (after the implied rotation) − truth along (col, row), NaN where either lens cannot image the ray; ``rms_px`` / ``max_px``:
     of the vector lengths over the finite grid points; ``hull_*``: the same over the grid
     points inside the observations' convex hull (NaN without a hull); ``sigma_px``: the
@@ -84,6 +138,10 @@ class ProjDiff:
     hull_sigma_px: float
     #: the implied rotation (rotation vector, rad) of the fitted camera frame against the truth's
     implied_rotation_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: the working distance compared at (m; inf: directions) and the compared points (n, 3)
+    #: camera frame (m; unit rays at inf) of the grid
+    distance_m: float = math.inf
+    points_m: np.ndarray | None = None
 
 
 def _inside_hull(points: np.ndarray, hull_of: np.ndarray) -> np.ndarray:
@@ -112,18 +170,23 @@ def proj_diff(
     cov: np.ndarray | None = None,
     columns: int = 61,
     implied_rotation: bool = True,
+    grid: GridTruth | None = None,
 ) -> ProjDiff:
     """Compare two lenses on the same object-space rays, after the implied rotation
     (docs/distortion.md, "Projection difference").
 
     The rays ``d`` are the truth's: ``truth.unproject`` of a :func:`sensor_grid` (``columns``
     across; any registry lens, a traced one included, projects and unprojects directions).
+    ``grid``: compare at a working distance instead (:func:`truth_grid`): ``d`` the points at
+    that distance along those rays, each against the truth's image of the point (a real lens
+    is not central: the image of a point depends on its distance); None: the directions, each
+    against its grid pixel (:func:`truth_grid` at infinity).
     A self-calibration trades the principal point against the exterior orientation's rotation
     (a shift of the one and a turn of the other image the object alike), so the fitted camera
     frame is the truth's turned by a small rotation ``R``: as mrcal's projection difference,
     ``R`` (``implied_rotation_rad``) is fitted by least squares over the grid points of the
     observed region (inside the convex hull of ``observed_px`` (m, 2); the whole grid without
-    it) to align ``fitted.project(R d)`` with the grid pixels
+    it) to align ``fitted.project(R d)`` with the truth's pixels
     (:func:`facadebench.camera.lens_fit.fit_rotation`), and ``diff_px`` is
     ``fitted.project(R d) − pixel`` (``implied_rotation=False``: ``R = I``).
     ``cov`` (P, P): the a-posteriori covariance of ``fitted``'s parameters (its
@@ -136,12 +199,19 @@ def proj_diff(
     """
     from facadebench.camera.lens_fit import fit_rotation, rotate
 
-    g = sensor_grid(sensor, columns=columns)
-    rays = truth.unproject(g, sensor=sensor, on_failure="nan")
-    ok = np.all(np.isfinite(rays), axis=1)
+    if grid is None:
+        grid = truth_grid(truth, sensor=sensor, columns=columns)
+    g = np.asarray(grid.image_px, float)
+    rays = np.asarray(grid.points_m, float)
+    ok = np.all(np.isfinite(rays), axis=1) & np.all(np.isfinite(g), axis=1)
+    gs = np.where(ok[:, None], g, grid.grid_px)  # where the truth cannot image: the grid, unused
+    # the observed region: the grid pixels (the rays') inside the observations' hull
     inside = (
-        _inside_hull(g, np.asarray(observed_px, float)) if observed_px is not None else np.zeros(len(g), bool)
+        _inside_hull(grid.grid_px, np.asarray(observed_px, float))
+        if observed_px is not None
+        else np.zeros(len(g), bool)
     )
+    inside &= ok
     region = inside if (observed_px is not None and inside.any()) else np.ones(len(g), bool)
     w = np.zeros(3)
     if implied_rotation:
@@ -175,7 +245,7 @@ def proj_diff(
         return float(np.sqrt(np.mean(v))) if v.size else math.nan
 
     return ProjDiff(
-        pixels=g,
+        pixels=gs,
         diff_px=diff,
         rms_px=rms,
         max_px=mx,
@@ -184,6 +254,8 @@ def proj_diff(
         sigma_px=sig(np.ones(len(g), bool)),
         hull_sigma_px=sig(inside),
         implied_rotation_rad=tuple(float(v) for v in w),
+        distance_m=float(grid.distance_m),
+        points_m=rays,
     )
 
 
