@@ -925,7 +925,7 @@ def _write_detail(out: Path, res, pd, fitted, truth, sensor) -> None:
         image=obs.image[idx],
         pixel=obs.pixel[idx],
         residual=res.reprojection_px,
-        grid=pd.pixels,
+        grid=pd.grid_px,  # the regular grid (the map); the diff is at the truth's image of its points
         diff=pd.diff_px,
         theta_deg=np.degrees(theta),
         truth_distortion_px=rt - ideal,

@@ -142,6 +142,9 @@ class ProjDiff:
     #: camera frame (m; unit rays at inf) of the grid
     distance_m: float = math.inf
     points_m: np.ndarray | None = None
+    #: the regular grid (n, 2) px the rays were taken at (:func:`sensor_grid`; ``pixels`` where
+    #: the truth images its rays' points elsewhere)
+    grid_px: np.ndarray | None = None
 
 
 def _inside_hull(points: np.ndarray, hull_of: np.ndarray) -> np.ndarray:
@@ -256,6 +259,7 @@ def proj_diff(
         implied_rotation_rad=tuple(float(v) for v in w),
         distance_m=float(grid.distance_m),
         points_m=rays,
+        grid_px=np.asarray(grid.grid_px, float),
     )
 
 
