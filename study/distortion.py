@@ -409,8 +409,9 @@ def covers(model: str, truth: LensModel, sensor: Sensor) -> bool:
 
 #: the version of the fit's evaluation, part of every job's key: a rerun after a change of the
 #: statistics or the verdict (2: the F test of the residual pattern, the measured noise, the
-#: removals of a singular system) redoes the fits instead of reusing their rows
-EVALUATION_VERSION = 3
+#: removals of a singular system; 3–5: proj_diff and the floor at the working distance, the
+#: non-central floor) redoes the fits instead of reusing their rows
+EVALUATION_VERSION = 5
 
 
 def _sha(path: Path) -> str | None:
@@ -547,7 +548,8 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     # images it): sensor, observed hull, predicted σ; the noise-free floor on the same points
     grid = working_grid(imageset, truth, sensor=sensor)
     pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov, grid=grid)
-    ok = np.all(np.isfinite(grid.points_m), axis=1) & np.all(np.isfinite(grid.image_px), axis=1)
+    rays = grid.points_m if grid.rays is None else grid.rays  # each point's direction
+    ok = np.all(np.isfinite(rays), axis=1) & np.all(np.isfinite(grid.image_px), axis=1)
     # the noise-free floor: the continuation of `facadebench lens` (preset by preset, each from
     # the previous: a direct fit of rational / fisheye terms can stall), with the same freedom
     # as proj_diff (the implied rotation), on the same grid: floor ≤ proj_diff_rms_px
@@ -555,13 +557,13 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         job["lens_model"],
         tuple(free["ap"]),  # the free set as fitted (less a singular system's removals)
         pixels=grid.image_px[ok],
-        rays=grid.points_m[ok],
+        rays=rays[ok],
         sensor=sensor,
         focal_mm=scene.camera.nominal_focal_mm,
     )
     # the non-central floor: the same model and every orientation fitted to the network's own
     # noise-free truth image points (what no central model can follow at several distances)
-    nc_floor = noncentral_floor_rms_px(res, imageset)
+    nc_floor, nc_sigma0 = noncentral_floor(res, imageset)
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy up to a
     # common factor, which judge_rows takes from the truth's best fit (σ0 of the fit of smallest
@@ -601,6 +603,8 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "proj_diff_hull_max_px": pd.hull_max_px,
         "fit_floor_rms_px": floor,
         "noncentral_floor_rms_px": nc_floor,
+        # beside results.csv: the noise-free fit's σ0 (its share of this fit's σ0²)
+        "noncentral_sigma0": nc_sigma0,
         # judged per truth against the truth's measured noise (judge_rows): until then, this
         # fit's own F test
         "pattern_p": pt.p,
@@ -631,20 +635,38 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
 
 def judge_rows(rows: list[dict]) -> list[dict]:
     """The rows with ``pattern_p``, the measured noise and the ``verdict`` of the study's rule
-    (docs/distortion.md, "The verdict rule"), judged per truth lens: the truth's noise is
-    measured by the σ0 of its best fit (the smallest σ0 among its fits: the residuals nearest
-    to pure noise; ``noise_model``, ``noise_scale`` = that σ0 with its redundancy as degrees
-    of freedom, ``noise_px`` = σ0 × the detector's median σ); each fit's pattern statistic is
-    tested against that scale (:func:`~facadebench.study.distortion_stats.pattern_p_against`),
-    and the verdict's noise σ is ``noise_px``.  Pure: the rows read from ``row.json`` are
+    (docs/distortion.md, "The verdict rule"), judged per truth lens.
+
+    The truth's **non-centrality** (``truth_noncentral_px``, ``truth_noncentral_model``,
+    ``truth_noncentral_sigma0``): the smallest ``noncentral_floor_rms_px`` among its fits (what
+    no central candidate escapes on the network's noise-free truth image points) and that
+    noise-free fit's σ0.  The truth's **noise** is measured by the σ0 of its best fit (the
+    smallest σ0 among its fits: the residuals nearest to pure noise; ``noise_model``,
+    ``noise_scale_fit``), ``noise_scale`` = that σ0, or where the truth is not central at that
+    noise (``truth_noncentral_px`` ≥ :data:`PROJ_DIFF_FRACTION` × σ0 × the best fit's
+    ``sigma_px``) √(σ0² − ``truth_noncentral_sigma0``²) (σ0² of a fit is about the noise's
+    share plus its noise-free misfit's: the part no central model escapes is not noise), with
+    the best fit's redundancy as degrees of freedom; ``noise_px`` = ``noise_scale`` × the detector's median σ.  Each fit's
+    pattern statistic is tested against that scale
+    (:func:`~facadebench.study.distortion_stats.pattern_p_against`), and the verdict's noise σ
+    is ``noise_px``, its non-centrality the truth's.  Pure: the rows read from ``row.json`` are
     judged again on every run."""
     from facadebench.study import distortion_stats as ds
+    from facadebench.study.distortion_stats import PROJ_DIFF_FRACTION
 
     best: dict[str, dict] = {}
+    central: dict[str, dict] = {}
     for r in rows:
         t = r["truth_lens"]
         if math.isfinite(r["sigma0"]) and (t not in best or r["sigma0"] < best[t]["sigma0"]):
             best[t] = r
+        nc = r.get("noncentral_floor_rms_px")
+        if (
+            nc is not None
+            and math.isfinite(nc)
+            and (t not in central or nc < central[t]["noncentral_floor_rms_px"])
+        ):
+            central[t] = r
     out = []
     for r in rows:
         ref = best.get(r["truth_lens"])
@@ -652,10 +674,24 @@ def judge_rows(rows: list[dict]) -> list[dict]:
         if ref is None or "pattern_statistic" not in r:
             out.append(r)
             continue
-        k, dof = float(ref["sigma0"]), float(ref.get("redundancy", math.inf))
+        nc_ref = central.get(r["truth_lens"])
+        nc_px = float(nc_ref["noncentral_floor_rms_px"]) if nc_ref else math.nan
+        nc_s0 = float(nc_ref.get("noncentral_sigma0", 0.0)) if nc_ref else 0.0
+        nc_s0 = nc_s0 if math.isfinite(nc_s0) else 0.0
+        k_fit, dof = float(ref["sigma0"]), float(ref.get("redundancy", math.inf))
+        # where the truth is not central at the best fit's noise (condition 4 of the rule), the
+        # part of σ0² no central model escapes is not noise: the noise is what remains
+        noncentral = math.isfinite(nc_px) and not (
+            nc_px < PROJ_DIFF_FRACTION * k_fit * float(ref["sigma_px"])
+        )
+        k = math.sqrt(k_fit**2 - nc_s0**2) if noncentral and k_fit > nc_s0 else k_fit
         r["noise_model"] = ref["model"]
+        r["noise_scale_fit"] = k_fit
         r["noise_scale"] = k
         r["noise_px"] = k * float(r["sigma_px"])
+        r["truth_noncentral_px"] = nc_px
+        r["truth_noncentral_model"] = nc_ref["model"] if nc_ref else None
+        r["truth_noncentral_sigma0"] = nc_s0
         r["pattern_p"] = ds.pattern_p_against(
             float(r["pattern_statistic"]), int(r["pattern_rank"]), noise_scale=k, noise_dof=dof
         )
@@ -665,6 +701,7 @@ def judge_rows(rows: list[dict]) -> list[dict]:
             proj_diff_sigma_px=r["proj_diff_sigma_px"],
             fit_floor_rms_px=r["fit_floor_rms_px"],
             sigma_px=r["noise_px"],
+            noncentral_floor_rms_px=nc_px,
         )
         out.append(r)
     return out
@@ -771,33 +808,41 @@ def working_grid(imageset: Path, truth: LensModel, *, sensor: Sensor) -> GridTru
 
     imageset = Path(imageset)
     dist = working_distance_m(imageset)
-    key = json.dumps({"scene": _sha(imageset / "scene.toml"), "distance_m": dist, "columns": 61})
+    key = json.dumps(
+        {"scene": _sha(imageset / "scene.toml"), "distance_m": dist, "columns": 61, "version": 2}
+    )
     path = imageset.parent / "working_grid.npz"
     try:
         with np.load(path) as z:
             if str(z["key"]) == key:
                 return ds.GridTruth(
-                    grid_px=z["grid_px"], points_m=z["points_m"], image_px=z["image_px"], distance_m=dist
+                    grid_px=z["grid_px"],
+                    points_m=z["points_m"],
+                    image_px=z["image_px"],
+                    distance_m=dist,
+                    rays=z["rays"],
                 )
     except (OSError, KeyError, ValueError):
         pass
     g = ds.truth_grid(truth, sensor=sensor, distance_m=dist, columns=61)
     buf = io.BytesIO()
-    np.savez(buf, key=np.array(key), grid_px=g.grid_px, points_m=g.points_m, image_px=g.image_px)
+    np.savez(buf, key=np.array(key), grid_px=g.grid_px, points_m=g.points_m, image_px=g.image_px, rays=g.rays)
     atomic_write_bytes(path, buf.getvalue())
     return g
 
 
-def noncentral_floor_rms_px(res: Any, imageset: Path) -> float:
-    """The non-central floor (px): the adjustment ``res``'s problem (its model, free set,
+def noncentral_floor(res: Any, imageset: Path) -> tuple[float, float]:
+    """The non-central floor: ``(rms_px, sigma0)``, the adjustment ``res``'s problem (its model, free set,
     a-priori σ, images and points) adjusted again, from ``res``'s solution, to the image set's
     noise-free truth image points (``truth/image_points.csv``: each observed target centre's
     image as the truth lens forms it, at its own distance) with the control points at their
-    true coordinates (``truth/targets.csv``); the RMS length of its reprojection residuals.
-    The best the central model can do on the network's own object points without noise: 0
+    true coordinates (``truth/targets.csv``): the RMS length of its reprojection residuals (px)
+    and its σ0 (the same weights and redundancy as ``res``: ``res``'s σ0² is about the noise's
+    share plus this σ0²).  The best the central model can do on the network's own object points without noise: 0
     (to rounding) for a truth of the model, and for a truth that is not central the part of
     its images that no single central camera follows at the network's several distances.
     NaN where that adjustment fails."""
+    nan = (math.nan, math.nan)
     from facadebench.adjust.solver import AdjustmentFailure, SolverOptions, adjust
     from facadebench.study.evaluate import read_truth_image_points, read_truth_targets
 
@@ -844,12 +889,14 @@ def noncentral_floor_rms_px(res: Any, imageset: Path) -> float:
     try:
         nf = adjust(problem, SolverOptions(weak="drop"))
     except (AdjustmentFailure, ValueError, np.linalg.LinAlgError):
-        return math.nan
+        return nan
     if not nf.ok or nf.reprojection_px is None or not len(nf.reprojection_px):
-        return math.nan
+        return nan
     v = np.asarray(nf.reprojection_px, float)
     v = v[np.all(np.isfinite(v), axis=1)]
-    return float(np.sqrt(np.mean(np.sum(v**2, axis=1)))) if len(v) else math.nan
+    if not len(v):
+        return nan
+    return float(np.sqrt(np.mean(np.sum(v**2, axis=1)))), float(nf.sigma0)
 
 
 def _cross_validate(job: dict, res, fit, out: Path, *, sensor) -> float:

@@ -215,9 +215,21 @@ def write_distortion_report(
             rs = [r for r in rows if r["truth_lens"] == t and r.get("noise_px") is not None]
             if rs:
                 r = min(rs, key=lambda r: float(r["noise_px"]))
+                nc = r.get("truth_noncentral_px")
+                nc_text = (
+                    f"; non-central floor {float(nc):.2g} px (`{r['truth_noncentral_model']}`, its noise-free "
+                    f"σ0 {float(r['truth_noncentral_sigma0']):.2g}: σ0 explained √(1 + σ0_nc²) = "
+                    f"{math.sqrt(1 + float(r['truth_noncentral_sigma0']) ** 2):.3f})"
+                    if nc is not None and math.isfinite(float(nc))
+                    else ""
+                )
+                dist = r.get("proj_diff_distance_m")
+                dist_text = f"; working distance {float(dist):.3f} m" if dist is not None else ""
                 lines += [
                     f"- `{t}`: σ_px {float(r['sigma_px']):.4f} px, σ_noise {float(r['noise_px']):.4f} px "
-                    f"(σ0 {float(r['noise_scale']):.2f} of `{r['noise_model']}`)"
+                    f"(σ0 {float(r.get('noise_scale_fit', r['noise_scale'])):.2f} of `{r['noise_model']}`)"
+                    + nc_text
+                    + dist_text
                 ]
         lines += [""]
     lines += _truth_settings(out, truths)
@@ -231,8 +243,14 @@ def write_distortion_report(
         f"within {PROJ_DIFF_FRACTION:g} σ_noise (`fit_floor_rms_px` < {PROJ_DIFF_FRACTION:g} σ_noise, the "
         "noise-free best) and (3) the fitted lens differs from the truth's over the sensor, after the implied "
         "rotation of the camera frame, by no more than the noise explains (`proj_diff_rms_px` ≤ "
-        f"max({PROJ_DIFF_FRACTION:g} σ_noise, 2 × its σ predicted from the parameter covariance)); otherwise "
-        "**inadequate**, with every failed condition as the reason (docs/distortion.md).",
+        f"max({PROJ_DIFF_FRACTION:g} σ_noise, 2 × its σ predicted from the parameter covariance)), both "
+        "compared at the working distance (`proj_diff_distance_m`: the median distance of the observed "
+        "targets; the truth's image of each grid ray's point there, as truth/image_points.csv images it), "
+        f"and (4) the truth is central at this noise (its non-central floor < {PROJ_DIFF_FRACTION:g} σ_noise: "
+        "the smallest `noncentral_floor_rms_px` of its fits, each model and every orientation fitted to the "
+        "network's noise-free truth image points); otherwise **inadequate**, with every failed condition as "
+        "the reason (docs/distortion.md). σ_noise is the best fit's σ0 less the non-central floor's share "
+        "(√(σ0² − σ0_nc²)).",
         "",
         "## Verdicts (check-point RMSE in mm)",
         "",
@@ -263,6 +281,7 @@ def write_distortion_report(
         "check_nees",
         "proj_diff_rms_px",
         "fit_floor_rms_px",
+        "noncentral_floor_rms_px",
         "pattern_p",
         "noise_px",
         "cv_rmse_px",

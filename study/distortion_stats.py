@@ -87,12 +87,15 @@ class GridTruth:
     ``distance_m`` (m) along the truth's ray of each grid pixel (``unproject``, from the
     projection centre), the unit ray itself for ``distance_m`` inf (a direction); NaN where the
     truth has no ray; ``image_px`` (n, 2): the truth's image of each point
-    (:func:`truth_point_pixels`; for a direction, the grid pixel itself)."""
+    (:func:`truth_point_pixels`; for a direction or a central truth, the grid pixel itself)."""
 
     grid_px: np.ndarray
     points_m: np.ndarray
     image_px: np.ndarray
     distance_m: float
+    #: (n, 3) the truth's rays of the grid pixels as ``unproject`` gives them (the direction of
+    #: each point: what a central model images it by); None: those of ``points_m``
+    rays: np.ndarray | None = None
 
 
 def truth_grid(
@@ -106,13 +109,17 @@ def truth_grid(
     g = sensor_grid(sensor, columns=columns)
     rays = truth.unproject(g, sensor=sensor, on_failure="nan")
     if not math.isfinite(distance_m):
-        return GridTruth(grid_px=g, points_m=rays, image_px=g.copy(), distance_m=math.inf)
+        return GridTruth(grid_px=g, points_m=rays, image_px=g.copy(), distance_m=math.inf, rays=rays)
     with np.errstate(all="ignore"):
         pts = rays / np.linalg.norm(rays, axis=1, keepdims=True) * float(distance_m)
     ok = np.all(np.isfinite(pts), axis=1)
-    img = np.full_like(g, np.nan)
-    img[ok] = truth_point_pixels(truth, pts[ok], sensor=sensor)
-    return GridTruth(grid_px=g, points_m=pts, image_px=img, distance_m=float(distance_m))
+    if getattr(truth, "energy_centroid", None) is None:
+        # a central lens images the point as its direction: the grid pixel itself
+        img = np.where(ok[:, None], g, np.nan)
+    else:
+        img = np.full_like(g, np.nan)
+        img[ok] = truth_point_pixels(truth, pts[ok], sensor=sensor)
+    return GridTruth(grid_px=g, points_m=pts, image_px=img, distance_m=float(distance_m), rays=rays)
 
 
 @dataclass(frozen=True)
@@ -205,7 +212,8 @@ def proj_diff(
     if grid is None:
         grid = truth_grid(truth, sensor=sensor, columns=columns)
     g = np.asarray(grid.image_px, float)
-    rays = np.asarray(grid.points_m, float)
+    # the fitted lens is central: it images each point as its direction (the truth's ray)
+    rays = np.asarray(grid.points_m if grid.rays is None else grid.rays, float)
     ok = np.all(np.isfinite(rays), axis=1) & np.all(np.isfinite(g), axis=1)
     gs = np.where(ok[:, None], g, grid.grid_px)  # where the truth cannot image: the grid, unused
     # the observed region: the grid pixels (the rays') inside the observations' hull
@@ -492,6 +500,7 @@ def verdict(
     proj_diff_sigma_px: float,
     fit_floor_rms_px: float,
     sigma_px: float,
+    noncentral_floor_rms_px: float = math.nan,
     alpha: float = PATTERN_ALPHA,
     fraction: float = PROJ_DIFF_FRACTION,
 ) -> str:
@@ -505,6 +514,11 @@ def verdict(
        ``proj_diff_rms_px ≤ max(fraction · sigma_px, 2 · proj_diff_sigma_px)`` (below half the
        noise σ, or within twice the difference's σ predicted from the parameter covariance,
        which a weak network makes larger than the noise);
+    4. the truth is central at this noise: ``noncentral_floor_rms_px`` (the truth's: the
+       smallest among its fits of the candidate and every orientation fitted to the network's
+       noise-free truth image points; NaN: not measured, no condition) is below
+       ``fraction · sigma_px`` — else no central model can follow the truth's images of the
+       network's points at their several distances, and the reason says so with its size;
 
     else ``"inadequate: "`` and each reason that failed."""
     why = []
@@ -524,5 +538,11 @@ def verdict(
         why.append(
             f"projection differs from the truth by {proj_diff_rms_px:.3g} px RMS (> {bound:.3g} px: "
             f"max of {fraction:g} σ and twice its predicted σ {proj_diff_sigma_px:.3g} px)"
+        )
+    if math.isfinite(noncentral_floor_rms_px) and not (noncentral_floor_rms_px < fraction * sigma_px):
+        why.append(
+            f"the truth is not central at this noise (no central model follows its images at the "
+            f"network's distances: best {noncentral_floor_rms_px:.3g} px RMS on the noise-free truth image "
+            f"points ≥ {fraction:g} σ = {fraction * sigma_px:.3g} px)"
         )
     return "adequate" if not why else "inadequate: " + "; ".join(why)

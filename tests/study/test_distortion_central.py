@@ -126,3 +126,50 @@ def test_the_working_distance_leaves_a_central_truths_numbers_unchanged():
     # K1–K2 cannot follow the decentering: a floor of some 0.03 px, the same at any distance
     assert f0 > 0.01
     assert f1 == pytest.approx(f0, abs=1e-9)
+
+
+def test_a_truth_no_central_model_follows_is_inadequate_with_its_size_and_a_central_one_is_unchanged():
+    from facadebench.study.distortion import judge_rows
+    from facadebench.study.distortion_stats import verdict
+
+    kw = dict(
+        pattern_p=0.5, proj_diff_rms_px=0.004, proj_diff_sigma_px=0.003, fit_floor_rms_px=1e-4, sigma_px=0.02
+    )
+    assert verdict(**kw) == "adequate"
+    assert verdict(**kw, noncentral_floor_rms_px=0.001) == "adequate"
+    # at 0.5 σ of non-central floor no central model follows the truth: every candidate is
+    # inadequate, the reason names the truth's non-centrality and its size
+    v = verdict(**kw, noncentral_floor_rms_px=0.012)
+    assert v.startswith("inadequate: the truth is not central at this noise") and "0.012 px" in v
+
+    def row(model, sigma0, nc_px, nc_s0):
+        return dict(
+            truth_lens="t",
+            model=model,
+            sigma0=sigma0,
+            redundancy=200,
+            sigma_px=0.02,
+            pattern_statistic=30.0,
+            pattern_rank=30,
+            proj_diff_rms_px=0.004,
+            proj_diff_sigma_px=0.003,
+            fit_floor_rms_px=1e-4,
+            noncentral_floor_rms_px=nc_px,
+            noncentral_sigma0=nc_s0,
+        )
+
+    # a central truth (the model of the truth leaves 1e-12 px noise-free), or one whose
+    # non-central floor is below half the noise: the noise is the best fit's σ0, exactly as
+    # before the non-central floor (the parametric truths' numbers do not change)
+    for nc_px, nc_s0 in ((1e-12, 1e-12), (0.005, 0.2)):
+        judged = judge_rows([row("a", 1.2, nc_px, nc_s0), row("b", 1.3, 0.03, 0.9)])
+        assert all(r["noise_scale"] == 1.2 and r["truth_noncentral_model"] == "a" for r in judged)
+        assert all(r["verdict"] == "adequate" for r in judged)
+    # a truth no central model follows at this noise (0.02 px ≥ 0.5 × 1.3 × 0.02 px): the
+    # noise-free fit's σ0 is its share of σ0² (1.3² = 1.2² + 0.5²), the measured noise what
+    # remains, and every model is inadequate for it, with its size
+    judged = judge_rows([row("a", 1.3, 0.02, 0.5), row("b", 1.4, 0.03, 0.9)])
+    assert judged[0]["noise_scale"] == pytest.approx(1.2, rel=1e-12)
+    assert judged[0]["noise_px"] == pytest.approx(0.024, rel=1e-12)
+    assert all(r["truth_noncentral_px"] == 0.02 for r in judged)
+    assert all("the truth is not central at this noise" in r["verdict"] for r in judged)
