@@ -219,7 +219,7 @@ def write_distortion_report(
                 nc_text = (
                     f"; non-central floor {float(nc):.2g} px (`{r['truth_noncentral_model']}`, its noise-free "
                     f"σ0 {float(r['truth_noncentral_sigma0']):.2g}: σ0 explained √(1 + σ0_nc²) = "
-                    f"{math.sqrt(1 + float(r['truth_noncentral_sigma0']) ** 2):.3f})"
+                    f"{math.sqrt(1 + float(r['truth_noncentral_sigma0']) ** 2):.4f})"
                     if nc is not None and math.isfinite(float(nc))
                     else ""
                 )

@@ -51,6 +51,12 @@ def test_the_chief_ray_of_a_near_point_is_the_direction_from_the_moved_entrance_
         # corner's 72.5° field, 0.52 px at 3.5 m and 0.30 px at 6 m (∝ 1/D, to 2 %)
         assert shift[-1] == pytest.approx(0.517 * 3.5 / distance_m, rel=0.02)
     assert lens.entrance_pupil_shift_mm(72.5) == pytest.approx(-3.40, abs=0.02)
+    # the energy centroid (the truth files' image point) of the corner's point: 0.44 px from
+    # the direction's projection at 3.5 m, 0.22 px at 6 m (docs/lenses.md's table), to 2 %
+    corner = u[-1:]
+    for distance_m, measured_px in ((3.5, 0.438), (6.0, 0.222)):
+        shift = lens.point_shift_px(corner, distance_m=distance_m, sensor=sensor)
+        assert np.hypot(*shift[0]) == pytest.approx(measured_px, rel=0.02)
 
 
 def test_the_finite_distance_image_of_a_traced_truth_moves_and_of_a_central_lens_does_not():

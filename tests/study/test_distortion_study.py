@@ -166,6 +166,23 @@ def test_noise_only_adds_to_the_fit_floor(study):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("truth,model", [("brown", "brown-k1k3p1p2"), ("opencv", "opencv-8")])
+def test_a_central_truth_has_no_noncentral_floor_and_is_compared_at_the_working_distance(study, truth, model):
+    out, _ = study
+    r = _detail(out, truth, model)
+    # the model of a central truth fitted to the network's noise-free truth image points: the
+    # residuals vanish but for opencv-8's weak a-priori σ of 1 on k4–k6, which holds the
+    # rational terms 0.2–0.4 from 0 (measured 4e-5 px); far below the noise (0.01 px)
+    assert r["noncentral_floor_rms_px"] < 1e-4
+    assert r["truth_noncentral_px"] <= r["noncentral_floor_rms_px"]
+    # and the noise is the best fit's σ0 itself (the truth is central at this noise)
+    assert r["noise_scale"] == r["noise_scale_fit"]
+    # the working distance: the median of the observed targets' distances on the quick
+    # network (stations at ~6 m, the near ring at 0.6 × that)
+    assert 3.0 < r["proj_diff_distance_m"] < 7.0
+
+
+@pytest.mark.slow
 def test_a_rerun_reuses_every_fit_and_a_truth_that_cannot_render_is_a_listed_failure(study, monkeypatch):
     out, res = study
     marks = {p: p.stat().st_mtime_ns for p in out.glob("truths/*/fits/*/adjustment/adjustment.json")}
