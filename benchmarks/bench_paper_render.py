@@ -116,32 +116,70 @@ def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
     return wall, in_render, peak_mib, compile_s, kernels_s
 
 
-def depth_difference(scene, station: str, *, scale: float, spp: int) -> dict[str, tuple[int, float]]:
-    """The wall's mean luminance at path depth 3 over depth 2, minus 1, for its lit and its
-    shadowed pixels: ``{"lit" | "shadow": (pixels, relative difference)}``. Wall pixels: where
-    the face alone is hit at the depth the whole scene is hit (nothing in front); shadow: below
-    half the wall's median at depth 3."""
+def with_indirect(scene, indirect: str):
+    """``scene`` with ``[site] indirect`` set (through its TOML)."""
+    from facadebench.scenes.scene import parse_scene, scene_to_dict
+
+    d = scene_to_dict(scene)
+    d["site"]["indirect"] = indirect
+    return parse_scene(d, file=f"{scene.source} + indirect = {indirect}")
+
+
+def depth_difference(
+    scene, station: str, *, scale: float, spp: int
+) -> dict[str, dict[str, tuple[int, float]]]:
+    """The site's mean luminance per region against the exact path at depth 3 (``indirect =
+    "traced"``): ``{"depth 2" | "baked": {region: (pixels, mean / depth-3 mean - 1)}}`` for the
+    traced path at depth 2 and for ``indirect = "baked"``, and ``{"noise": {region: (pixels,
+    per-pixel Monte Carlo noise of the depth-3 image, relative)}}`` (two seeds). Regions: the
+    wall's ``lit`` and ``shadow`` pixels (the face alone hit where the whole scene is hit;
+    shadow: below half the wall's median at depth 3), ``ground``, ``surroundings``."""
     import mitsuba as mi
     import numpy as np
 
     from facadebench.render import build
 
     build.ensure_variant()
-    d = build.mitsuba_scene_dict(scene, station, resolution_scale=scale)
+    traced = with_indirect(scene, "traced")
+    d = build.mitsuba_scene_dict(traced, station, resolution_scale=scale)
     aov = {"type": "aov", "aovs": "z:depth"}
-    face = {k: d[k] for k in ("type", "camera", "slope")}
     z_all = np.array(mi.render(mi.load_dict({**d, "integrator": aov}), spp=1))[..., 0]
-    z_face = np.array(mi.render(mi.load_dict({**face, "integrator": aov}), spp=1))[..., 0]
-    wall = (z_face > 0) & (np.abs(z_all - z_face) < 0.01)
+    masks = {}
+    for key in ("slope", "ground", "surroundings"):
+        alone = {k: d[k] for k in ("type", "camera", key) if k in d}
+        z_one = np.array(mi.render(mi.load_dict({**alone, "integrator": aov}), spp=1))[..., 0]
+        masks[key] = (z_one > 0) & (np.abs(z_all - z_one) < 0.01)
     luma = np.array([0.2126, 0.7152, 0.0722])
-    img = {}
-    for depth in (2, 3):
-        dd = {**d, "integrator": {"type": "path", "max_depth": depth}}
-        img[depth] = np.array(mi.render(mi.load_dict(dd), spp=spp, seed=7))[..., :3] @ luma
-    lit = img[3] > 0.5 * np.median(img[3][wall])
+
+    def render(dd, seed=7):
+        return np.array(mi.render(mi.load_dict(dd), spp=spp, seed=seed))[..., :3] @ luma
+
+    ref = render(d)
+    ref2 = render(d, seed=8)
+    img = {
+        "depth 2": render({**d, "integrator": {"type": "path", "max_depth": 2}}),
+        "baked": render(
+            build.mitsuba_scene_dict(with_indirect(scene, "baked"), station, resolution_scale=scale)
+        ),
+    }
+    wall = masks["slope"]
+    lit = ref > 0.5 * np.median(ref[wall])
+    regions = {
+        "lit": wall & lit,
+        "shadow": wall & ~lit,
+        "ground": masks["ground"],
+        "surroundings": masks["surroundings"],
+    }
     out = {}
-    for name, m in (("lit", wall & lit), ("shadow", wall & ~lit)):
-        out[name] = (int(m.sum()), float(img[3][m].mean() / img[2][m].mean() - 1.0) if m.any() else 0.0)
+    for name, im in img.items():
+        out[name] = {
+            k: (int(m.sum()), float(im[m].mean() / ref[m].mean() - 1.0) if m.any() else 0.0)
+            for k, m in regions.items()
+        }
+    out["noise"] = {
+        k: (int(m.sum()), float(np.std(ref[m] - ref2[m]) / np.sqrt(2) / ref[m].mean()) if m.any() else 0.0)
+        for k, m in regions.items()
+    }
     return out
 
 
@@ -170,10 +208,16 @@ def main(argv=None):
         scene = paper_with_site(a.site)
         st = stations[0] if stations else scene.stations[0].name
         spp = a.spp or 256
-        for name, (n, rel) in depth_difference(scene, st, scale=a.scale, spp=spp).items():
-            print(
-                f"{st}, {spp} spp, scale {a.scale}: wall {name} ({n} px): depth 3 / depth 2 - 1 = {100 * rel:.2f} %"
-            )
+        for what, regions in depth_difference(scene, st, scale=a.scale, spp=spp).items():
+            for name, (n, rel) in regions.items():
+                if what == "noise":
+                    print(
+                        f"{st}, {spp} spp, scale {a.scale}: {name} ({n} px): Monte Carlo noise per pixel of depth 3 {100 * rel:.2f} %"
+                    )
+                else:
+                    print(
+                        f"{st}, {spp} spp, scale {a.scale}: {name} ({n} px): {what} / depth 3 - 1 = {100 * rel:+.2f} %"
+                    )
         return 0
     if not a.site:
         run(a.scale, a.spp, stations)

@@ -41,7 +41,7 @@ import numpy as np
 
 from facadebench.scenes.codebook import get_family
 from facadebench.scenes.scene import Lighting, Scene
-from facadebench.scenes.site import Site, caster_box, wall_back_m
+from facadebench.scenes.site import Site, caster_box, site_indirect, wall_back_m
 
 from . import build
 
@@ -156,8 +156,18 @@ def _slope_face(scene: Scene, texel_m: float):
     return _mesh("slope", pos, faces, {"type": "diffuse", "reflectance": refl}, uv=uv)
 
 
-def _mesh(name: str, pos: np.ndarray, faces: np.ndarray, bsdf: dict, *, uv: np.ndarray | None = None):
-    """A triangle mesh (flat shaded): vertices (n, 3) m, triangles (k, 3), optional uv (n, 2).
+def _mesh(
+    name: str,
+    pos: np.ndarray,
+    faces: np.ndarray,
+    bsdf: dict | Any,
+    *,
+    uv: np.ndarray | None = None,
+    emitter: Any = None,
+    attributes: dict[str, np.ndarray] | None = None,
+):
+    """A triangle mesh (flat shaded): vertices (n, 3) m, triangles (k, 3), optional uv (n, 2),
+    an optional emitter (a loaded ``area``) and per-vertex attributes (``vertex_*``: (n, c)).
 
     Meshes, not Mitsuba's analytic ``disk`` / ``rectangle``: on the LLVM backend an analytic
     shape is an Embree user geometry called back into the kernel: a ground ``disk`` cost 1.5 x
@@ -166,7 +176,9 @@ def _mesh(name: str, pos: np.ndarray, faces: np.ndarray, bsdf: dict, *, uv: np.n
     import mitsuba as mi
 
     props = mi.Properties()
-    props["bsdf"] = mi.load_dict(bsdf)
+    props["bsdf"] = mi.load_dict(bsdf) if isinstance(bsdf, dict) else bsdf
+    if emitter is not None:
+        props["emitter"] = emitter
     mesh = mi.Mesh(
         name, vertex_count=len(pos), face_count=len(faces), has_vertex_normals=False,
         has_vertex_texcoords=uv is not None, props=props,
@@ -179,6 +191,9 @@ def _mesh(name: str, pos: np.ndarray, faces: np.ndarray, bsdf: dict, *, uv: np.n
     if uv is not None:
         params["vertex_texcoords"] = mi.Float(np.asarray(uv, np.float32).ravel())
     params.update()
+    for key, values in (attributes or {}).items():
+        v = np.asarray(values, np.float32)
+        mesh.add_attribute(key, v.shape[1], mi.Float(v.ravel()))
     return mesh
 
 
@@ -400,6 +415,537 @@ def sunsky_scales(site: Site, lighting: Lighting) -> dict[str, float]:
     }
 
 
+# ------------------------------------------------------------------------------ baked surfaces
+
+#: the sky irradiance of a baked surface's vertex: cosine-weighted rays on a stratified grid of
+#: this many x this many cells (the same directions at every vertex of a plane: no noise)
+SKY_RAYS_SIDE = 16
+#: the baked surfaces' vertex spacing, the site's height (the top of the wall or of its caster)
+#: over this; on the ground, that at the lines of the wall's foot, back and ends and of the
+#: surroundings' foot and ends, growing away from them by :data:`GROUND_GROWTH` per vertex
+BAKE_CELLS_PER_HEIGHT = 16
+GROUND_GROWTH = 1.3
+#: a point closer to the sun than this along its ray does not shade itself (m)
+_SUN_EPS_M = 1e-3
+#: a ray whose origin lies this close to the face's plane (and within its width) comes off the
+#: face or a target (they lie within 1 mm of the plane): a bounce, not a camera ray (m)
+FACE_SLAB_M = 5e-3
+#: the second bounce of a baked surface (:func:`second_irradiance`): cosine-weighted paths
+#: per vertex on a stratified grid of this many x this many cells
+SECOND_RAYS_SIDE = 12
+#: the second bounce's rays start this far off the surface (beyond :data:`FACE_SLAB_M` from the
+#: face's plane at the ground's vertices along the wall's foot) (m)
+_SECOND_OFFSET_M = 2e-2
+
+
+@dataclasses.dataclass(frozen=True)
+class BakedPart:
+    """A surface of the site other than the face, as :func:`add_site` bakes it: a mesh of
+    vertices ``pos`` (n, 3) m and triangles ``faces`` (k, 3) (counter-clockwise seen from the
+    front), the outward normal of each vertex's plane ``normal`` (n, 3), its ``albedo_rgb``."""
+
+    name: str
+    pos: np.ndarray
+    faces: np.ndarray
+    normal: np.ndarray
+    albedo_rgb: tuple[float, float, float]
+
+
+def _nodes(lo: float, hi: float, h: float, breaks=()) -> np.ndarray:
+    """Nodes from lo to hi at most h apart, through every break inside."""
+    pts = sorted({float(lo), float(hi), *[float(b) for b in breaks if lo < b < hi]})
+    out = []
+    for a, b in zip(pts[:-1], pts[1:]):
+        n = max(1, math.ceil((b - a) / h - 1e-9))
+        out.extend(a + (b - a) * np.arange(n) / n)
+    out.append(pts[-1])
+    return np.array(out)
+
+
+def _graded(r: float, h: float, features) -> np.ndarray:
+    """Nodes on [-r, r] through every feature inside, spaced ``max(h, (GROUND_GROWTH - 1) x
+    the distance to the nearest feature)``: h at the features, growing away from them."""
+    f = np.array(sorted({float(x) for x in features if -r < x < r}))
+    pts = [-float(r), *f.tolist(), float(r)]
+    out = []
+    for a, b in zip(pts[:-1], pts[1:]):
+        xs = [a]
+        while xs[-1] < b:
+            x = xs[-1]
+            xs.append(x + max(h, (GROUND_GROWTH - 1.0) * float(np.min(np.abs(f - x))) if len(f) else h))
+        xs = np.array(xs)
+        xs = a + (xs - a) * ((b - a) / (xs[-1] - a))
+        out.extend(xs[:-1].tolist())
+    out.append(float(r))
+    return np.array(out)
+
+
+def _grid(P: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A grid of vertices P (nu, nv, 3) as triangles facing ``normal``: (nu nv, 3), (k, 3)."""
+    nu, nv = P.shape[:2]
+    idx = np.arange(nu * nv).reshape(nu, nv)
+    a, b, c, e = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, e], -1).reshape(-1, 3)])
+    pos = P.reshape(-1, 3)
+    t = faces[0]
+    if np.dot(np.cross(pos[t[1]] - pos[t[0]], pos[t[2]] - pos[t[0]]), normal) < 0:
+        faces = faces[:, [0, 2, 1]]
+    return pos, faces
+
+
+def _quad(corners: np.ndarray, normal, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """A planar quad (4, 3) (corners in order round it) as a bilinear grid at most h apart."""
+    p0, p1, p2, p3 = np.asarray(corners, float)
+    us = _nodes(0.0, 1.0, h / max(np.linalg.norm(p1 - p0), np.linalg.norm(p2 - p3), 1e-9))
+    vs = _nodes(0.0, 1.0, h / max(np.linalg.norm(p3 - p0), np.linalg.norm(p2 - p1), 1e-9))
+    U, V = (g[..., None] for g in np.meshgrid(us, vs, indexing="ij"))
+    P = (1 - U) * (1 - V) * p0 + U * (1 - V) * p1 + U * V * p2 + (1 - U) * V * p3
+    return _grid(P, np.asarray(normal, float))
+
+
+def _join(name: str, quads, albedo_rgb) -> BakedPart:
+    pos, faces, nrm, n0 = [], [], [], 0
+    for (p, f), normal in quads:
+        pos.append(p)
+        faces.append(f + n0)
+        nrm.append(np.broadcast_to(np.asarray(normal, float), p.shape))
+        n0 += len(p)
+    return BakedPart(
+        name, np.concatenate(pos), np.concatenate(faces), np.concatenate(nrm), tuple(map(float, albedo_rgb))
+    )
+
+
+def _box_faces(lo: np.ndarray, hi: np.ndarray):
+    """The 6 faces of an axis-aligned box as (corners (4, 3), outward normal (3,))."""
+    out = []
+    for axis in range(3):
+        for side, v in ((-1.0, lo[axis]), (1.0, hi[axis])):
+            a, b = (axis + 1) % 3, (axis + 2) % 3
+            c = np.zeros((4, 3))
+            c[:, axis] = v
+            c[:, a] = [lo[a], hi[a], hi[a], lo[a]]
+            c[:, b] = [lo[b], lo[b], hi[b], hi[b]]
+            n = np.zeros(3)
+            n[axis] = side
+            out.append((c, n))
+    return out
+
+
+def site_height_m(scene: Scene) -> float:
+    """The height of the site's top (the wall's top edge or its caster's top), m (at least 1)."""
+    sl = scene.slope
+    top = sl.slant_height_m * math.sin(math.radians(sl.slope_deg))
+    box = caster_box(scene)
+    return max(1.0, top, float(box[1][1]) if box is not None else 0.0)
+
+
+def baked_parts(scene: Scene) -> list[BakedPart]:
+    """The surfaces ``[site] indirect = "baked"`` renders as emitters (every one but the face
+    and the targets): the ground, the wall's body, the surroundings' front and the caster's
+    box, as meshes of vertices at most ``site_height_m / BAKE_CELLS_PER_HEIGHT`` apart (the
+    ground: that along the wall's foot, back and ends and the surroundings' foot and ends,
+    growing away from them to the ground's edge)."""
+    site, sl = scene.site, scene.slope
+    H = site_height_m(scene)
+    h = H / BAKE_CELLS_PER_HEIGHT
+    w2, back = 0.5 * sl.width_m, wall_back_m(scene)
+    parts = []
+    if site.ground is not None:
+        r = float(site.ground.radius_m)
+        z_far = -site.surroundings.distance_m if site.surroundings is not None else -back
+        zb = [0.0, -back, z_far]
+        if site.surroundings is not None:
+            xb = [-w2, w2, -0.5 * site.surroundings.width_m, 0.5 * site.surroundings.width_m]
+        else:
+            xb = [-w2, w2]
+        xs = _graded(r, h, xb)
+        zs = _graded(r, h, zb)
+        X, Z = np.meshgrid(xs, zs, indexing="ij")
+        P = np.stack([X, np.zeros_like(X), Z], -1)
+        up = np.array([0.0, 1.0, 0.0])
+        parts.append(_join("ground", [(_grid(P, up), up)], site.ground.albedo_rgb))
+    if site.wall_thickness_m > 0 or site.caster is not None:
+        pos, _ = wall_body(scene)
+        quads = [((1, 5, 6, 2), (0, 1, 0)), ((2, 6, 7, 3), (0, 0, -1)), ((0, 1, 2, 3), (-1, 0, 0))]
+        quads.append(((4, 7, 6, 5), (1, 0, 0)))
+        parts.append(_join("wall", [(_quad(pos[list(q)], n, h), n) for q, n in quads], site.wall_rgb(sl)))
+    if site.surroundings is not None:
+        s = site.surroundings
+        sw2, z = 0.5 * s.width_m, -s.distance_m
+        c = np.array([[-sw2, 0.0, z], [sw2, 0.0, z], [sw2, s.height_m, z], [-sw2, s.height_m, z]])
+        n = np.array([0.0, 0.0, 1.0])
+        parts.append(_join("surroundings", [(_quad(c, n, 2 * h), n)], s.albedo_rgb))
+    box = caster_box(scene)
+    if box is not None:
+        rgb = site.caster.albedo_rgb or site.wall_rgb(sl)
+        parts.append(_join("caster", [(_quad(c, n, h), n) for c, n in _box_faces(*box)], rgb))
+    return parts
+
+
+def occluders(scene: Scene) -> list[np.ndarray]:
+    """The site's solids that cast the sun's shadows on the baked surfaces, each a convex
+    polytope as its planes (k, 4): ``n . x <= d`` inside for rows (n_x, n_y, n_z, d), object
+    space, m: the face with the wall's body behind it (2 mm thick without one), the caster's
+    box, the surroundings (10 mm thick). The ground casts none (the sun is above it)."""
+    from scipy.spatial import ConvexHull
+
+    site, sl = scene.site, scene.slope
+    w2, h = 0.5 * sl.width_m, sl.slant_height_m
+    face = sl.world_from_slope(np.array([-w2, w2, w2, -w2]), np.array([0.0, 0.0, h, h]))
+    face = face - build.SLOPE_OFFSET_M * sl.normal
+    if site.wall_thickness_m > 0 or site.caster is not None:
+        body = np.concatenate([face, wall_body(scene)[0]])
+    else:
+        body = np.concatenate([face, face - 2e-3 * sl.normal])
+    solids = [body]
+    box = caster_box(scene)
+    if box is not None:
+        lo, hi = box
+        solids.append(np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1)
+                                for j in (0, 1) for k in (0, 1)]))  # fmt: skip
+    if site.surroundings is not None:
+        s = site.surroundings
+        sw2, z = 0.5 * s.width_m, -s.distance_m
+        c = np.array([[-sw2, 0.0, z], [sw2, 0.0, z], [sw2, s.height_m, z], [-sw2, s.height_m, z]])
+        solids.append(np.concatenate([c, c - [0.0, 0.0, 0.01]]))
+    out = []
+    for pts in solids:
+        eq = ConvexHull(pts).equations  # a . x + e <= 0 inside
+        planes = np.unique(np.round(np.column_stack([eq[:, :3], -eq[:, 3]]), 9), axis=0)
+        out.append(planes)
+    return out
+
+
+def sun_visible(points_m: np.ndarray, sun_direction, planes: list[np.ndarray]) -> np.ndarray:
+    """Whether the ray from each point (..., 3) toward the sun (unit (3,)) misses every
+    polytope of :func:`occluders` (numpy; the kernel's :class:`BakedRadiance` does the same)."""
+    P = np.asarray(points_m, float)
+    s = np.asarray(sun_direction, float)
+    lit = np.ones(P.shape[:-1], bool)
+    for pl in planes:
+        t_near = np.full(P.shape[:-1], -np.inf)
+        t_far = np.full(P.shape[:-1], np.inf)
+        miss = np.zeros(P.shape[:-1], bool)
+        for nx, ny, nz, d in pl:
+            ns = nx * s[0] + ny * s[1] + nz * s[2]
+            npp = P @ np.array([nx, ny, nz])
+            if abs(ns) < 1e-12:
+                miss |= npp > d
+            elif ns > 0:
+                t_far = np.minimum(t_far, (d - npp) / ns)
+            else:
+                t_near = np.maximum(t_near, (d - npp) / ns)
+        lit &= miss | (t_near >= t_far) | (t_far <= _SUN_EPS_M)
+    return lit
+
+
+def _define_baked_classes():
+    import drjit as dr
+    import mitsuba as mi
+
+    class EmitterOnlyBSDF(mi.BSDF):
+        """A BSDF with no lobe (flags 0): the path integrator does no emitter sampling at its
+        surface and ends the path there (its throughput 0); the surface shows its emission."""
+
+        def __init__(self, props=None):
+            mi.BSDF.__init__(self, props if props is not None else mi.Properties())
+            self.m_flags = mi.BSDFFlags.Empty
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            return dr.zeros(mi.BSDFSample3f), mi.Spectrum(0.0)
+
+        def eval(self, ctx, si, wo, active=True):
+            return mi.Spectrum(0.0)
+
+        def pdf(self, ctx, si, wo, active=True):
+            return mi.Float(0.0)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            return mi.Spectrum(0.0), mi.Float(0.0)
+
+        def to_string(self):
+            return "EmitterOnlyBSDF[]"
+
+    class BakedRadiance(mi.Texture):
+        """A baked surface's radiance (:func:`add_site`). Its single-bounce radiance L1: the
+        vertex attribute ``vertex_sky`` (rho E_sky / pi, RGB, linear over each triangle) plus
+        rho E_sun / pi times the cosine of the sun on the surface where the ray toward the sun
+        misses the occluders. Seen along a ray from the face (a path's bounce off the wall or
+        its targets: the ray's origin within :data:`FACE_SLAB_M` of the face's plane, on the
+        face): ``from_face`` x L1; seen along any other ray (from the camera): L1 plus
+        ``second`` x the vertex attribute ``vertex_second`` (rho E_2 / pi: what depth 3 adds)."""
+
+        def __init__(self, props=None):
+            mi.Texture.__init__(self, props if props is not None else mi.Properties())
+            self.sky = mi.load_dict({"type": "mesh_attribute", "name": "vertex_sky"})
+            self.second_attr = mi.load_dict({"type": "mesh_attribute", "name": "vertex_second"})
+            self.sun_rgb = (0.0, 0.0, 0.0)
+            self.sun_dir = (0.0, 1.0, 0.0)
+            self.planes: list[np.ndarray] = []
+            self.face = (0.0, 0.0, 1.0, 0.0, 0.0)
+            self.from_face, self.second = 1.0, 1.0
+
+        def configure(self, *, sun_radiance_rgb, sun_direction, planes, face, from_face=1.0, second=1.0):
+            """``face``: (n_x, n_y, n_z, n . x of the face's plane, the face's half-width)."""
+            self.sun_rgb = tuple(float(c) for c in sun_radiance_rgb)
+            self.sun_dir = tuple(float(c) for c in sun_direction)
+            self.planes = [np.asarray(p, float) for p in planes]
+            self.face = tuple(float(c) for c in face)
+            self.from_face, self.second = float(from_face), float(second)
+            self._sun3 = mi.Color3f(*[dr.opaque(mi.Float, c) for c in self.sun_rgb])
+            return self
+
+        def _lit(self, p):
+            sx, sy, sz = self.sun_dir
+            lit = mi.Bool(True)
+            for pl in self.planes:
+                t_near, t_far, miss = mi.Float(-math.inf), mi.Float(math.inf), mi.Bool(False)
+                for nx, ny, nz, d in pl.tolist():
+                    ns = nx * sx + ny * sy + nz * sz
+                    npp = nx * p.x + ny * p.y + nz * p.z
+                    if abs(ns) < 1e-12:
+                        miss |= npp > d
+                    elif ns > 0:
+                        t_far = dr.minimum(t_far, (d - npp) * (1.0 / ns))
+                    else:
+                        t_near = dr.maximum(t_near, (d - npp) * (1.0 / ns))
+                lit &= miss | (t_near >= t_far) | (t_far <= _SUN_EPS_M)
+            return lit
+
+        def eval_3(self, si, active=True):
+            L1 = self.sky.eval_3(si, active)
+            if max(self.sun_rgb) > 0:
+                sx, sy, sz = self.sun_dir
+                cos = dr.maximum(si.n.x * sx + si.n.y * sy + si.n.z * sz, 0.0)
+                L1 = L1 + self._sun3 * dr.select(self._lit(si.p), cos, 0.0)
+            nx, ny, nz, c, w2 = self.face
+            o = si.p + si.t * si.to_world(si.wi)  # the ray's origin
+            from_face = (dr.abs(nx * o.x + ny * o.y + nz * o.z - c) < FACE_SLAB_M) & (dr.abs(o.x) < w2 + 0.05)
+            other = L1 if self.second == 0 else L1 + self.second * self.second_attr.eval_3(si, active)
+            return dr.select(from_face, self.from_face * L1, other)
+
+        def eval(self, si, active=True):
+            c = self.eval_3(si, active)
+            if mi.is_rgb:
+                return mi.UnpolarizedSpectrum(c)
+            return mi.UnpolarizedSpectrum(mi.luminance(c))
+
+        def eval_1(self, si, active=True):
+            return mi.luminance(self.eval_3(si, active))
+
+        def mean(self):
+            return float(np.dot(_LUMA, self.sun_rgb))
+
+        def max(self):
+            return float(np.dot(_LUMA, self.sun_rgb))
+
+        def is_spatially_varying(self):
+            return True
+
+        def to_string(self):
+            return f"BakedRadiance[{len(self.planes)} occluders]"
+
+    return EmitterOnlyBSDF, BakedRadiance
+
+
+_baked_classes: dict[str, tuple[type, type]] = {}
+
+
+def _baked_class_pair() -> tuple[type, type]:
+    import mitsuba as mi
+
+    v = mi.variant()
+    if v not in _baked_classes:
+        _baked_classes[v] = _define_baked_classes()
+    return _baked_classes[v]
+
+
+def _frame(n: np.ndarray) -> np.ndarray:
+    """Rows t, b, n of an orthonormal frame around the unit normal n (3,)."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t = np.cross(n, a)
+    t /= np.linalg.norm(t)
+    return np.stack([t, np.cross(n, t), n])
+
+
+def _vertex_rays(parts: list[BakedPart], side: int, offset_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Origins and directions (sum n x side^2, 3) of the cosine-weighted rays of every vertex of
+    ``parts`` (:func:`_cosine_dirs` in its plane's frame), ``offset_m`` off the surface."""
+    local = _cosine_dirs(side)
+    m = len(local)
+    os_, ds = [], []
+    for p in parts:
+        normals, inverse = np.unique(np.round(p.normal, 9), axis=0, return_inverse=True)
+        frames = np.stack([_frame(n / np.linalg.norm(n)) for n in normals])  # (g, 3, 3)
+        dirs = np.einsum("mi,gij->gmj", local, frames)[inverse.ravel()]  # (n, m, 3)
+        os_.append(np.repeat((p.pos + offset_m * p.normal)[:, None, :], m, 1).reshape(-1, 3))
+        ds.append(dirs.reshape(-1, 3))
+    return np.concatenate(os_), np.concatenate(ds)
+
+
+def _split(parts: list[BakedPart], E: np.ndarray) -> list[np.ndarray]:
+    out, n0 = [], 0
+    for p in parts:
+        out.append(E[n0 : n0 + len(p.pos)])
+        n0 += len(p.pos)
+    return out
+
+
+def sky_irradiance(
+    scene: Scene, parts: list[BakedPart], sky: dict | None, *, side: int = SKY_RAYS_SIDE
+) -> list[np.ndarray]:
+    """The sky's irradiance (RGB, (n, 3) per part) at every vertex of ``parts``, its occlusion by
+    the site's geometry included: ``pi / side^2`` times the sum of the sky's radiance (the
+    emitter dict ``sky``, as the render sees it) over ``side^2`` cosine-weighted directions on
+    a stratified grid (cell centres) whose rays from the vertex (1 mm off the surface) meet
+    nothing (Mitsuba ray tests against the face and ``parts``)."""
+    import mitsuba as mi
+
+    if sky is None:
+        return [np.zeros((len(p.pos), 3)) for p in parts]
+    geo = {"type": "scene", "slope": _slope_face(scene, build.texture_texel_m(scene))}
+    for p in parts:
+        geo[p.name] = _mesh(p.name, p.pos, p.faces, {"type": "diffuse"})
+    geo_scene = mi.load_dict(geo)
+    m = side * side
+    o, d = _vertex_rays(parts, side, 1e-3)
+    hit = np.array(geo_scene.ray_test(_rays(o, d)))
+    L = _eval_rgb({**sky, "sampling_weight": 1.0}, d)  # (N m, 3)
+    L[hit] = 0.0
+    E = (math.pi / m) * L.reshape(-1, m, 3).sum(axis=1)
+    return _split(parts, E)
+
+
+def _cosine_dirs(side: int) -> np.ndarray:
+    """Cosine-weighted directions (side^2, 3) of the local frame (+z the normal) at the centres of
+    a stratified side x side grid of the unit square."""
+    g = (np.arange(side) + 0.5) / side
+    U, V = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    r, phi = np.sqrt(U), 2.0 * math.pi * V
+    return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1.0 - U))], -1)
+
+
+def _rays(o: np.ndarray, d: np.ndarray):
+    import mitsuba as mi
+
+    return mi.Ray3f(
+        mi.Point3f(*[mi.Float(np.ascontiguousarray(o[:, i]).astype(np.float32)) for i in range(3)]),
+        mi.Vector3f(*[mi.Float(np.ascontiguousarray(d[:, i]).astype(np.float32)) for i in range(3)]),
+    )
+
+
+def _face_plane(scene: Scene) -> tuple[float, float, float, float, float]:
+    """The face's nominal plane and half-width: (n_x, n_y, n_z, n . x, w / 2)."""
+    sl = scene.slope
+    n = np.asarray(sl.normal, float)
+    return (*map(float, n), float(n @ sl.world_from_slope(0.0, 0.0)), 0.5 * float(sl.width_m))
+
+
+def _sun_of(d: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """The RGB irradiance normal to the sun (3,) and the unit direction toward it (3,) of the
+    scene dict's ``directional`` sun (zero and up without one)."""
+    sun = d.get("sun")
+    if sun is None:
+        return np.zeros(3), np.array([0.0, 1.0, 0.0])
+    e = np.broadcast_to(np.asarray(sun["irradiance"]["value"], float), (3,)).copy()
+    return e, -np.asarray(sun["direction"], float)
+
+
+def _baked_meshes(
+    scene: Scene, parts: list[BakedPart], e_sky: list[np.ndarray], e_second: list[np.ndarray] | None,
+    d: dict[str, Any], *, from_face: float, second: float,
+) -> dict[str, Any]:  # fmt: skip
+    """The baked parts as meshes with an ``area`` emitter of :class:`BakedRadiance` (sampling
+    weight 0: reached by BSDF sampling only) and the lobe-less BSDF."""
+    import mitsuba as mi
+
+    e_sun, s_dir = _sun_of(d)
+    planes = occluders(scene)
+    Bsdf, Radiance = _baked_class_pair()
+    bsdf = Bsdf()
+    out = {}
+    for k, (p, E) in enumerate(zip(parts, e_sky)):
+        rho = np.asarray(p.albedo_rgb, float)
+        tex = Radiance().configure(
+            sun_radiance_rgb=rho * e_sun / math.pi, sun_direction=s_dir, planes=planes,
+            face=_face_plane(scene), from_face=from_face, second=second,
+        )  # fmt: skip
+        em = mi.load_dict({"type": "area", "radiance": tex, "sampling_weight": 0.0})
+        E2 = e_second[k] if e_second is not None else np.zeros_like(E)
+        out[p.name] = _mesh(
+            p.name, p.pos, p.faces, bsdf, uv=np.zeros((len(p.pos), 2)), emitter=em,
+            attributes={"vertex_sky": rho[None, :] * E / math.pi, "vertex_second": rho[None, :] * E2 / math.pi},
+        )  # fmt: skip
+    return out
+
+
+def second_irradiance(
+    scene: Scene, parts: list[BakedPart], e_sky: list[np.ndarray], d: dict[str, Any], *,
+    side: int = SECOND_RAYS_SIDE, seed: int = 0,
+) -> list[np.ndarray]:  # fmt: skip
+    """What the traced path at depth 3 adds to a camera ray's view of a baked surface: the
+    irradiance (RGB, (n, 3) per part) at its vertices from the site's other surfaces (the face
+    and the targets lit by the sun and the sky, the baked parts by their single bounce L1; the
+    sky itself left out, it is in ``e_sky``), as depth 3 has it: Mitsuba's path integrator at
+    depth 2 along ``side^2`` stratified cosine-weighted rays per vertex (2 cm off the surface) in a
+    scene where a baked part seen from the face is black (depth 3 ends there). Monte Carlo in
+    the face's bounce (seeded by ``seed``)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    geo = {"type": "scene", "slope": _slope_face(scene, build.texture_texel_m(scene))}
+    if scene.targets.items:
+        geo["targets"] = _target_mesh(scene)[0]
+    for key in ("sun", "sky"):
+        if key in d:
+            geo[key] = d[key]
+    geo.update(_baked_meshes(scene, parts, e_sky, None, d, from_face=0.0, second=0.0))
+    bake = mi.load_dict(geo)
+    integrator = mi.load_dict({"type": "path", "max_depth": 2})
+    m = side * side
+    o, d = _vertex_rays(parts, side, _SECOND_OFFSET_M)
+    ray = _rays(o, d)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(int(seed), len(o))
+    L = integrator.sample(bake, sampler, mi.RayDifferential3f(ray))[0]
+    L = dr.select(bake.ray_test(ray), L, 0.0)  # the sky is in e_sky
+    Ln = (
+        np.stack([np.array(L[i]) for i in range(3)], -1)
+        if mi.is_rgb
+        else np.repeat(np.array(L)[:, None], 3, 1)
+    )
+    E = (math.pi / m) * Ln.reshape(-1, m, 3).sum(axis=1)
+    return _split(parts, E)
+
+
+_bake_cache: dict[tuple, tuple] = {}
+
+
+def _bake(scene: Scene, d: dict[str, Any]) -> tuple[list[BakedPart], list[np.ndarray], list[np.ndarray]]:
+    """The baked parts, their vertices' sky irradiance and second-bounce irradiance, once per
+    site, slope, targets and lighting (every station of a set shares them)."""
+    import mitsuba as mi
+
+    key = (mi.variant(), scene.site, scene.slope, scene.targets, scene.lighting, SKY_ROWS)
+    if key not in _bake_cache:
+        if len(_bake_cache) >= 2:
+            _bake_cache.pop(next(iter(_bake_cache)))
+        parts = baked_parts(scene)
+        e_sky = sky_irradiance(scene, parts, d.get("sky"))
+        _bake_cache[key] = (parts, e_sky, second_irradiance(scene, parts, e_sky, d))
+    return _bake_cache[key]
+
+
+def _add_baked(d: dict[str, Any], scene: Scene) -> None:
+    """Replace the site's surfaces but the face and the targets by baked emitters (module
+    docstring) and trace the paths to depth 2."""
+    d["integrator"] = {**d["integrator"], "max_depth": 2}
+    for k in ("wall", "ground", "surroundings", "caster"):
+        d.pop(k, None)
+    parts, e_sky, e_second = _bake(scene, d)
+    d.update(_baked_meshes(scene, parts, e_sky, e_second, d, from_face=1.0, second=1.0))
+
+
 # ------------------------------------------------------------------------------ the dict
 
 
@@ -460,4 +1006,6 @@ def add_site(d: dict[str, Any], scene: Scene) -> dict[str, Any]:
                     "direction": [float(c) for c in -np.asarray(lt.sun_direction)],
                     "irradiance": {"type": "rgb", "value": [float(lt.sun_irradiance * c) for c in colour]},
                 }
+    if site_indirect(scene) == "baked":
+        _add_baked(d, scene)
     return d

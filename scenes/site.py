@@ -38,6 +38,7 @@ __all__ = [
     "CASTER_KINDS",
     "JOINTS",
     "SHADOW_STATES",
+    "INDIRECT_MODES",
     "SKIES",
     "SUNSKY_MODES",
     "Caster",
@@ -54,6 +55,7 @@ __all__ = [
     "scene_azimuth_deg",
     "shadowed",
     "site_facts",
+    "site_indirect",
     "site_to_dict",
     "solar_position",
     "target_shadows",
@@ -63,6 +65,11 @@ SKIES = ("uniform", "sunsky")
 #: how the sunsky is rendered: its sky baked into an environment map and its sun a directional
 #: light of the sun's colour, or Mitsuba's sunsky emitter itself (sun disc: penumbrae; slower)
 SUNSKY_MODES = ("baked", "emitter")
+#: how the light the site's other surfaces reflect onto the wall is rendered (``[site] indirect``):
+#: ``"baked"``, their single-bounce radiance baked once per scene into emitters and the path
+#: traced to depth 2 (render.site, docs/benchmarks.md), or ``"traced"``, the path tracer at the
+#: scene's ``max_depth`` (exact, about twice the render time)
+INDIRECT_MODES = ("baked", "traced")
 CASTER_KINDS = ("parapet", "overhang")
 JOINTS = ("none", "blocks")
 #: per-target shadow states of the truth (``truth/targets.csv``, column ``shadow``)
@@ -177,6 +184,7 @@ class Site:
     sky: str = "uniform"
     turbidity: float = 3.0
     sunsky_mode: str = "baked"
+    indirect: str = "baked"
     wall_thickness_m: float = 0.3
     wall_albedo_rgb: tuple[float, float, float] | None = None  # None: the slope's grey albedo
     target_white_rgb: tuple[float, float, float] = (TARGET_WHITE,) * 3
@@ -430,6 +438,13 @@ def parse_site(t: Table, slope: Slope) -> Site:
     for key in ("turbidity", "sunsky_mode"):
         if sky != "sunsky" and t.has(key):
             raise t.error(key, f'only the sunsky has a {key}; set sky = "sunsky" or remove it')
+    point_sun = sky != "sunsky" or sunsky_mode == "baked"
+    indirect = t.string("indirect", "baked" if point_sun else "traced", choices=INDIRECT_MODES)
+    if indirect == "baked" and not point_sun:
+        raise t.error(
+            "indirect",
+            'the baked surfaces need a point sun; with sunsky_mode = "emitter" set indirect = "traced"',
+        )
     ground = surroundings = caster = sun = None
     if t.has("ground"):
         g = t.table("ground")
@@ -487,6 +502,7 @@ def parse_site(t: Table, slope: Slope) -> Site:
         sky=sky,
         turbidity=turbidity,
         sunsky_mode=sunsky_mode,
+        indirect=indirect,
         wall_thickness_m=thickness,
         wall_albedo_rgb=_rgb(t, "wall_albedo_rgb", None),
         target_white_rgb=_rgb(t, "target_white_rgb", [TARGET_WHITE] * 3),
@@ -509,6 +525,7 @@ def site_to_dict(site: Site) -> dict:
     if site.sky == "sunsky":
         d["turbidity"] = site.turbidity
         d["sunsky_mode"] = site.sunsky_mode
+    d["indirect"] = site.indirect
     d["wall_thickness_m"] = site.wall_thickness_m
     if site.wall_albedo_rgb is not None:
         d["wall_albedo_rgb"] = list(site.wall_albedo_rgb)
@@ -566,6 +583,18 @@ def check_lighting_table(t: Table, site: Site | None) -> tuple[float, float] | N
     return site.sun.angles()
 
 
+def site_indirect(scene: Scene) -> str:
+    """How the scene's site is rendered: ``"baked"`` where ``[site] indirect = "baked"`` and
+    ``[render] max_depth = 3`` (what the bake stands in for: the third vertex of a path),
+    else ``"traced"`` (the path tracer at the scene's ``max_depth``)."""
+    site = scene.site
+    if site is None or site.indirect != "baked" or scene.render.max_depth != 3:
+        return "traced"
+    if site.sky == "sunsky" and site.sunsky_mode != "baked":
+        return "traced"  # a sun disc (parse_site refuses "baked" with it)
+    return "baked"
+
+
 def site_facts(scene: Scene) -> dict[str, Any]:
     """What the manifest records of the site (``truth.site``): the sun's position (scene frame
     and, where the site has a compass, compass azimuth), the caster box, the sky."""
@@ -573,6 +602,7 @@ def site_facts(scene: Scene) -> dict[str, Any]:
     lt = scene.lighting
     out: dict[str, Any] = {
         "sky": site.sky,
+        "indirect": site_indirect(scene),
         "sun_azimuth_deg": float(lt.sun_azimuth_deg),
         "sun_elevation_deg": float(lt.sun_elevation_deg),
         "sun_direction": [float(c) for c in lt.sun_direction],
