@@ -2,7 +2,8 @@
 wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG, hashes).
 
 ``.venv/bin/python benchmarks/bench_paper_render.py [--scale 1.0] [--spp 64] [--stations ST1,ST2]
-[--site docs/examples/site.toml] [--site-max-depth 2] [--site-sky-rows 256,128] [--repeat 3]
+[--site docs/examples/site.toml] [--site-max-depth 2] [--site-sky-rows 256,128]
+[--site-indirect baked,traced] [--repeat 3]
 [--depth-difference] [--effects]``
 
 Prints one line per image and a summary; the figures go to docs/benchmarks.md. Dr.Jit's kernel
@@ -12,6 +13,8 @@ second station of a set) pays the run only.  ``--site FILE``:
 renders the plain ``paper`` preset and then the paper preset with FILE's ``[site]`` table (the
 sun's angles then come from the site), in the same run, and prints the ratio of their times;
 ``--site-max-depth N`` renders the site scene at that path depth (default: the preset's 3);
+``--site-indirect baked,traced`` renders the site once for each ``[site] indirect`` (default:
+the file's; every run bakes its site afresh, as an image set does once);
 ``--site-sky-rows R1,R2`` renders the site once for each
 resolution of the baked sky's envmap (``render.site.SKY_ROWS``; before and after in one run);
 ``--repeat N`` alternates them N times and takes the medians (the machines are shared);
@@ -193,6 +196,9 @@ def main(argv=None):
     p.add_argument(
         "--site-sky-rows", default=None, help="with --site: envmap rows of the baked sky, R1,R2,..."
     )
+    p.add_argument(
+        "--site-indirect", default=None, help="with --site: [site] indirect of each site run, baked,traced"
+    )
     p.add_argument("--repeat", type=int, default=1, help="with --site: alternate plain and site this often")
     p.add_argument(
         "--effects",
@@ -229,25 +235,31 @@ def main(argv=None):
     if a.effects:
         site_scene = with_effects(site_scene)
     rows = [int(r) for r in a.site_sky_rows.split(",")] if a.site_sky_rows else [render_site.SKY_ROWS]
+    modes = a.site_indirect.split(",") if a.site_indirect else [site_scene.site.indirect]
+    scenes = {m: with_indirect(site_scene, m) for m in modes}
+    cases = [(r, m) for r in rows for m in modes]
     default_rows = render_site.SKY_ROWS
-    plain, site = [], {r: [] for r in rows}
+    plain, site = [], {c: [] for c in cases}
     try:
         for _ in range(a.repeat):
             plain.append(run(a.scale, a.spp, stations))
-            for r in rows:
+            for r, m in cases:
                 render_site.SKY_ROWS = r
-                print(f"(sky envmap {r} x {2 * r})")
-                site[r].append(run(a.scale, a.spp, stations, scene=site_scene))
+                render_site._bake_cache.clear()  # every image set bakes its site (once)
+                print(f"(sky envmap {r} x {2 * r}, indirect = {m})")
+                site[r, m].append(run(a.scale, a.spp, stations, scene=scenes[m]))
     finally:
         render_site.SKY_ROWS = default_rows
     pw, pr, _, pc, pk = (statistics.median(x[i] for x in plain) for i in range(5))
-    for r in rows:
-        sw, sr, _, sc, sk = (statistics.median(x[i] for x in site[r]) for i in range(5))
+    for r, m in cases:
+        sw, sr, _, sc, sk = (statistics.median(x[i] for x in site[r, m]) for i in range(5))
         print(
-            f"site ({r}-row sky) / plain (medians of {a.repeat}, alternating): wall {sw / pw:.2f}x, inside "
-            f"mi.render {sr / pr:.2f}x, running kernels {sk / pk:.2f}x (compiling: plain {pc:.2f} s, site "
-            f"{sc:.2f} s); per run (mi.render): "
-            + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site[r]))
+            f"site ({r}-row sky, indirect = {m}) / plain (medians of {a.repeat}, alternating): wall "
+            f"{sw / pw:.2f}x, inside mi.render {sr / pr:.2f}x, running kernels {sk / pk:.2f}x (compiling: "
+            f"plain {pc:.2f} s, site {sc:.2f} s); per run (mi.render): "
+            + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site[r, m]))
+            + "; per run (wall): "
+            + ", ".join(f"{s[0] / p[0]:.2f}" for p, s in zip(plain, site[r, m]))
         )
     return 0
 

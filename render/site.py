@@ -425,6 +425,10 @@ SKY_RAYS_SIDE = 16
 #: surroundings' foot and ends, growing away from them by :data:`GROUND_GROWTH` per vertex
 BAKE_CELLS_PER_HEIGHT = 16
 GROUND_GROWTH = 1.3
+#: the rendered ground's map (:class:`GroundWarp`): its texels' spacing grows as h |x - f| / a
+#: away from a feature f, a this many h (one texel more every 1 / GROUND_WARP_SCALE ~ 0.3 of
+#: the distance, as the bake's vertices)
+GROUND_WARP_SCALE = 3.0
 #: a point closer to the sun than this along its ray does not shade itself (m)
 _SUN_EPS_M = 1e-3
 #: a ray whose origin lies this close to the face's plane (and within its width) comes off the
@@ -449,6 +453,38 @@ class BakedPart:
     faces: np.ndarray
     normal: np.ndarray
     albedo_rgb: tuple[float, float, float]
+    #: the ground: its vertices' grid, node x (nx,) and z (nz,) (pos = their product, x major),
+    #: and its :class:`GroundWarp` (rendered as two triangles and a map)
+    grid: tuple[np.ndarray, np.ndarray] | None = None
+    warp: GroundWarp | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundWarp:
+    """Where the ground's baked map puts its texels: along each axis the map coordinate is
+    ``U(x) = sum_f (a / h) asinh((x - f) / a)`` over the features f (the wall's foot, ends and back
+    and the surroundings' foot and ends, merged where closer than a), so the texels lie at most
+    h apart at a feature and grow away from it (about ``h |x - f| / a``); ``a`` =
+    :data:`GROUND_WARP_SCALE` h. Texel centres ``U^-1`` of ``U(-r) + (i + 1/2)`` over
+    ``ceil(U(r) - U(-r))`` texels."""
+
+    r: float
+    h: float
+    a: float
+    features_x: tuple[float, ...]
+    features_z: tuple[float, ...]
+
+    def coordinate(self, x: np.ndarray, features: tuple[float, ...]) -> np.ndarray:
+        return sum((self.a / self.h) * np.arcsinh((np.asarray(x, float) - f) / self.a) for f in features)
+
+    def texel_centres(self, features: tuple[float, ...]) -> np.ndarray:
+        lo, hi = self.coordinate(-self.r, features), self.coordinate(self.r, features)
+        n = max(2, math.ceil(hi - lo))
+        dense = np.concatenate([-np.geomspace(self.r, 1e-3, 4000), np.geomspace(1e-3, self.r, 4000)])
+        dense = np.unique(np.concatenate([dense + f for f in features] + [dense]))
+        dense = dense[np.abs(dense) <= self.r]
+        u = lo + (np.arange(n) + 0.5) * ((hi - lo) / n)
+        return np.interp(u, self.coordinate(dense, features), dense)
 
 
 def _nodes(lo: float, hi: float, h: float, breaks=()) -> np.ndarray:
@@ -563,7 +599,21 @@ def baked_parts(scene: Scene) -> list[BakedPart]:
         X, Z = np.meshgrid(xs, zs, indexing="ij")
         P = np.stack([X, np.zeros_like(X), Z], -1)
         up = np.array([0.0, 1.0, 0.0])
-        parts.append(_join("ground", [(_grid(P, up), up)], site.ground.albedo_rgb))
+        a = GROUND_WARP_SCALE * h
+
+        def merged(fs):
+            out = []
+            for f in sorted(fs):
+                if out and f - out[-1][-1] < a:
+                    out[-1].append(f)
+                else:
+                    out.append([f])
+                continue
+            return tuple(float(np.mean(c)) for c in out)
+
+        warp = GroundWarp(r=r, h=h, a=a, features_x=merged(xb), features_z=merged(zb))
+        g = _join("ground", [(_grid(P, up), up)], site.ground.albedo_rgb)
+        parts.append(dataclasses.replace(g, grid=(xs, zs), warp=warp))
     if site.wall_thickness_m > 0 or site.caster is not None:
         pos, _ = wall_body(scene)
         quads = [((1, 5, 6, 2), (0, 1, 0)), ((2, 6, 7, 3), (0, 0, -1)), ((0, 1, 2, 3), (-1, 0, 0))]
@@ -684,9 +734,27 @@ def _define_baked_classes():
             self.planes: list[np.ndarray] = []
             self.face = (0.0, 0.0, 1.0, 0.0, 0.0)
             self.from_face, self.second = 1.0, 1.0
+            self.warp = None
 
-        def configure(self, *, sun_radiance_rgb, sun_direction, planes, face, from_face=1.0, second=1.0):
-            """``face``: (n_x, n_y, n_z, n . x of the face's plane, the face's half-width)."""
+        def configure(
+            self, *, sun_radiance_rgb, sun_direction, planes, face, from_face=1.0, second=1.0, ground=None
+        ):
+            """``face``: (n_x, n_y, n_z, n . x of the face's plane, the face's half-width);
+            ``ground``: (L1's sky part, the second bounce: maps of :func:`_ground_map`, the
+            :class:`GroundWarp`) in place of the vertex attributes."""
+            self.warp = None
+            if ground is not None:
+                sky_map, second_map, self.warp = ground
+
+                def bitmap(a):
+                    return mi.load_dict({"type": "bitmap", "bitmap": mi.Bitmap(a), "raw": True,
+                                         "filter_type": "bilinear", "wrap_mode": "clamp"})  # fmt: skip
+
+                self.map_sky, self.map_second = bitmap(sky_map), bitmap(second_map)
+                w = self.warp
+                self._range = [
+                    (w.coordinate(-w.r, fs), w.coordinate(w.r, fs)) for fs in (w.features_x, w.features_z)
+                ]
             self.sun_rgb = tuple(float(c) for c in sun_radiance_rgb)
             self.sun_dir = tuple(float(c) for c in sun_direction)
             self.planes = [np.asarray(p, float) for p in planes]
@@ -712,8 +780,23 @@ def _define_baked_classes():
                 lit &= miss | (t_near >= t_far) | (t_far <= _SUN_EPS_M)
             return lit
 
+        def _map_uv(self, p):
+            w = self.warp
+            uv = []
+            for x, fs, (lo, hi) in ((p.x, w.features_x, self._range[0]), (p.z, w.features_z, self._range[1])):
+                u = mi.Float(0.0)
+                for f in fs:
+                    u = u + (w.a / w.h) * dr.asinh((x - float(f)) * (1.0 / w.a))
+                uv.append((u - float(lo)) * (1.0 / float(hi - lo)))
+            return mi.Point2f(*uv)
+
         def eval_3(self, si, active=True):
-            L1 = self.sky.eval_3(si, active)
+            if self.warp is not None:
+                s2 = mi.SurfaceInteraction3f(si)
+                s2.uv = self._map_uv(si.p)
+                L1, L2 = self.map_sky.eval_3(s2, active), self.map_second.eval_3(s2, active)
+            else:
+                L1, L2 = self.sky.eval_3(si, active), None
             if max(self.sun_rgb) > 0:
                 sx, sy, sz = self.sun_dir
                 cos = dr.maximum(si.n.x * sx + si.n.y * sy + si.n.z * sz, 0.0)
@@ -721,7 +804,10 @@ def _define_baked_classes():
             nx, ny, nz, c, w2 = self.face
             o = si.p + si.t * si.to_world(si.wi)  # the ray's origin
             from_face = (dr.abs(nx * o.x + ny * o.y + nz * o.z - c) < FACE_SLAB_M) & (dr.abs(o.x) < w2 + 0.05)
-            other = L1 if self.second == 0 else L1 + self.second * self.second_attr.eval_3(si, active)
+            if self.second == 0:
+                other = L1
+            else:
+                other = L1 + self.second * (L2 if L2 is not None else self.second_attr.eval_3(si, active))
             return dr.select(from_face, self.from_face * L1, other)
 
         def eval(self, si, active=True):
@@ -805,7 +891,8 @@ def sky_irradiance(
         return [np.zeros((len(p.pos), 3)) for p in parts]
     geo = {"type": "scene", "slope": _slope_face(scene, build.texture_texel_m(scene))}
     for p in parts:
-        geo[p.name] = _mesh(p.name, p.pos, p.faces, {"type": "diffuse"})
+        pos, faces = ground_square(p.warp.r) if p.warp is not None else (p.pos, p.faces)
+        geo[p.name] = _mesh(p.name, pos, faces, {"type": "diffuse"})
     geo_scene = mi.load_dict(geo)
     m = side * side
     o, d = _vertex_rays(parts, side, 1e-3)
@@ -866,17 +953,40 @@ def _baked_meshes(
     out = {}
     for k, (p, E) in enumerate(zip(parts, e_sky)):
         rho = np.asarray(p.albedo_rgb, float)
+        E2 = e_second[k] if e_second is not None else np.zeros_like(E)
+        sky_l, second_l = rho[None, :] * E / math.pi, rho[None, :] * E2 / math.pi
+        ground = None
+        if p.warp is not None:
+            ground = (_ground_map(p, sky_l), _ground_map(p, second_l), p.warp)
         tex = Radiance().configure(
             sun_radiance_rgb=rho * e_sun / math.pi, sun_direction=s_dir, planes=planes,
-            face=_face_plane(scene), from_face=from_face, second=second,
+            face=_face_plane(scene), from_face=from_face, second=second, ground=ground,
         )  # fmt: skip
         em = mi.load_dict({"type": "area", "radiance": tex, "sampling_weight": 0.0})
-        E2 = e_second[k] if e_second is not None else np.zeros_like(E)
+        if p.warp is not None:  # two triangles (a fine mesh costs the render 2 x: docs/benchmarks.md)
+            pos, faces = ground_square(p.warp.r)
+            out[p.name] = _mesh(p.name, pos, faces, bsdf, uv=np.zeros((4, 2)), emitter=em)
+            continue
         out[p.name] = _mesh(
             p.name, p.pos, p.faces, bsdf, uv=np.zeros((len(p.pos), 2)), emitter=em,
-            attributes={"vertex_sky": rho[None, :] * E / math.pi, "vertex_second": rho[None, :] * E2 / math.pi},
+            attributes={"vertex_sky": sky_l, "vertex_second": second_l},
         )  # fmt: skip
     return out
+
+
+def _ground_map(part: BakedPart, values: np.ndarray) -> np.ndarray:
+    """Values (n, 3) at the ground's bake vertices, resampled (bilinear) at the texel centres of
+    its :class:`GroundWarp`: float32 (rows along z, columns along x, 3), row 0 at v = 0."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    xs, zs = part.grid
+    w = part.warp
+    f = RegularGridInterpolator(
+        (xs, zs), values.reshape(len(xs), len(zs), -1), bounds_error=False, fill_value=None
+    )
+    tx, tz = w.texel_centres(w.features_x), w.texel_centres(w.features_z)
+    X, Z = np.meshgrid(tx, tz, indexing="xy")  # (nz, nx)
+    return np.ascontiguousarray(f(np.stack([X, Z], -1)).astype(np.float32))
 
 
 def second_irradiance(
