@@ -91,49 +91,57 @@ def test_baked_sun_shadows_are_the_ray_traced_ones():
     )
     theirs = ~np.array(geo.ray_test(ray))
     dr.eval()
-    shifted = [render_site.sun_visible(P + e, s, planes) for e in np.eye(3) * 2e-3]
-    shifted += [render_site.sun_visible(P - e, s, planes) for e in np.eye(3) * 2e-3]
+    # points within 2 mm (along their surface) of a shadow's edge: those whose state a shift
+    # of 2 mm in the plane changes
+    a = np.where(np.abs(N[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t1 = np.cross(N, a)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(N, t1)
+    shifted = [render_site.sun_visible(P + sg * 2e-3 * t, s, planes) for t in (t1, t2) for sg in (-1.0, 1.0)]
     near_edge = np.any([v != ours for v in shifted], axis=0)
     assert (~ours).sum() > 500 and ours.sum() > 500  # both sides well sampled
     assert near_edge.sum() < 0.02 * len(P)
     assert np.array_equal(ours[~near_edge], theirs[~near_edge])
 
 
-@pytest.fixture(scope="module")
-def baked_and_traced():
-    """The example site from ST1 at 0.1 scale (120 x 80 px), 128 spp: the exact path at depth 3,
-    at depth 2, and baked; luminance images and the regions (the wall lit and in the parapet's
-    shadow, the ground, the surroundings; pixels wholly on one surface)."""
+def _render_pair(baked, station: str, *, scale: float, spp: int = 128):
+    """``baked`` and the same scene with ``indirect = "traced"`` from ``station``: luminance
+    images (the exact path at depth 3, at depth 2, and baked) and the regions (the wall lit and
+    in the caster's shadow, the ground, the surroundings: pixels wholly on one surface)."""
     import mitsuba as mi
 
+    from facadebench.scenes.scene import scene_to_dict
+
     build.ensure_variant()
-    baked = load_scene(str(EXAMPLE))
-    traced = _scene(indirect="traced")
-    t = build.mitsuba_scene_dict(traced, "ST1", resolution_scale=0.1)
+    d = scene_to_dict(baked)
+    d["site"]["indirect"] = "traced"
+    t = build.mitsuba_scene_dict(parse_scene(d), station, resolution_scale=scale)
     aov = {"type": "aov", "aovs": "z:depth"}
     z_all = np.array(mi.render(mi.load_dict({**t, "integrator": aov}), spp=16))[..., 0]
     regions = {}
     for key in ("slope", "ground", "surroundings"):
-        z = np.array(
-            mi.render(
-                mi.load_dict({"type": "scene", "camera": t["camera"], key: t[key], "integrator": aov}), spp=16
-            )
-        )[..., 0]
+        one = {"type": "scene", "camera": t["camera"], key: t[key], "integrator": aov}
+        z = np.array(mi.render(mi.load_dict(one), spp=16))[..., 0]
         regions[key] = (z > 0) & (np.abs(z_all - z) < 1e-3 * np.maximum(z, 1.0))
 
-    def render(d):
-        return np.array(mi.render(mi.load_dict(d), spp=128, seed=5))[..., :3] @ LUMA
+    def render(dd):
+        return np.array(mi.render(mi.load_dict(dd), spp=spp, seed=5))[..., :3] @ LUMA
 
     images = {
         "depth 3": render(t),
         "depth 2": render({**t, "integrator": {"type": "path", "max_depth": 2}}),
-        "baked": render(build.mitsuba_scene_dict(baked, "ST1", resolution_scale=0.1)),
+        "baked": render(build.mitsuba_scene_dict(baked, station, resolution_scale=scale)),
     }
     ref = images["depth 3"]
     wall = regions.pop("slope")
     lit = ref > 0.5 * np.median(ref[wall])
-    regions = {"lit": wall & lit, "shadow": wall & ~lit, **regions}
-    return images, regions
+    return images, {"lit": wall & lit, "shadow": wall & ~lit, **regions}
+
+
+@pytest.fixture(scope="module")
+def baked_and_traced():
+    """The example site from ST1 at 0.1 scale (120 x 80 px), 128 spp (:func:`_render_pair`)."""
+    return _render_pair(load_scene(str(EXAMPLE)), "ST1", scale=0.1)
 
 
 @pytest.mark.slow
@@ -167,7 +175,33 @@ def test_baked_ground_pixels_each_match_depth_3(baked_and_traced):
     # noise is 0.7 % at 128 spp; in the wall's cast shadow and at the building's foot more)
     images, regions = baked_and_traced
     m = regions["ground"]
-    ref, baked = images["depth 3"][m], images["baked"][m]
-    rel = baked / ref - 1.0
-    assert abs(np.median(rel)) < 0.02
-    assert np.quantile(np.abs(rel), 0.99) < 0.2
+    ref = images["depth 3"][m]
+    for name, bound in (("baked", 1.0), ("depth 2", -1.0)):  # depth 2 misses 5 %: the check can fail
+        rel = images[name][m] / ref - 1.0
+        ok = abs(np.median(rel)) < 0.01 and np.quantile(np.abs(rel), 0.99) < 0.05
+        assert ok == (bound > 0), (name, np.median(rel), np.quantile(np.abs(rel), 0.99))
+
+
+@pytest.mark.slow
+def test_baked_sun_shadow_on_the_ground_is_where_depth_3_has_it():
+    # an overhang 3 m deep under a high sun throws its shadow onto the ground in front of the
+    # wall; the baked ground's shadow (analytic, exact) must cover the same pixels as the
+    # traced one's: the sunlit and shadowed ground differ by 3 x, so a threshold halfway
+    # classifies every pixel but those the edge crosses (at most the pixels next to the
+    # traced shadow's edge may differ; a texel-sized edge would shift it by whole pixels)
+    d = tomllib.loads(EXAMPLE.read_text())
+    d["site"]["caster"] = {"kind": "overhang", "depth_m": 3.0, "gap_m": 0.3, "height_m": 0.15}
+    d["site"]["sun"] = {"azimuth_deg": 80.0, "elevation_deg": 75.0}
+    images, regions = _render_pair(parse_scene(d), "ST1", scale=0.1, spp=64)
+    m = regions["ground"]
+    ref, baked = images["depth 3"], images["baked"]
+    lit_level, shadow_level = np.quantile(ref[m], 0.9), np.quantile(ref[m], 0.02)
+    cut = 0.5 * (lit_level + shadow_level)
+    s_ref, s_baked = m & (ref < cut), m & (baked < cut)
+    assert s_ref.sum() > 100 and (m & ~s_ref).sum() > 100  # the shadow is in view, and sunlit ground
+    edge = np.zeros_like(s_ref)
+    for ax in (0, 1):
+        for sh in (-1, 1):
+            edge |= s_ref != np.roll(s_ref, sh, axis=ax)
+    differ = s_ref ^ s_baked
+    assert differ.sum() <= 0.5 * (edge & m).sum() and not (differ & ~edge).any()
