@@ -134,7 +134,8 @@ def depth_difference(
     """The site's mean luminance per region against the exact path at depth 3 (``indirect =
     "traced"``): ``{"depth 2" | "baked": {region: (pixels, mean / depth-3 mean - 1)}}`` for the
     traced path at depth 2 and for ``indirect = "baked"``, and ``{"noise": {region: (pixels,
-    per-pixel Monte Carlo noise of the depth-3 image, relative)}}`` (two seeds). Regions: the
+    per-pixel Monte Carlo noise of the depth-3 image, relative)}}`` and ``"noise baked"`` (the
+    same of the baked image; two seeds each). Regions: the
     wall's ``lit`` and ``shadow`` pixels (the face alone hit where the whole scene is hit;
     shadow: below half the wall's median at depth 3), ``ground``, ``surroundings``."""
     import mitsuba as mi
@@ -159,12 +160,9 @@ def depth_difference(
 
     ref = render(d)
     ref2 = render(d, seed=8)
-    img = {
-        "depth 2": render({**d, "integrator": {"type": "path", "max_depth": 2}}),
-        "baked": render(
-            build.mitsuba_scene_dict(with_indirect(scene, "baked"), station, resolution_scale=scale)
-        ),
-    }
+    b = build.mitsuba_scene_dict(with_indirect(scene, "baked"), station, resolution_scale=scale)
+    img = {"depth 2": render({**d, "integrator": {"type": "path", "max_depth": 2}}), "baked": render(b)}
+    baked2 = render(b, seed=8)
     wall = masks["slope"]
     lit = ref > 0.5 * np.median(ref[wall])
     regions = {
@@ -179,10 +177,11 @@ def depth_difference(
             k: (int(m.sum()), float(im[m].mean() / ref[m].mean() - 1.0) if m.any() else 0.0)
             for k, m in regions.items()
         }
-    out["noise"] = {
-        k: (int(m.sum()), float(np.std(ref[m] - ref2[m]) / np.sqrt(2) / ref[m].mean()) if m.any() else 0.0)
-        for k, m in regions.items()
-    }
+    for name, (a, b2) in (("noise", (ref, ref2)), ("noise baked", (img["baked"], baked2))):
+        out[name] = {
+            k: (int(m.sum()), float(np.std(a[m] - b2[m]) / np.sqrt(2) / a[m].mean()) if m.any() else 0.0)
+            for k, m in regions.items()
+        }
     return out
 
 
@@ -216,9 +215,11 @@ def main(argv=None):
         spp = a.spp or 256
         for what, regions in depth_difference(scene, st, scale=a.scale, spp=spp).items():
             for name, (n, rel) in regions.items():
-                if what == "noise":
+                if what.startswith("noise"):
+                    which = "baked" if what == "noise baked" else "depth 3"
                     print(
-                        f"{st}, {spp} spp, scale {a.scale}: {name} ({n} px): Monte Carlo noise per pixel of depth 3 {100 * rel:.2f} %"
+                        f"{st}, {spp} spp, scale {a.scale}: {name} ({n} px): Monte Carlo noise per pixel of "
+                        f"{which} {100 * rel:.2f} %"
                     )
                 else:
                     print(

@@ -25,6 +25,21 @@
   ``"emitter"`` renders with the ``sunsky`` emitter itself (a sun disc with its penumbra;
   about 1.5 x the render time of "baked", docs/benchmarks.md).
 
+**indirect** (``[site] indirect``, :func:`scenes.site.site_indirect`): ``"traced"`` renders the
+above with the path tracer at the scene's ``max_depth``. ``"baked"`` (the default) replaces
+every surface but the face and the targets (:func:`baked_parts`) by an ``area`` emitter of its
+baked radiance on a mesh whose BSDF has no lobe (:class:`EmitterOnlyBSDF`: the path integrator
+samples no emitter there and ends the path) and traces to depth 2, so that the wall gets, as at
+depth 3, the single-bounce radiance L1 = rho (E_sun + E_sky) / pi of what it sees: the sun's
+term analytic in the kernel (:class:`BakedRadiance`: the cosine and a ray against the convex
+:func:`occluders`, exact shadow edges), the sky's irradiance with its occlusion from ray tests
+at the vertices of a graded grid (:func:`sky_irradiance`, linear between them). A camera ray
+(any ray not leaving the face) sees L1 plus what depth 3 adds there, rho E_2 / pi, E_2 the
+light of the face and the other surfaces at the vertex (:func:`second_irradiance`, Mitsuba's
+path integrator). The ground is two triangles and two maps over a warped grid
+(:class:`GroundWarp`): a fine ground mesh cost the render 2 x. Computed once per scene in a
+process (every station shares it); docs/benchmarks.md has its checks against depth 3.
+
 Mitsuba 3.9.1's ``sunsky`` plugin loads in ``llvm_ad_rgb`` and ``scalar_rgb`` alike (the
 renderer itself runs the JIT variants only, :mod:`render.variant`); the site was rendered and
 tested in ``llvm_ad_rgb`` (the mono and CUDA variants are untested here).
@@ -46,9 +61,23 @@ from facadebench.scenes.site import Site, caster_box, site_indirect, wall_back_m
 from . import build
 
 __all__ = [
+    "BAKE_CELLS_PER_HEIGHT",
+    "FACE_SLAB_M",
+    "GROUND_GROWTH",
+    "GROUND_WARP_SCALE",
+    "SECOND_RAYS_SIDE",
+    "SKY_RAYS_SIDE",
     "SKY_ROWS",
+    "BakedPart",
+    "GroundWarp",
     "add_site",
+    "baked_parts",
     "baked_sunsky",
+    "occluders",
+    "second_irradiance",
+    "site_height_m",
+    "sky_irradiance",
+    "sun_visible",
     "envmap_directions",
     "ground_square",
     "sunsky_scales",
@@ -474,10 +503,12 @@ class GroundWarp:
     features_x: tuple[float, ...]
     features_z: tuple[float, ...]
 
-    def coordinate(self, x: np.ndarray, features: tuple[float, ...]) -> np.ndarray:
+    def coordinate(self, x: np.ndarray | float, features: tuple[float, ...]) -> np.ndarray:
+        """The map coordinate U of positions x (m) along an axis with these features (texels)."""
         return sum((self.a / self.h) * np.arcsinh((np.asarray(x, float) - f) / self.a) for f in features)
 
     def texel_centres(self, features: tuple[float, ...]) -> np.ndarray:
+        """The texel centres (n,) along an axis with these features (m)."""
         lo, hi = self.coordinate(-self.r, features), self.coordinate(self.r, features)
         n = max(2, math.ceil(hi - lo))
         dense = np.concatenate([-np.geomspace(self.r, 1e-3, 4000), np.geomspace(1e-3, self.r, 4000)])
@@ -666,7 +697,7 @@ def occluders(scene: Scene) -> list[np.ndarray]:
     return out
 
 
-def sun_visible(points_m: np.ndarray, sun_direction, planes: list[np.ndarray]) -> np.ndarray:
+def sun_visible(points_m: np.ndarray, sun_direction: np.ndarray, planes: list[np.ndarray]) -> np.ndarray:
     """Whether the ray from each point (..., 3) toward the sun (unit (3,)) misses every
     polytope of :func:`occluders` (numpy; the kernel's :class:`BakedRadiance` does the same)."""
     P = np.asarray(points_m, float)
