@@ -13,6 +13,8 @@ The sun has one place, :class:`~scenes.scene.Lighting`: ``[site.sun]`` (sun angl
 time and the site's latitude) only *computes* its azimuth and elevation (the scene then
 refuses them in ``[lighting]``); the irradiance and sky radiance stay in ``[lighting]``.
 The date form uses the NOAA solar position algorithm (:func:`solar_position`).
+``indirect`` says how the light of the site's other surfaces is rendered (:data:`INDIRECT_MODES`,
+:func:`site_indirect`: baked emitters at depth 2, or the path tracer as it stands).
 
 Shadow truth (:func:`target_shadows`) is geometric: a point of the face is in shadow when the
 ray from it toward the sun's centre meets the caster box (the face's body lies behind the
