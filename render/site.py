@@ -1050,6 +1050,7 @@ def second_irradiance(
     sampler.seed(int(seed), len(o))
     L = integrator.sample(bake, sampler, mi.RayDifferential3f(ray))[0]
     L = dr.select(bake.ray_test(ray), L, 0.0)  # the sky is in e_sky
+    dr.eval(L)  # one kernel for the three channels (each np.array would trace the integrator again)
     Ln = (
         np.stack([np.array(L[i]) for i in range(3)], -1)
         if mi.is_rgb
