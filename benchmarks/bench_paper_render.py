@@ -6,7 +6,10 @@ wall time spent outside Mitsuba's render call (scene building, truth, noise, PNG
 [--site-indirect baked,traced] [--repeat 3]
 [--depth-difference] [--effects]``
 
-Prints one line per image and a summary; the figures go to docs/benchmarks.md. Dr.Jit's kernel
+Prints one line per image and a summary; the figures go to docs/benchmarks.md. Besides the
+wall-clock times, the process's CPU time of each image set (every thread; the bake, the image
+formation and writing included): on cores shared with other processes it moves far less with
+their load. Dr.Jit's kernel
 history splits the time inside the JIT into compiling kernels (code generation and the LLVM
 back end; none on a cache hit) and running them: a warm image (the kernel cached, as for the
 second station of a set) pays the run only.  ``--site FILE``:
@@ -93,9 +96,9 @@ def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
     folder = out or tempfile.mkdtemp(prefix="facadebench-bench-")
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     dr.kernel_history()  # clears it
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
     res = render_image_set(scene, folder, stations=stations, spp=spp, resolution_scale=scale, progress=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
     hist = dr.kernel_history()
     compile_s = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in hist) / 1e3
     kernels_s = sum(k.get("execution_time", 0.0) for k in hist) / 1e3
@@ -114,9 +117,16 @@ def run(scale=1.0, spp=None, stations=None, out=None, scene=None):
     print(
         f"total {wall:.1f} s, inside mi.render {in_render:.1f} s, outside "
         f"{100 * (wall - in_render) / wall:.1f} %, peak RSS {peak_mib:.0f} MiB; kernels: compiling "
-        f"{compile_s:.2f} s, running {kernels_s:.1f} s"
+        f"{compile_s:.2f} s, running {kernels_s:.1f} s; CPU time {cpu:.1f} s"
     )
-    return wall, in_render, peak_mib, compile_s, kernels_s
+    return wall, in_render, peak_mib, compile_s, kernels_s, cpu
+
+
+def _cpu_s() -> float:
+    """The process's CPU time so far (user + system, every thread), s: on shared cores the work
+    done, whatever the other processes take of the cores meanwhile."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def with_indirect(scene, indirect: str):
@@ -251,9 +261,9 @@ def main(argv=None):
                 site[r, m].append(run(a.scale, a.spp, stations, scene=scenes[m]))
     finally:
         render_site.SKY_ROWS = default_rows
-    pw, pr, _, pc, pk = (statistics.median(x[i] for x in plain) for i in range(5))
+    pw, pr, _, pc, pk, pu = (statistics.median(x[i] for x in plain) for i in range(6))
     for r, m in cases:
-        sw, sr, _, sc, sk = (statistics.median(x[i] for x in site[r, m]) for i in range(5))
+        sw, sr, _, sc, sk, su = (statistics.median(x[i] for x in site[r, m]) for i in range(6))
         print(
             f"site ({r}-row sky, indirect = {m}) / plain (medians of {a.repeat}, alternating): wall "
             f"{sw / pw:.2f}x, inside mi.render {sr / pr:.2f}x, running kernels {sk / pk:.2f}x (compiling: "
@@ -261,6 +271,8 @@ def main(argv=None):
             + ", ".join(f"{s[1] / p[1]:.2f}" for p, s in zip(plain, site[r, m]))
             + "; per run (wall): "
             + ", ".join(f"{s[0] / p[0]:.2f}" for p, s in zip(plain, site[r, m]))
+            + f"; CPU time {su / pu:.2f}x, per run "
+            + ", ".join(f"{s[5] / p[5]:.2f}" for p, s in zip(plain, site[r, m]))
         )
     return 0
 

@@ -347,6 +347,8 @@ def _eval_rgb(emitter_dict: dict, dirs: np.ndarray) -> np.ndarray:
     si = dr.zeros(mi.SurfaceInteraction3f, len(dirs))
     si.wi = mi.Vector3f(*[mi.Float(-dirs[:, i].astype(np.float32)) for i in range(3)])
     v = np.array(em.eval(si), dtype=np.float64)
+    if v.size in (1, 3) and len(dirs) > 1:  # a constant emitter: one value for every direction
+        return np.tile(np.broadcast_to(v.ravel(), (3,)), (len(dirs), 1))
     v = v.reshape(-1, len(dirs)).T if v.shape[0] != len(dirs) else v.reshape(len(dirs), -1)
     return np.repeat(v[:, :1], 3, axis=1) if v.shape[1] == 1 else v[:, :3]
 
@@ -918,7 +920,7 @@ def sky_irradiance(
     nothing (Mitsuba ray tests against the face and ``parts``)."""
     import mitsuba as mi
 
-    if sky is None:
+    if sky is None or not parts:
         return [np.zeros((len(p.pos), 3)) for p in parts]
     geo = {"type": "scene", "slope": _slope_face(scene, build.texture_texel_m(scene))}
     for p in parts:
@@ -1034,6 +1036,8 @@ def second_irradiance(
     import drjit as dr
     import mitsuba as mi
 
+    if not parts:
+        return []
     geo = {"type": "scene", "slope": _slope_face(scene, build.texture_texel_m(scene))}
     if scene.targets.items:
         geo["targets"] = _target_mesh(scene)[0]

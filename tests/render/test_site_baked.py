@@ -119,7 +119,7 @@ def _render_pair(baked, station: str, *, scale: float, spp: int = 128):
     aov = {"type": "aov", "aovs": "z:depth"}
     z_all = np.array(mi.render(mi.load_dict({**t, "integrator": aov}), spp=16))[..., 0]
     regions = {}
-    for key in ("slope", "ground", "surroundings"):
+    for key in [k for k in ("slope", "ground", "surroundings") if k in t]:
         one = {"type": "scene", "camera": t["camera"], key: t[key], "integrator": aov}
         z = np.array(mi.render(mi.load_dict(one), spp=16))[..., 0]
         regions[key] = (z > 0) & (np.abs(z_all - z) < 1e-3 * np.maximum(z, 1.0))
@@ -205,3 +205,26 @@ def test_baked_sun_shadow_on_the_ground_is_where_depth_3_has_it():
             edge |= s_ref != np.roll(s_ref, sh, axis=ax)
     differ = s_ref ^ s_baked
     assert differ.sum() <= 0.5 * (edge & m).sum() and not (differ & ~edge).any()
+
+
+@pytest.mark.slow
+def test_baked_matches_depth_3_under_the_uniform_sky_and_with_no_other_surface():
+    # the lab's directional sun and constant sky (sky = "uniform") bake as the sunsky does; a
+    # site with no surface but the face bakes nothing (depth 2 is then depth 3: the face sees
+    # only the sky). Tolerances as above, wider for 64 spp on 96 x 64 px (the mean's Monte
+    # Carlo error <= 0.5 % in the shadow's few pixels)
+    d = tomllib.loads(EXAMPLE.read_text())
+    d["site"]["sky"] = "uniform"
+    del d["site"]["turbidity"], d["site"]["sunsky_mode"]
+    images, regions = _render_pair(parse_scene(d), "ST3", scale=0.08, spp=64)
+    tol = {"lit": 0.005, "shadow": 0.02, "ground": 0.01, "surroundings": 0.02}
+    for name, m in regions.items():
+        assert m.sum() > 20, name
+        rel = images["baked"][m].mean() / images["depth 3"][m].mean() - 1.0
+        assert abs(rel) < tol[name], (name, rel)
+    for k in ("ground", "surroundings", "caster"):
+        d["site"].pop(k)
+    d["site"]["wall_thickness_m"] = 0.0
+    images, regions = _render_pair(parse_scene(d), "ST3", scale=0.08, spp=64)
+    m = regions["lit"]
+    assert abs(images["baked"][m].mean() / images["depth 3"][m].mean() - 1.0) < 0.005
