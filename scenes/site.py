@@ -527,7 +527,8 @@ def site_to_dict(site: Site) -> dict:
     if site.sky == "sunsky":
         d["turbidity"] = site.turbidity
         d["sunsky_mode"] = site.sunsky_mode
-    d["indirect"] = site.indirect
+    point_sun = site.sky != "sunsky" or site.sunsky_mode == "baked"
+    d["indirect"] = site.indirect if point_sun else "traced"  # as parse_site reads it
     d["wall_thickness_m"] = site.wall_thickness_m
     if site.wall_albedo_rgb is not None:
         d["wall_albedo_rgb"] = list(site.wall_albedo_rgb)
