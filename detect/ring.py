@@ -100,6 +100,10 @@ __all__ = ["RingConfig", "RingDetection", "detect_rings", "sample_bilinear", "SI
 #: Length (px) of the inner end of an edge profile that gives the local white level.
 _LOCAL_W_LEN_PX = 1.4
 
+#: Length (px) of the gap just beyond an edge profile's ramp that gives the local black level;
+#: the profile is integrated no further (issue 14: a shadow's edge across the gap).
+_LOCAL_B_LEN_PX = 0.4
+
 #: Model-error floor (px) added in quadrature to every sigma estimate.
 SIGMA_FLOOR_PX = 0.002
 
@@ -528,8 +532,8 @@ def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None
     px = p[:, 0:1] + sgrid[None, :] * nx[:, None]
     py = p[:, 1:2] + sgrid[None, :] * ny[:, None]
     vals = sample_bilinear(img, px, py)
-    wl = W(p)
-    bl = B(p)
+    wl = np.broadcast_to(W(p)[:, None], px.shape)
+    bl = np.broadcast_to(B(p)[:, None], px.shape)
     w_len = 0.0 if clear is None else min(_LOCAL_W_LEN_PX, sgrid[0] * -1.0 - clear)
     if w_len >= 0.6:
         # the white level near the edge: the profiles' inner ends (up to 1.4 px, clear of
@@ -543,8 +547,26 @@ def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None
         ker = np.ones(2 * h + 1) / (2 * h + 1)
         wpad = np.concatenate([wj[-h:], wj, wj[:h]])
         if np.all(np.isfinite(wpad)):
-            wl = np.convolve(wpad, ker, mode="valid")
-    z = (vals - bl[:, None]) / (wl - bl)[:, None]
+            wl = np.broadcast_to(np.convolve(wpad, ker, mode="valid")[:, None], px.shape)
+    outer = None
+    if clear is not None:
+        # the black next to the edge (issue 14, a shadow's edge across the gap): the samples
+        # just beyond the ramp's reach (_LOCAL_B_LEN_PX), a running median round the ellipse
+        # over +-1/16 turn (it keeps the shadow's edge sharp); and nothing beyond them is
+        # integrated: it is black (z = 0) whatever the light does there, where a lit part of
+        # the gap would add its step to the profile's area and pull the edge toward the light
+        j0 = int(np.searchsorted(sgrid, clear))
+        j1 = min(len(sgrid), int(np.searchsorted(sgrid, clear + _LOCAL_B_LEN_PX)) + 1)
+        if j1 - j0 >= 2:
+            bj = np.nanmean(vals[:, j0:j1], axis=1)
+            if np.all(np.isfinite(bj)):
+                h = max(1, m // 16)
+                idx = (np.arange(m)[:, None] + np.arange(-h, h + 1)[None, :]) % m
+                bl = np.broadcast_to(np.median(bj[idx], axis=1)[:, None], px.shape)
+            outer = j1
+    z = (vals - bl) / (wl - bl)
+    if outer is not None:
+        z[:, outer:] = 0.0
     # trapezoid integral from -L_in to L_out
     integ = step * (z[:, 1:-1].sum(axis=1) + 0.5 * (z[:, 0] + z[:, -1]))
     se = sgrid[0] + integ

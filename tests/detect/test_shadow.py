@@ -23,6 +23,7 @@ from facadebench.detect import bias
 from facadebench.detect.ring import detect_rings
 from facadebench.detect.synth import (
     SynthTarget,
+    grid_scene,
     pinhole_camera,
     render_targets,
     sensor_noise,
@@ -113,3 +114,59 @@ def test_small_dots_in_a_shadow_beside_a_sunlit_wall_are_found():
         # 4-5 px dots at a quarter of the contrast: ~0.05 px noise (sigma model), raw
         # ellipse centre (eccentricity ~0.01 px at 20 deg): 0.2 px is 4 sigma
         assert math.hypot(dets[tid].col_px - q[0], dets[tid].row_px - q[1]) < 0.2
+
+
+def _edge_at(scene, *, u: float, ratio: float, seed: int):
+    """The scene's image, noise-free, under a straight shadow edge per target at ``u`` dot
+    radii (x cos incidence) from its centre, on the lit side of the centre for u < 0 (the dot
+    lit) and beyond it for u > 0 (the dot in shadow), a random direction; 0.3 px penumbra,
+    0.5 px blur.  Returns the image and the (N, 2) unit vectors toward the lit side."""
+    truth = scene.truth_px()
+    h, w = scene.image.shape
+    yy, xx = np.mgrid[0:h, 0:w] + 0.5
+    near = np.argmin(
+        (xx[None] - truth[:, 0, None, None]) ** 2 + (yy[None] - truth[:, 1, None, None]) ** 2, axis=0
+    )
+    a = np.random.default_rng(seed).uniform(0, 2 * np.pi, len(truth))
+    d = u * scene.radius_px * np.cos(np.radians(scene.incidence_deg))
+    s = np.cos(a)[near] * (xx - truth[near, 0]) + np.sin(a)[near] * (yy - truth[near, 1]) - d[near]
+    light = 1 / ratio + (1 - 1 / ratio) * 0.5 * (1 + np.tanh(s / 0.3))
+    return cv2.GaussianBlur(scene.image * light, (0, 0), 0.5), np.column_stack([np.cos(a), np.sin(a)])
+
+
+@pytest.fixture(scope="module")
+def site_like_scene():
+    """32 targets of the site's sizes: dot radius 5-10 px, incidence 0-50 deg, f = 1600 px,
+    no noise."""
+    sensor, lens = pinhole_camera(1600, 1000, 1600.0)
+    configs = [(r, inc) for r in (5, 6, 8, 10) for inc in (0, 20, 35, 50)] * 2
+    return grid_scene(sensor, lens, configs, seed=11, columns=8)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("u", "bound_px"), [(-1.1, 0.04), (1.4, 0.027)])
+def test_a_shadow_edge_across_the_gap_does_not_pull_the_centre_toward_the_light(site_like_scene, u, bound_px):
+    # the edge in the gap, 0.1 dot radii beyond a lit dot (u = -1.1) or 0.4 beyond a shadowed
+    # one (1.4), light ratio 4 (the site's): the edge profiles reached into the gap, whose
+    # lit part added its step to their area against a constant black: mean bias toward the
+    # light +0.078 and +0.056 px measured before (10 and 17 targets found), +0.031 and
+    # -0.014 with the local black and the profile stopped beyond the ramp.  Noise-free; the
+    # targets' own spread about the mean (0.05 px: the edge's distance from each dot differs
+    # with its ellipse) makes 2 standard errors of the mean 0.034 and 0.027 px; -1.1 bound a
+    # little wider (0.04) for its fewer targets.
+    sc = site_like_scene
+    img, lit = _edge_at(sc, u=u, ratio=4.0, seed=2)
+    K = bias.pinhole_matrix(sc.lens, sc.sensor)
+    dets = {d.target_id: d for d in detect_rings(img, K=K, normals=sc.normals())}
+    ids = sc.ids()
+    assert set(dets) <= set(ids)  # zero wrong identities
+    truth = sc.truth_px()
+    toward = np.array(
+        [
+            (np.array([dets[t].col_px, dets[t].row_px]) - truth[i]) @ lit[i]
+            for i, t in enumerate(ids)
+            if t in dets
+        ]
+    )
+    assert len(toward) >= 8
+    assert abs(toward.mean()) < bound_px, toward
