@@ -503,13 +503,16 @@ def _levels(img, ell, fam: RingFamily, noise: float = 0.0):
     return W, B
 
 
-def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None):
+def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None, light=None):
     """Sub-pixel edge points (M, 2) along the normals of ``ell`` (area method).
 
     Returns ``(points, number of profiles, edge spread)``: the spread is the median over
     the profiles of the RMS width of the edge's ramp (px; about 0.35 for a sharp,
     box-integrated edge, plus the optical blur).  With ``blur_px`` (the spread of an earlier
     round) the white level is taken locally, at the profiles' inner ends clear of the ramp.
+    ``light``: ``(centre (2,), g (2,))`` a relative light gradient (per px) across the target
+    (:func:`_light_gradient`): the samples are divided by ``1 + g . (q - centre)`` first, the
+    image normalised by the light, so that levels taken beside the edge hold at the edge.
     """
     cx, cy, a, b, th = ell
     perim = math.pi * (3 * (a + b) - math.sqrt((3 * a + b) * (a + 3 * b)))
@@ -532,6 +535,9 @@ def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None
     px = p[:, 0:1] + sgrid[None, :] * nx[:, None]
     py = p[:, 1:2] + sgrid[None, :] * ny[:, None]
     vals = sample_bilinear(img, px, py)
+    if light is not None:
+        lc, lg = light
+        vals = vals / (1.0 + (px - lc[0]) * lg[0] + (py - lc[1]) * lg[1])
     wl = np.broadcast_to(W(p)[:, None], px.shape)
     bl = np.broadcast_to(B(p)[:, None], px.shape)
     w_len = 0.0 if clear is None else min(_LOCAL_W_LEN_PX, sgrid[0] * -1.0 - clear)
@@ -663,6 +669,91 @@ def _arc_coverage_ok(pts, centre, max_gap_deg: float = 170.0) -> bool:
     ang = np.sort(np.arctan2(pts[:, 1] - centre[1], pts[:, 0] - centre[0]))
     gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
     return bool(np.degrees(gaps.max()) <= max_gap_deg)
+
+
+#: Significance (chi-square of the 2-D gradient) above which a light gradient across the target
+#: is taken (4 sigma; a gradient fitted to noise would move the centre by itself).
+_LIGHT_CHI2 = 16.0
+
+#: Largest edge spread (px) at which the code ring's white sectors give the light: a wider blur
+#: lowers a lone bright sector's plateau more than a run's, which would read as a gradient.
+_LIGHT_MAX_SPREAD_PX = 0.9
+
+
+def _light_gradient(img, smap, fam: RingFamily, W: _Levels, B: _Levels, reading, ell, noise: float):
+    """The light's relative gradient across a target, ``(centre (2,), g (2,))`` with ``g`` per
+    px (the light ``1 + g . (q - centre)``), or None where it is not significant.
+
+    Both prints are lit alike, so the white's level anywhere on the target measures the light:
+    samples inside the dot (2 px clear of its edge) and at the centres of the code ring's bright
+    sectors (the middle 40 % of the ring's width, the central half of each sector; under a
+    shadow's edge across the ring only those whose shading, :func:`_ring_shading`, is within
+    1.4 x of the dot's), each set with its own level (blur lowers a small ring's white) and
+    one common gradient, fitted with two rounds of outlier removal (3.5 MAD).  The ring's
+    radius (about 2.9 dot radii) gives the gradient about ten times the precision of the dot
+    alone, which is what a light gradient of a few per cent per dot radius needs (the sky's
+    light in a parapet's shadow on the example site: it moved centres by 0.02-0.04 px toward
+    the brighter side)."""
+    b = ell[3]
+    cen = np.array(ell[:2], float)
+    n = fam.n_bits
+    T = n * 16
+    # dot inside
+    rings = [r for r in (0.0, 0.3, 0.55, 0.75) if (1.0 - r) * b >= 2.0]
+    t16 = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    pd = np.concatenate(
+        [_ellipse_points(ell, r, t16 + 0.3 * i)[: 1 if r == 0 else None] for i, r in enumerate(rings)]
+    )
+    # bright sectors' centres
+    k = reading.kappa
+    rad = (fam.ring_inner + (fam.ring_outer - fam.ring_inner) * np.array([0.3, 0.5, 0.7])) * k
+    off = np.linspace(-0.25, 0.25, 5) * (2 * np.pi / n)
+    tk = reading.phi + (np.nonzero(reading.bits)[0][:, None] + 0.5) * (2 * np.pi / n) + off[None, :]
+    tk = tk.ravel()
+    shade = _ring_shading(img, smap, fam, B.v0, T)
+    if shade is not None:
+        kk = np.round(tk * (T / (2 * np.pi))).astype(int) % T
+        f = shade[1][kk]
+        tk = tk[(f >= 1 / 1.4) & (f <= 1.4)]
+    if len(rings) < 2 or tk.size < 10:
+        return None
+    pr = smap(rad[:, None], tk[None, :]).reshape(-1, 2)
+    pts = np.concatenate([pd, pr])
+    v = sample_bilinear(img, pts[:, 0], pts[:, 1])
+    grp = np.concatenate([np.zeros(len(pd)), np.ones(len(pr))])
+    ok = np.isfinite(v)
+    pts, v, grp = pts[ok], v[ok], grp[ok]
+    if np.count_nonzero(grp == 0) < 8 or np.count_nonzero(grp == 1) < 10:
+        return None
+    med = np.array([np.median(v[grp == 0]), np.median(v[grp == 1])])
+    if not np.all(med > 0):
+        return None
+    y = v / med[grp.astype(int)]
+    A = np.column_stack([grp == 0, grp == 1, pts - cen]).astype(float)
+    keep = np.ones(len(y), bool)
+    coef = None
+    for _ in range(3):
+        try:
+            coef = np.linalg.lstsq(A[keep], y[keep], rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return None
+        res = y - A @ coef
+        mad = 1.4826 * float(np.median(np.abs(res[keep]))) + 1e-12
+        new = np.abs(res) <= 3.5 * mad
+        if new.sum() < 16 or (new == keep).all():
+            break
+        keep = new
+    res = (y - A @ coef)[keep]
+    s2 = max(float(res @ res) / max(int(keep.sum()) - 4, 1), (noise / max(float(med.min()), 1e-12)) ** 2)
+    try:
+        cov = np.linalg.inv(A[keep].T @ A[keep])[2:, 2:] * s2
+        chi2 = float(coef[2:] @ np.linalg.solve(cov, coef[2:]))
+    except np.linalg.LinAlgError:
+        return None
+    if not chi2 > _LIGHT_CHI2:
+        return None
+    g = coef[2:] / (coef[0] if coef[0] > 0 else 1.0)
+    return cen, g
 
 
 class _Fail(str):
@@ -1086,6 +1177,7 @@ def _measure(img, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil=Fa
     C1 = conic_from_ellipse(*params)
     smap = _SheetMap.affine(ell)
     rd = _decode(img, smap, fam, W, B, cfg)
+    rd_map = smap
     # perspective: the vanishing line from the pencil of the dot and the ring's inner edge,
     # then read again through that homography; the affine reading is the fall-back
     rd_aff = rd
@@ -1107,11 +1199,25 @@ def _measure(img, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil=Fa
                 rp2 = _ring_edge_fit(img, sm2, fam, W, B, rd2, ell)
                 if rp2 is not None:
                     ring_pts = rp2
-                rd = rd2
+                rd, rd_map = rd2, sm2
     if not rd:
         return None
     if rd_aff and rd.code != rd_aff.code and rd.quality <= rd_aff.quality:
-        rd = rd_aff
+        rd, rd_map = rd_aff, smap
+    # a light gradient across the target (a shadow's sky light, issue 14): the edges again, on
+    # the image normalised by it (the code read stays)
+    light = None
+    if spread is not None and spread <= _LIGHT_MAX_SPREAD_PX:
+        light = _light_gradient(img, rd_map, fam, W, B, rd, ell, noise)
+    if light is not None:
+        try:
+            pts_l, m_l, _ = _edge_points(img, ell, W, B, fam, blur_px=spread, light=light)
+            if len(pts_l) >= max(12, 0.6 * m_l):
+                p_l, cov_l, rms_l, pts_l = _fit(pts_l, params)
+                if rms_l <= max(cfg.max_rms_px, 0.0) and rms_l <= 0.1 * p_l[3] + 0.05:
+                    params, cov, rms, pts = p_l, cov_l, rms_l, pts_l
+        except (ConicFitError, np.linalg.LinAlgError, ValueError):
+            pass
     ring_pts = ring_pts[0] if ring_pts is not None else np.zeros((0, 2))
     code, mk, quality = rd.code, rd.sectors, rd.quality
     tid = fam.id_for_code(code)

@@ -170,3 +170,39 @@ def test_a_shadow_edge_across_the_gap_does_not_pull_the_centre_toward_the_light(
     )
     assert len(toward) >= 8
     assert abs(toward.mean()) < bound_px, toward
+
+
+@pytest.mark.slow
+def test_a_light_gradient_across_the_target_does_not_pull_the_centre_toward_the_brighter_side(
+    site_like_scene,
+):
+    # the sky's light in a parapet's shadow falls off toward the parapet (the example site: a
+    # few per cent per dot radius); the edge profiles take their levels beside the edge, which
+    # a gradient makes wrong at the edge: 5 % per dot radius moved the centres by +0.024 px
+    # toward the brighter side on average (0.016-0.034 per target) before the light's gradient was
+    # measured on the dot and the code ring's white and the image normalised by it; measured
+    # after: -0.0005 px (evenly lit: +0.0002).  Noise-free; 0.005 px is a fifth of the bias
+    # before and above the largest mean per dot size after (0.004).
+    sc = site_like_scene
+    truth = sc.truth_px()
+    h, w = sc.image.shape
+    yy, xx = np.mgrid[0:h, 0:w] + 0.5
+    near = np.argmin(
+        (xx[None] - truth[:, 0, None, None]) ** 2 + (yy[None] - truth[:, 1, None, None]) ** 2, axis=0
+    )
+    a = np.random.default_rng(2).uniform(0, 2 * np.pi, len(truth))
+    s = (np.cos(a)[near] * (xx - truth[near, 0]) + np.sin(a)[near] * (yy - truth[near, 1])) / sc.radius_px[
+        near
+    ]
+    img = cv2.GaussianBlur(sc.image * (1.0 + 0.05 * s), (0, 0), 0.5)
+    K = bias.pinhole_matrix(sc.lens, sc.sensor)
+    dets = {d.target_id: d for d in detect_rings(img, K=K, normals=sc.normals())}
+    ids = sc.ids()
+    assert set(dets) == set(ids)
+    toward = np.array(
+        [
+            (np.array([dets[t].col_px, dets[t].row_px]) - truth[i]) @ (math.cos(a[i]), math.sin(a[i]))
+            for i, t in enumerate(ids)
+        ]
+    )
+    assert abs(toward.mean()) < 0.005, toward
