@@ -6,8 +6,11 @@
 For each image size: a grid of ``--targets`` ring12 targets (dot radius 5-15 px, incidence
 0-60 deg) on a textured background, 0.5 px blur, shot and read noise, rendered by
 :mod:`detect.synth`; it times :func:`detect.ring.detect_rings` (best of ``--repeat``) and
-prints seconds per image and per megapixel, found / expected, and the centre RMS against
-the exact truth (eccentricity-corrected from the known normals).  Timings are wall clock on
+prints seconds per image and per megapixel, found / expected, the centre RMS against
+the exact truth (eccentricity-corrected from the known normals), and the **anchor**: the same
+detection without its second, small-window candidate pass (``RingConfig(small_dot_pass=False)``,
+timed in the same loop, best of ``--repeat``) and the ratio of the two, the cost of that pass
+(issue 14), which holds better than the seconds on a loaded machine.  Timings are wall clock on
 whatever the machine gives one process (``OPENBLAS_NUM_THREADS=1``).
 
 With ``--plot PATH``: the centre error against the imaged dot radius and against the
@@ -36,7 +39,7 @@ import cv2
 import numpy as np
 
 from facadebench.detect import bias
-from facadebench.detect.ring import detect_rings
+from facadebench.detect.ring import RingConfig, detect_rings
 from facadebench.detect.synth import grid_scene, pinhole_camera, sensor_noise
 
 
@@ -49,11 +52,15 @@ def run(width: int, height: int, n_targets: int, repeat: int = 3, seed: int = 0)
     ]
     sc = grid_scene(sensor, lens, configs, seed=seed, background_scale_px=12.0)
     img = sensor_noise(cv2.GaussianBlur(sc.image, (0, 0), 0.5), rng).astype(np.float32)
-    best = float("inf")
+    best = anchor = float("inf")
+    no_pass = RingConfig(small_dot_pass=False)
     for _ in range(repeat):
         t0 = time.perf_counter()
         dets = detect_rings(img)
-        best = min(best, time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        detect_rings(img, config=no_pass)
+        best = min(best, t1 - t0)
+        anchor = min(anchor, time.perf_counter() - t1)
     K = bias.pinhole_matrix(lens, sensor)
     cor = {d.target_id: d for d in detect_rings(img, K=K, normals=sc.normals())}
     truth = dict(zip(sc.ids(), sc.truth_px()))
@@ -66,6 +73,7 @@ def run(width: int, height: int, n_targets: int, repeat: int = 3, seed: int = 0)
         "found": len({d.target_id for d in dets} & set(truth)),
         "wrong": len({d.target_id for d in dets} - set(truth)),
         "seconds": best,
+        "anchor_seconds": anchor,
         "s_per_mp": best / mp,
         "rms_px": float(np.sqrt(np.mean(err**2))) if len(err) else float("nan"),
     }
@@ -220,13 +228,17 @@ def main(argv=None) -> int:
     p.add_argument("--images", type=int, default=4, help="images of the accuracy plot")
     a = p.parse_args(argv)
     t_all = time.perf_counter()
-    print(f"{'size':>10} {'MP':>6} {'found':>7} {'wrong':>5} {'s/image':>8} {'s/MP':>7} {'RMS px':>7}")
+    print(
+        f"{'size':>10} {'MP':>6} {'found':>7} {'wrong':>5} {'s/image':>8} {'s/MP':>7} {'RMS px':>7} "
+        f"{'anchor s':>8} {'ratio':>6}"
+    )
     for size in a.sizes.split(","):
         w, h = (int(v) for v in size.lower().split("x"))
         r = run(w, h, a.targets, a.repeat)
         print(
             f"{r['size']:>10} {r['megapixels']:6.2f} {r['found']:>3}/{r['targets']:<3} "
-            f"{r['wrong']:>5} {r['seconds']:8.3f} {r['s_per_mp']:7.3f} {r['rms_px']:7.4f}"
+            f"{r['wrong']:>5} {r['seconds']:8.3f} {r['s_per_mp']:7.3f} {r['rms_px']:7.4f} "
+            f"{r['anchor_seconds']:8.3f} {r['seconds'] / r['anchor_seconds']:6.3f}"
         )
     if a.plot:
         radii = [float(v) for v in a.radii.split(",")]

@@ -47,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "detect" / "data"
 CSV_PATH = DATA / "sigma_fit.csv.gz"
 MODEL_PATH = DATA / "sigma_model.json"
+SITE = str(ROOT / "docs" / "examples" / "site.toml")
 COMMAND = "OPENBLAS_NUM_THREADS=1 nice -n 10 .venv/bin/python benchmarks/fit_detector_sigma.py"
 
 #: Columns of sigma_fit.csv.gz: the detection's features, then its true error (px).
@@ -153,6 +154,10 @@ def _low_light(d):
     d["slope"]["texture_contrast"] = 0.4
 
 
+def _parapet_04(d):
+    d["site"]["caster"]["depth_m"] = 0.4  # the shadow's edge across the top row's code rings
+
+
 def _no_sensor_noise(d):
     d["camera"]["imaging"]["noise"] = False  # the render's Monte Carlo noise alone
 
@@ -233,6 +238,12 @@ FIT_SCENES = [
     _scene("quick", name="quick_clean_s16_r21", spp=16, scale=1.0, edit=_no_sensor_noise, replicate=21),
     _scene("quick", name="quick_clean_half_s8_r22", spp=8, scale=0.6, edit=_no_sensor_noise, replicate=22),
     _scene("paper", name="paper_clean_half_s16_r6", spp=16, scale=0.5, edit=_no_sensor_noise, replicate=6),
+    # the example site (issue 14): colour, the sunsky's light, a parapet's shadow on the top row
+    # (wholly, and with the parapet 0.4 m deep its edge across the top row's code rings)
+    _scene(SITE, name="site_s16_r23", spp=16, scale=1.0, replicate=23),
+    _scene(SITE, name="site_s32_r24", spp=32, scale=1.0, replicate=24),
+    _scene(SITE, name="site_half_s16_r25", spp=16, scale=0.6, replicate=25),
+    _scene(SITE, name="site_deep04_s16_r26", spp=16, scale=1.0, edit=_parapet_04, replicate=26),
 ]
 
 

@@ -124,6 +124,9 @@ class RingConfig:
         sample must stay below the ring's middle.
     edge_iterations : profile / fit rounds.
     max_rms_px : largest RMS of the edge points about the fitted ellipse.
+    small_dot_pass : run the second, small-window candidate pass (small dots in a shadow beside
+        a sunlit wall, where the first pass left a dot's bright core unexplained); False
+        only to time the detector without it (benchmarks/bench_detect.py's anchor).
     """
 
     min_minor_px: float = 1.8
@@ -135,6 +138,7 @@ class RingConfig:
     dark_max: float = 0.3
     edge_iterations: int = 2
     max_rms_px: float = 0.25
+    small_dot_pass: bool = True
 
 
 @dataclass
@@ -367,25 +371,41 @@ _SMALL_DOT_PX = 8.0
 
 
 def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
-    """Initial ellipses ``(cx, cy, a, b, theta)`` of dot-like blobs.
+    """The first pass's initial ellipses ``(cx, cy, a, b, theta)`` of dot-like blobs and its
+    foreground mask: the local-mean threshold with a window of 3.4 x the largest dot radius
+    (every dot's window holds dark gap pixels)."""
+    return _candidates_at(img, cfg, noise, dyn, box=int(3.4 * cfg.max_major_px) | 1, a_max_px=None)
 
-    Two passes of the local-mean threshold: a window of 3.4 x the largest dot radius (every
-    dot's window holds dark gap pixels), then one of 3.4 x :data:`_SMALL_DOT_PX` for the small
-    dots only.  The large window's mean is no local level where the light changes within it: a
-    small dot in a shadow beside a sunlit wall is darker than that mean (the site's farthest
-    shadowed targets, a quarter of the lit contrast, were lost so); the small window's mean
-    follows the light at the target.  A small-pass blob of a large-pass blob's centre and size is
-    the same dot and is dropped (a fragment of a dot split by the large window is not)."""
-    big, fg = _candidates_at(img, cfg, noise, dyn, box=int(3.4 * cfg.max_major_px) | 1, a_max_px=None)
-    if cfg.max_major_px <= _SMALL_DOT_PX:
-        return big
+
+def _small_candidates(img, cfg: RingConfig, noise: float, dyn: float, big, fg, explained, floor: float = 0.0):
+    """The second pass's initial ellipses: the local-mean threshold with a window of 3.4 x
+    :data:`_SMALL_DOT_PX` for the small dots only, where the first can have missed one.
+
+    The large window's mean is no local level where the light changes within it: a small dot
+    in a shadow beside a sunlit wall is darker than that mean (the site's farthest shadowed
+    targets, a quarter of the lit contrast, were lost so); the small window's mean follows the
+    light at the target.  It runs only in the tiles round a bright core that neither the first
+    pass's foreground ``fg`` nor a target found there (``explained``: their squares) accounts
+    for (:func:`_missed_dot_region`); none on an evenly lit image.  A blob of a first-pass
+    blob's centre and size (``big``) is the same dot and is dropped (a fragment of a dot split
+    by the large window is not)."""
+    if cfg.max_major_px <= _SMALL_DOT_PX or not cfg.small_dot_pass:
+        return []
     small, _ = _candidates_at(
-        img, cfg, noise, dyn, box=int(3.4 * _SMALL_DOT_PX) | 1, a_max_px=_SMALL_DOT_PX, covered=fg
+        img,
+        cfg,
+        noise,
+        dyn,
+        box=int(3.4 * _SMALL_DOT_PX) | 1,
+        a_max_px=_SMALL_DOT_PX,
+        covered=fg,
+        explained=explained,
+        floor=floor,
     )
     if not big:
         return small
     eb = np.array(big)
-    out = list(big)
+    out = []
     for e in small:
         same = (np.hypot(eb[:, 0] - e[0], eb[:, 1] - e[1]) <= max(0.5, 0.25 * e[3])) & (
             np.abs(eb[:, 2] - e[2]) <= 0.25 * e[2]
@@ -395,18 +415,61 @@ def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
     return out
 
 
+#: Tile (px) of the second candidate pass's search region, and the least ratio of a missed dot's
+#: pixel to the small window's mean (above the image's dark level): a dot of at most
+#: :data:`_SMALL_DOT_PX` covers at most a third of the 27 px window, the rest its black square
+#: and gap, so its centre is 2.6-4.8 x the window's mean on the example site's shadowed dots;
+#: an sRGB curve (png8, JPEG) takes 2.6 to 1.5.  Texture and light on a wall reach 1.2-1.3.
+_MISSED_TILE_PX = 32
+_MISSED_DOT_RATIO = 1.5
+
+
+def _missed_dot_region(img, mean, fg, covered, *, floor: float = 0.0) -> np.ndarray:
+    """(h, w) uint8 mask of where the second, small-window candidate pass can find a dot that
+    the first missed (issue 14: it ran over the whole image and cost 20 % of the detection):
+    the tiles of :data:`_MISSED_TILE_PX` (and their neighbours, which a dot crossing a tile's
+    border reaches) holding a pixel of this pass's foreground ``fg`` that is not in the first's
+    (``covered``) and stands out as a dot's white does (:data:`_MISSED_DOT_RATIO` x ``mean``,
+    both above ``floor``).  All zero where there is none: the pass then finds nothing."""
+    h, w = img.shape
+    seed = ((fg > covered) & ((img - floor) > _MISSED_DOT_RATIO * (mean - floor))).astype(np.uint8)
+    seed = cv2.erode(seed, np.ones((3, 3), np.uint8)) > 0  # a dot's core, not a pixel of noise
+    T = _MISSED_TILE_PX
+    th, tw = -(-h // T), -(-w // T)
+    pad = np.zeros((th * T, tw * T), bool)
+    pad[:h, :w] = seed
+    tiles = pad.reshape(th, T, tw, T).any(axis=(1, 3)).astype(np.uint8)
+    if not tiles.any():
+        return np.zeros((h, w), np.uint8)
+    tiles = cv2.dilate(tiles, np.ones((3, 3), np.uint8))
+    return np.repeat(np.repeat(tiles, T, axis=0), T, axis=1)[:h, :w]
+
+
 def _candidates_at(
-    img, cfg: RingConfig, noise: float, dyn: float, *, box: int, a_max_px: float | None, covered=None
+    img,
+    cfg: RingConfig,
+    noise: float,
+    dyn: float,
+    *,
+    box: int,
+    a_max_px: float | None,
+    covered=None,
+    explained=None,
+    floor: float = 0.0,
 ):
     """The blobs of one local-mean window of ``box`` px (odd) and its foreground mask (h, w)
     uint8; ``a_max_px``: largest semi-axis kept (None: the config's); ``covered``: an earlier
     pass's foreground: blobs lying at least 80 % in it are that pass's (dropped before their
-    moments are taken; a fragment of a dot that pass split is kept)."""
+    moments are taken; a fragment of a dot that pass split is kept), and the pass looks only
+    where that one can have missed a dot (:func:`_missed_dot_region`, outside ``explained``,
+    default ``covered``; ``floor``: the image's dark level)."""
     h, w = img.shape
     box = max(15, min(box, (min(h, w) // 2) * 2 - 1)) if min(h, w) > 16 else 15
     mean = cv2.boxFilter(img, cv2.CV_32F, (box, box), normalize=True, borderType=cv2.BORDER_REFLECT)
     offset = max(3.0 * noise, 0.25 * cfg.min_contrast * dyn)
     fg = (img > mean + offset).astype(np.uint8)
+    if covered is not None:
+        fg &= _missed_dot_region(img, mean, fg, covered if explained is None else explained, floor=floor)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4, ltype=cv2.CV_32S)
     if n <= 1:
         return [], fg
@@ -430,7 +493,9 @@ def _candidates_at(
         & (area >= 0.25 * bw * bh)
     )
     if covered is not None:
-        seen = np.bincount(labels.ravel(), weights=covered.ravel(), minlength=n)[1:]
+        # label counts over the covered pixels only (a float-weighted count over every pixel
+        # was most of this pass's time)
+        seen = np.bincount(labels[covered.view(bool)], minlength=n)[1:]
         keep &= seen < 0.8 * area
     out = []
     for k in np.nonzero(keep)[0]:
@@ -1100,16 +1165,30 @@ def detect_rings(
     noise = _noise_sigma(im)
     img64 = im  # float32 is enough for sampling
     dets: dict[int, RingDetection] = {}
-    cands = _candidates(im, cfg, noise, dyn)
-    for ell, ok in zip(cands, _quick_checks(img64, cands, fam, cfg, noise, dyn)):
-        if not ok:
-            continue
-        det = _measure(img64, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil)
-        if det is None:
-            continue
-        old = dets.get(det.target_id)
-        if old is None or det.quality > old.quality:
-            dets[det.target_id] = det
+
+    def measure(cands):
+        for ell, ok in zip(cands, _quick_checks(img64, cands, fam, cfg, noise, dyn)):
+            if not ok:
+                continue
+            det = _measure(img64, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil)
+            if det is None:
+                continue
+            old = dets.get(det.target_id)
+            if old is None or det.quality > old.quality:
+                dets[det.target_id] = det
+
+    big, fg = _candidates(im, cfg, noise, dyn)
+    measure(big)
+    # the second, small-window pass only where the first left a dot's bright core unexplained
+    # (not its foreground, not the square of a target found)
+    explained = fg.copy()
+    h, w = im.shape
+    for d in dets.values():
+        half = (fam.background_radius + 2.5) * d.ellipse[2]
+        x0, x1 = int(max(d.ellipse[0] - half, 0)), int(min(d.ellipse[0] + half + 1, w))
+        y0, y1 = int(max(d.ellipse[1] - half, 0)), int(min(d.ellipse[1] + half + 1, h))
+        explained[y0:y1, x0:x1] = 1
+    measure(_small_candidates(im, cfg, noise, dyn, big, fg, explained, floor=lo))
     return [dets[k] for k in sorted(dets)]
 
 
