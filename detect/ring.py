@@ -386,22 +386,27 @@ def _small_candidates(img, cfg: RingConfig, noise: float, dyn: float, big, fg, e
     targets, a quarter of the lit contrast, were lost so); the small window's mean follows the
     light at the target.  It runs only in the tiles round a bright core that neither the first
     pass's foreground ``fg`` nor a target found there (``explained``: their squares) accounts
-    for (:func:`_missed_dot_region`); none on an evenly lit image.  A blob of a first-pass
+    for (:func:`_missed_dot_tiles`); none on an evenly lit image.  A blob of a first-pass
     blob's centre and size (``big``) is the same dot and is dropped (a fragment of a dot split
     by the large window is not)."""
     if cfg.max_major_px <= _SMALL_DOT_PX or not cfg.small_dot_pass:
         return []
-    small, _ = _candidates_at(
-        img,
-        cfg,
-        noise,
-        dyn,
-        box=int(3.4 * _SMALL_DOT_PX) | 1,
-        a_max_px=_SMALL_DOT_PX,
-        covered=fg,
-        explained=explained,
-        floor=floor,
-    )
+    h, w = img.shape
+    mean, fgs = _local_mean_foreground(img, cfg, noise, dyn, box=int(3.4 * _SMALL_DOT_PX) | 1)
+    tiles = _missed_dot_tiles(img, mean, fgs, explained, floor=floor)
+    if not tiles.any():
+        return []
+    # the blobs of each connected group of tiles, in its own window (the components of the
+    # whole image's mask cost more than the rest of the pass)
+    T = _MISSED_TILE_PX
+    n, _, st, _ = cv2.connectedComponentsWithStats(tiles, connectivity=8, ltype=cv2.CV_32S)
+    small = []
+    for tx, ty, tw_, th_, _ in st[1:n]:
+        x0, y0 = int(tx) * T, int(ty) * T
+        x1, y1 = min(int(tx + tw_) * T, w), min(int(ty + th_) * T, h)
+        small += _blobs(
+            fgs[y0:y1, x0:x1], cfg, a_max_px=_SMALL_DOT_PX, covered=fg[y0:y1, x0:x1], origin=(x0, y0)
+        )
     if not big:
         return small
     eb = np.array(big)
@@ -424,55 +429,61 @@ _MISSED_TILE_PX = 32
 _MISSED_DOT_RATIO = 1.5
 
 
-def _missed_dot_region(img, mean, fg, covered, *, floor: float = 0.0) -> np.ndarray:
-    """(h, w) uint8 mask of where the second, small-window candidate pass can find a dot that
-    the first missed (issue 14: it ran over the whole image and cost 20 % of the detection):
-    the tiles of :data:`_MISSED_TILE_PX` (and their neighbours, which a dot crossing a tile's
-    border reaches) holding a pixel of this pass's foreground ``fg`` that is not in the first's
-    (``covered``) and stands out as a dot's white does (:data:`_MISSED_DOT_RATIO` x ``mean``,
-    both above ``floor``).  All zero where there is none: the pass then finds nothing."""
+def _missed_dot_tiles(img, mean, fg, explained, *, floor: float = 0.0) -> np.ndarray:
+    """(ceil(h / T), ceil(w / T)) uint8 mask of the tiles of ``T`` = :data:`_MISSED_TILE_PX`
+    px where the second, small-window candidate pass can find a dot that the first missed
+    (issue 14: over the whole image it cost 20 % of the detection): those holding a dot's
+    bright core (3 x 3 px) of this pass's foreground ``fg`` that is not ``explained`` (the
+    first pass's foreground and the squares of the targets it found) and stands out from the
+    small window's ``mean`` as a dot's white does (:data:`_MISSED_DOT_RATIO`, both above the
+    image's dark level ``floor``), and their neighbours (which a dot crossing a tile's border
+    reaches).  All zero where there is none (an evenly lit image): the pass then finds
+    nothing."""
     h, w = img.shape
-    seed = ((fg > covered) & ((img - floor) > _MISSED_DOT_RATIO * (mean - floor))).astype(np.uint8)
-    seed = cv2.erode(seed, np.ones((3, 3), np.uint8)) > 0  # a dot's core, not a pixel of noise
+    # OpenCV's saturating uint8 arithmetic and comparisons (numpy's temporaries cost more
+    # than the rest of the pass)
+    thr = cv2.addWeighted(mean, _MISSED_DOT_RATIO, mean, 0.0, (1.0 - _MISSED_DOT_RATIO) * floor)
+    seed = cv2.bitwise_and(cv2.subtract(fg, explained), cv2.compare(img, thr, cv2.CMP_GT) // 255)
+    seed = cv2.erode(seed, np.ones((3, 3), np.uint8))  # a dot's core, not a pixel of noise
     T = _MISSED_TILE_PX
     th, tw = -(-h // T), -(-w // T)
-    pad = np.zeros((th * T, tw * T), bool)
-    pad[:h, :w] = seed
-    tiles = pad.reshape(th, T, tw, T).any(axis=(1, 3)).astype(np.uint8)
-    if not tiles.any():
-        return np.zeros((h, w), np.uint8)
-    tiles = cv2.dilate(tiles, np.ones((3, 3), np.uint8))
-    return np.repeat(np.repeat(tiles, T, axis=0), T, axis=1)[:h, :w]
+    if cv2.countNonZero(seed) == 0:
+        return np.zeros((th, tw), np.uint8)
+    # any seed pixel per tile: a max-pool (a dilation anchored at the tile's corner, sampled)
+    pooled = cv2.dilate(
+        seed, np.ones((T, T), np.uint8), anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=0
+    )
+    tiles = np.ascontiguousarray(pooled[::T, ::T][:th, :tw])
+    return cv2.dilate(tiles, np.ones((3, 3), np.uint8))
 
 
-def _candidates_at(
-    img,
-    cfg: RingConfig,
-    noise: float,
-    dyn: float,
-    *,
-    box: int,
-    a_max_px: float | None,
-    covered=None,
-    explained=None,
-    floor: float = 0.0,
-):
-    """The blobs of one local-mean window of ``box`` px (odd) and its foreground mask (h, w)
-    uint8; ``a_max_px``: largest semi-axis kept (None: the config's); ``covered``: an earlier
-    pass's foreground: blobs lying at least 80 % in it are that pass's (dropped before their
-    moments are taken; a fragment of a dot that pass split is kept), and the pass looks only
-    where that one can have missed a dot (:func:`_missed_dot_region`, outside ``explained``,
-    default ``covered``; ``floor``: the image's dark level)."""
+def _local_mean_foreground(img, cfg: RingConfig, noise: float, dyn: float, *, box: int):
+    """The local mean of a ``box`` px window (odd) and the foreground mask (h, w) uint8 of the
+    pixels above it by 3 noise sigma (at least a quarter of the contrast floor)."""
     h, w = img.shape
     box = max(15, min(box, (min(h, w) // 2) * 2 - 1)) if min(h, w) > 16 else 15
     mean = cv2.boxFilter(img, cv2.CV_32F, (box, box), normalize=True, borderType=cv2.BORDER_REFLECT)
     offset = max(3.0 * noise, 0.25 * cfg.min_contrast * dyn)
-    fg = (img > mean + offset).astype(np.uint8)
-    if covered is not None:
-        fg &= _missed_dot_region(img, mean, fg, covered if explained is None else explained, floor=floor)
+    return mean, (img > mean + offset).astype(np.uint8)
+
+
+def _candidates_at(img, cfg: RingConfig, noise: float, dyn: float, *, box: int, a_max_px: float | None):
+    """The blobs of one local-mean window of ``box`` px (odd) and its foreground mask (h, w)
+    uint8; ``a_max_px``: largest semi-axis kept (None: the config's)."""
+    _, fg = _local_mean_foreground(img, cfg, noise, dyn, box=box)
+    return _blobs(fg, cfg, a_max_px=a_max_px), fg
+
+
+def _blobs(fg, cfg: RingConfig, *, a_max_px: float | None, covered=None, origin=(0, 0)):
+    """Moment ellipses ``(cx, cy, a, b, theta)`` of the dot-like 4-connected blobs of the
+    foreground ``fg`` (h, w) uint8, not touching its border, in the coordinates of an image
+    of which ``fg`` is the window at ``origin`` (col, row); ``covered``: an earlier pass's
+    foreground there: blobs lying at least 80 % in it are that pass's (dropped before their
+    moments are taken; a fragment of a dot that pass split is kept)."""
+    h, w = fg.shape
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4, ltype=cv2.CV_32S)
     if n <= 1:
-        return [], fg
+        return []
     max_major = cfg.max_major_px if a_max_px is None else min(a_max_px, cfg.max_major_px)
     st = stats[1:]
     x, y, bw, bh, area = st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
@@ -494,7 +505,7 @@ def _candidates_at(
     )
     if covered is not None:
         # label counts over the covered pixels only (a float-weighted count over every pixel
-        # was most of this pass's time)
+        # was most of the second pass's time)
         seen = np.bincount(labels[covered.view(bool)], minlength=n)[1:]
         keep &= seen < 0.8 * area
     out = []
@@ -505,8 +516,8 @@ def _candidates_at(
         m00 = m["m00"]
         if m00 <= 0:
             continue
-        cx = x0 + m["m10"] / m00 + 0.5
-        cy = y0 + m["m01"] / m00 + 0.5
+        cx = origin[0] + x0 + m["m10"] / m00 + 0.5
+        cy = origin[1] + y0 + m["m01"] / m00 + 0.5
         mu20, mu11, mu02 = m["mu20"] / m00, m["mu11"] / m00, m["mu02"] / m00
         tr = mu20 + mu02
         det = mu20 * mu02 - mu11 * mu11
@@ -523,7 +534,7 @@ def _candidates_at(
             continue
         th = 0.5 * math.atan2(2 * mu11, mu20 - mu02)
         out.append((cx, cy, a, b, th))
-    return out, fg
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -765,6 +776,8 @@ def _light_gradient(img, smap, fam: RingFamily, W: _Levels, B: _Levels, reading,
     T = n * 16
     # dot inside
     rings = [r for r in (0.0, 0.3, 0.55, 0.75) if (1.0 - r) * b >= 2.0]
+    if len(rings) < 2:
+        return None  # too small a dot for a plane of its white
     t16 = np.linspace(0, 2 * np.pi, 16, endpoint=False)
     pd = np.concatenate(
         [_ellipse_points(ell, r, t16 + 0.3 * i)[: 1 if r == 0 else None] for i, r in enumerate(rings)]
@@ -780,7 +793,7 @@ def _light_gradient(img, smap, fam: RingFamily, W: _Levels, B: _Levels, reading,
         kk = np.round(tk * (T / (2 * np.pi))).astype(int) % T
         f = shade[1][kk]
         tk = tk[(f >= 1 / 1.4) & (f <= 1.4)]
-    if len(rings) < 2 or tk.size < 10:
+    if tk.size < 10:
         return None
     pr = smap(rad[:, None], tk[None, :]).reshape(-1, 2)
     pts = np.concatenate([pd, pr])
