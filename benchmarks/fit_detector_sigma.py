@@ -14,10 +14,9 @@
    lens and plane normal (the raw minus that centre: the detection's true eccentricity and
    distortion bias, ``ecc_col_px``, ``ecc_row_px``), and write one row per detection, what
    the detector measured (:data:`CSV_COLUMNS`; ``noise`` is the detection's
-   ``image_noise`` and ``noise / contrast`` the model's level-noise feature;
-   ``edge_width_px`` and ``flat_noise`` are kept for other model forms and to show that the
-   render's noise does not reach the dot's flat inside; ``spp`` only labels the checks per
-   spp, a user's photo has none), the bias and the true error, to
+   ``image_noise``, ``flat_noise`` its ``dot_noise``, and the larger of the two over the
+   contrast the model's level-noise feature; ``edge_width_px`` is kept for other model
+   forms; ``spp`` only labels the checks per spp, a user's photo has none), the bias and the true error, to
    ``detect/data/sigma_fit.csv.gz`` (with
    ``--scenes``, the other scenes' rows of the table are kept);
 3. **fit** the model of :mod:`detect.sigma` by maximum likelihood (:func:`fit_ml`) and write
@@ -97,27 +96,11 @@ def edge_width_px(img: np.ndarray, det) -> float:
 
 
 def dot_noise(img: np.ndarray, det) -> float:
-    """Noise on the dot's flat inside (image units): 1.4826 x the MAD of the horizontal
-    neighbour differences of the pixels within 0.7 of the dot's ellipse, / sqrt(2); nan with
-    fewer than 8 pairs.  Kept to show that the render's Monte Carlo noise does not reach the
-    flat parts (the same at 4 and 64 spp: docs/conventions.md)."""
-    im = np.asarray(img, np.float32)
-    cx, cy, a, b, th = det.ellipse
-    x0, x1 = int(max(np.floor(cx - a), 0)), int(min(np.ceil(cx + a), im.shape[1] - 2))
-    y0, y1 = int(max(np.floor(cy - a), 0)), int(min(np.ceil(cy + a), im.shape[0] - 1))
-    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
-    c, s = np.cos(th), np.sin(th)
+    """Noise on the dot's flat inside (image units; :func:`detect.ring.dot_flat_noise`, the
+    detector's ``dot_noise``); nan with fewer than 8 pairs."""
+    from facadebench.detect.ring import dot_flat_noise
 
-    def inside(x):
-        u = (x + 0.5 - cx) * c + (yy + 0.5 - cy) * s
-        v = -(x + 0.5 - cx) * s + (yy + 0.5 - cy) * c
-        return (u / a) ** 2 + (v / b) ** 2 <= 0.49
-
-    m = inside(xx) & inside(xx + 1)
-    if m.sum() < 8:
-        return float("nan")
-    d = im[yy[m], xx[m] + 1] - im[yy[m], xx[m]]
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+    return dot_flat_noise(img, det.ellipse)
 
 
 def _scene(base: str, *, name: str, spp: int, scale: float, edit=None, replicate: int = 0):
@@ -244,6 +227,10 @@ FIT_SCENES = [
     _scene(SITE, name="site_s32_r24", spp=32, scale=1.0, replicate=24),
     _scene(SITE, name="site_half_s16_r25", spp=16, scale=0.6, replicate=25),
     _scene(SITE, name="site_deep04_s16_r26", spp=16, scale=1.0, edit=_parapet_04, replicate=26),
+    _scene(SITE, name="site_s16_r27", spp=16, scale=1.0, replicate=27),
+    _scene(SITE, name="site_s8_r28", spp=8, scale=1.0, replicate=28),
+    _scene(SITE, name="site_half_s32_r29", spp=32, scale=0.6, replicate=29),
+    _scene(SITE, name="site_deep04_s32_r30", spp=32, scale=1.0, edit=_parapet_04, replicate=30),
 ]
 
 
@@ -462,9 +449,12 @@ def _sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def relative_noise(t: dict[str, np.ndarray]) -> np.ndarray:
-    """(n,) each row's image noise over its dot's contrast (the model's level-noise feature)."""
+    """(n,) each row's noise over its dot's contrast (the model's level-noise feature): the
+    larger of the image's noise and the dot's flat noise (``flat_noise``, 0 where unknown), as
+    :func:`detect.sigma.relative_noise`."""
     c = np.abs(t["contrast"])
-    return np.where(c > 0, t["noise"] / np.where(c > 0, c, 1.0), 0.0)
+    n = np.maximum(t["noise"], np.nan_to_num(t["flat_noise"], nan=0.0))
+    return np.where(c > 0, n / np.where(c > 0, c, 1.0), 0.0)
 
 
 def _noise_sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:

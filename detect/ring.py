@@ -10,7 +10,9 @@ Pipeline for one grey image (float, any scale; :func:`detect_rings`):
    dark gap all round, a dark band outside the ring, both levels on the ring, the ring inside
    the image), drop most of the rest before anything costly is done.  A second pass with a
    window of 3.4 x 8 px finds the small dots whose large window the light changes across (a
-   dot in a shadow beside a sunlit wall is darker than that mean).
+   dot in a shadow beside a sunlit wall is darker than that mean); it runs after the first
+   pass's targets are measured, only in the tiles where a dot's bright core is left
+   unexplained (:func:`_missed_dot_tiles`).
 2. **Levels.**  The white level ``W`` of the dot from samples at least 2.5 px inside its
    edge (a plane where the dot is large enough and the fitted gradient is significant at
    4 sigma, else a constant: a gradient fitted to noise tilts the levels and moves the centre,
@@ -20,7 +22,8 @@ Pipeline for one grey image (float, any scale; :func:`detect_rings`):
    the edge profiles of dots with room for it and edges not too blurred (the ramp's width is
    measured from the profiles), ``W`` is taken locally instead: the mean of
    each profile's inner end, smoothed round the ellipse over +-1/16 turn, which follows
-   uneven light that a plane does not.
+   uneven light that a plane does not; and ``B`` too, just beyond the ramp (a running median
+   round the ellipse), the profile integrated no further (a shadow's edge across the gap).
 3. **Sub-pixel edge points.**  Profiles along the normals of the current ellipse, about 1.5
    per pixel of perimeter, sampled bilinearly every 0.2 px over up to 3 px each side of the
    edge.  The edge is located by the *area* of the normalised profile,
@@ -58,6 +61,9 @@ Pipeline for one grey image (float, any scale; :func:`detect_rings`):
    pencil of that ellipse and the dot's gives the image of the centre, its polar w.r.t. the
    dot's conic the vanishing line, and from the conic and the line a homography of the front
    view; the ring is read again through it.
+7. **Light gradient.**  After decoding, the light's gradient across the target from the
+   dot's and the code ring's white (:func:`_light_gradient`); where significant, the edges are
+   fitted again on the image divided by it (a shadow's sky light, issue 14).
 
 Centre: the **dot only**, the centre of the fitted ellipse (raw), or with the corrections of
 :mod:`detect.bias`: distortion (``lens`` + ``sensor``), eccentricity from the plane normal
@@ -95,7 +101,14 @@ from .conic import (
     fit_ellipse_geometric,
 )
 
-__all__ = ["RingConfig", "RingDetection", "detect_rings", "sample_bilinear", "SIGMA_FLOOR_PX"]
+__all__ = [
+    "RingConfig",
+    "RingDetection",
+    "detect_rings",
+    "dot_flat_noise",
+    "sample_bilinear",
+    "SIGMA_FLOOR_PX",
+]
 
 #: Length (px) of the inner end of an edge profile that gives the local white level.
 _LOCAL_W_LEN_PX = 1.4
@@ -152,8 +165,11 @@ class RingDetection:
     uncertainty; ``contrast`` the dot-minus-gap level in the image's units; ``quality`` in
     [0, 1]: the smallest normalised decision margin of the reading (sectors, gap, outside);
     ``image_noise`` the image's robust noise sigma (the image's units: the MAD of horizontal
-    neighbour differences / sqrt 2, what the detector's thresholds use; ``image_noise /
-    contrast`` is the relative sensor noise the calibrated sigma model uses, detect.sigma).
+    neighbour differences / sqrt 2, what the detector's thresholds use); ``dot_noise`` the
+    same on the dot's flat inside (:func:`dot_flat_noise`; 0 where too small): the larger of
+    the two over ``contrast`` is the relative noise the calibrated sigma model uses
+    (detect.sigma; the render's noise of a site's sky and ground light reaches the dot's flat
+    inside where the image's own figure does not show it).
     """
 
     target_id: int
@@ -173,6 +189,7 @@ class RingDetection:
     corrections: tuple[str, ...] = ()
     ring_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
     image_noise: float = 0.0
+    dot_noise: float = 0.0
 
     @property
     def a_px(self) -> float:
@@ -213,6 +230,32 @@ def sample_bilinear(img: np.ndarray, x: ArrayLike, y: ArrayLike) -> np.ndarray:
     top = v00 + (v01 - v00) * fx
     out = top + (v10 + (v11 - v10) * fx - top) * fy
     return np.where(ok, out, np.nan)
+
+
+def dot_flat_noise(img: np.ndarray, ellipse: tuple[float, float, float, float, float]) -> float:
+    """Noise sigma (the image's units) on a dot's flat inside: 1.4826 x the MAD of the
+    horizontal neighbour differences of the pixels (both of a pair) within 0.7 of the dot's
+    ``ellipse`` ``(cx, cy, a, b, theta)`` (px, rad), / sqrt 2; NaN with fewer than 8 pairs.
+    ``img``: 2-D (H, W)."""
+    im = np.asarray(img, np.float32)
+    cx, cy, a, b, th = ellipse
+    x0, x1 = int(max(np.floor(cx - a), 0)), int(min(np.ceil(cx + a), im.shape[1] - 2))
+    y0, y1 = int(max(np.floor(cy - a), 0)), int(min(np.ceil(cy + a), im.shape[0] - 1))
+    if x1 < x0 or y1 < y0:
+        return float("nan")
+    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+    c, s = math.cos(th), math.sin(th)
+
+    def inside(x):
+        u = (x + 0.5 - cx) * c + (yy + 0.5 - cy) * s
+        v = -(x + 0.5 - cx) * s + (yy + 0.5 - cy) * c
+        return (u / a) ** 2 + (v / b) ** 2 <= 0.49
+
+    m = inside(xx) & inside(xx + 1)
+    if m.sum() < 8:
+        return float("nan")
+    d = im[yy[m], xx[m] + 1] - im[yy[m], xx[m]]
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
 
 
 def _ellipse_points(ell, rho, t):
@@ -1358,4 +1401,5 @@ def _measure(img, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil=Fa
         corrections=applied,
         ring_points=ring_pts,
         image_noise=float(noise),
+        dot_noise=float(np.nan_to_num(dot_flat_noise(img, tuple(params)), nan=0.0)),
     )

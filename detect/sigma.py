@@ -24,7 +24,10 @@ square root is kept at least :data:`MIN_NOISE_FRACTION`), ``a >= b`` the dot ell
 semi-axes (px), ``r = sqrt(a b)`` the imaged dot radius, ``alpha = acos(b / a)`` its tilt and
 ``f`` the focal length in px (the lens's when it is known, an image set's
 ``camera_nominal.json``'s, else :data:`FOCAL_PER_WIDTH` x the image width).  ``n / C`` is the
-image's sensor noise (``RingDetection.image_noise``) over the dot's contrast: the *level
+noise over the dot's contrast, ``n`` the larger of the image's sensor noise
+(``RingDetection.image_noise``) and the noise on the dot's flat inside (``dot_noise``; issue
+14: on a site the render's noise of the sky's and the ground's light reaches the dots, 1.4-3.0
+x the image's figure on the example site (per-scene medians), 0.9-1.4 x on the presets): the *level
 noise*, the sensor noise of the pixels the edge profiles measure against the white and black
 levels, which shifts the edges of neighbouring profiles together (they share pixels) and so
 moves the centre without showing in the edge residual (measured on the own scene of issue 16:
@@ -290,10 +293,14 @@ def calibrated_axis_sigma_px(
 
 
 def relative_noise(detection: RingDetection) -> float:
-    """The image's noise sigma over the dot's contrast (unitless) of one detection: the
-    level-noise feature of the model (0 where the contrast is not positive)."""
+    """The noise over the dot's contrast (unitless) of one detection: the level-noise feature
+    of the model, the larger of the image's noise sigma and that on the dot's flat inside
+    (``image_noise``, ``dot_noise``; issue 14: on a site the render's noise of the sky's and
+    the ground's light reaches the dots where the image's own figure does not show it), over
+    the contrast (0 where the contrast is not positive)."""
     c = abs(float(detection.contrast))
-    return float(detection.image_noise) / c if c > 0 else 0.0
+    n = max(float(detection.image_noise), float(detection.dot_noise))
+    return n / c if c > 0 else 0.0
 
 
 def calibrated_sigma_px(
