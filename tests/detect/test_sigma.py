@@ -225,13 +225,17 @@ def test_a_corrected_eccentricity_leaves_the_models_term_out(brown_scene):
     np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
-def test_the_level_noise_term_uses_the_image_noise_over_the_dots_contrast(brown_scene):
+def test_the_level_noise_term_uses_the_image_or_the_dots_noise_over_the_dots_contrast(brown_scene):
     # the detector measures the image's noise (RingDetection.image_noise, one value per
     # image): with 0.02 of Gaussian noise added to the synthetic image it lies between 0.02 and
     # 1.1 x the hypot of 0.02 and the clean image's own value (its smooth background texture
     # counts as noise too; the MAD of 130 000 neighbour differences: 0.3 % standard error);
-    # the calibrated sigma carries the model's level-noise term of image_noise / contrast,
-    # in quadrature, which for these 5-15 px dots adds at least 5 % to the major axis's noise
+    # and the noise on each dot's flat inside (dot_noise): the dots are flat, so 0.02, their
+    # median within 15 % (30-500 pairs a dot, about 20 % standard error for the smallest, over
+    # 20+ dots); the calibrated sigma carries the model's level-noise term of the larger of
+    # the two over the contrast, in quadrature, which for these 5-15 px dots adds at least 4 %
+    # to the major axis's noise (4.5 % measured with the model refitted on the site scenes of
+    # issue 14, whose level term falls faster with the dot's radius; 5 % before)
     from facadebench.detect.sigma import calibrated_axis_sigma_px
 
     n_clean = detect_rings(brown_scene.image)[0].image_noise
@@ -241,6 +245,7 @@ def test_the_level_noise_term_uses_the_image_noise_over_the_dots_contrast(brown_
     assert len(dets) >= 20
     assert len({d.image_noise for d in dets}) == 1
     assert 0.02 <= dets[0].image_noise <= 1.1 * np.hypot(0.02, n_clean), (dets[0].image_noise, n_clean)
+    assert abs(np.median([d.dot_noise for d in dets]) / 0.02 - 1.0) < 0.15
     m = load_sigma_model()
     kw = dict(
         sigma_fit_px=[d.sigma_px for d in dets],
@@ -248,7 +253,7 @@ def test_the_level_noise_term_uses_the_image_noise_over_the_dots_contrast(brown_
         a_px=[d.ellipse[2] for d in dets],
         b_px=[d.ellipse[3] for d in dets],
     )
-    rel = np.array([d.image_noise / d.contrast for d in dets])
+    rel = np.array([max(d.image_noise, d.dot_noise) / d.contrast for d in dets])
     e = eccentricity_scale_px(a_px=kw["a_px"], b_px=kw["b_px"], focal_px=0.87 * noisy.shape[1])
     got = calibrated_axis_sigma_px(dets, image_width_px=noisy.shape[1])
     np.testing.assert_allclose(got, m.axis_sigma_px(**kw, eccentricity_px=e, relative_noise=rel), rtol=1e-12)
@@ -258,7 +263,7 @@ def test_the_level_noise_term_uses_the_image_noise_over_the_dots_contrast(brown_
     for j, c in enumerate((m.minor_level_noise_scale, m.major_level_noise_scale)):
         level = c * rel * r**m.level_noise_radius_exponent
         np.testing.assert_allclose(with_level[:, j] ** 2, without[:, j] ** 2 + level**2, rtol=1e-10)
-    assert np.all(with_level[:, 1] > 1.05 * without[:, 1])
+    assert np.all(with_level[:, 1] > 1.04 * without[:, 1])
 
 
 @pytest.mark.slow
