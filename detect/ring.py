@@ -483,20 +483,22 @@ def _missed_dot_tiles(img, mean, fg, explained, *, floor: float = 0.0) -> np.nda
     reaches).  All zero where there is none (an evenly lit image): the pass then finds
     nothing."""
     h, w = img.shape
-    # OpenCV's saturating uint8 arithmetic and comparisons (numpy's temporaries cost more
-    # than the rest of the pass)
-    thr = cv2.addWeighted(mean, _MISSED_DOT_RATIO, mean, 0.0, (1.0 - _MISSED_DOT_RATIO) * floor)
-    seed = cv2.bitwise_and(cv2.subtract(fg, explained), cv2.compare(img, thr, cv2.CMP_GT) // 255)
-    seed = cv2.erode(seed, np.ones((3, 3), np.uint8))  # a dot's core, not a pixel of noise
     T = _MISSED_TILE_PX
     th, tw = -(-h // T), -(-w // T)
+    tiles = np.zeros((th, tw), np.uint8)
+    # OpenCV's saturating uint8 arithmetic and comparisons (numpy's temporaries of a large
+    # image cost more than the rest of the pass)
+    seed = cv2.subtract(fg, explained)  # 1 where fg and not explained
     if cv2.countNonZero(seed) == 0:
-        return np.zeros((th, tw), np.uint8)
-    # any seed pixel per tile: a max-pool (a dilation anchored at the tile's corner, sampled)
-    pooled = cv2.dilate(
-        seed, np.ones((T, T), np.uint8), anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=0
-    )
-    tiles = np.ascontiguousarray(pooled[::T, ::T][:th, :tw])
+        return tiles
+    thr = cv2.addWeighted(mean, _MISSED_DOT_RATIO, mean, 0.0, (1.0 - _MISSED_DOT_RATIO) * floor)
+    seed = cv2.bitwise_and(seed, cv2.compare(img, thr, cv2.CMP_GT))  # 1 & 255 = 1
+    seed = cv2.erode(seed, np.ones((3, 3), np.uint8))  # a dot's core, not a pixel of noise
+    pts = cv2.findNonZero(seed)  # the cores are few: their tiles directly
+    if pts is None:
+        return tiles
+    pts = pts.reshape(-1, 2)  # (col, row)
+    tiles[pts[:, 1] // T, pts[:, 0] // T] = 1
     return cv2.dilate(tiles, np.ones((3, 3), np.uint8))
 
 
@@ -507,7 +509,8 @@ def _local_mean_foreground(img, cfg: RingConfig, noise: float, dyn: float, *, bo
     box = max(15, min(box, (min(h, w) // 2) * 2 - 1)) if min(h, w) > 16 else 15
     mean = cv2.boxFilter(img, cv2.CV_32F, (box, box), normalize=True, borderType=cv2.BORDER_REFLECT)
     offset = max(3.0 * noise, 0.25 * cfg.min_contrast * dyn)
-    return mean, (img > mean + offset).astype(np.uint8)
+    # 0 / 1 by OpenCV's comparison (numpy's temporaries of a large image cost more)
+    return mean, cv2.compare(img, cv2.add(mean, float(offset)), cv2.CMP_GT) // 255
 
 
 def _candidates_at(img, cfg: RingConfig, noise: float, dyn: float, *, box: int, a_max_px: float | None):
