@@ -435,20 +435,27 @@ def _small_candidates(img, cfg: RingConfig, noise: float, dyn: float, big, fg, e
     if cfg.max_major_px <= _SMALL_DOT_PX or not cfg.small_dot_pass:
         return []
     h, w = img.shape
-    mean, fgs = _local_mean_foreground(img, cfg, noise, dyn, box=int(3.4 * _SMALL_DOT_PX) | 1)
-    tiles = _missed_dot_tiles(img, mean, fgs, explained, floor=floor)
+    box = int(3.4 * _SMALL_DOT_PX) | 1
+    tiles = _missed_dot_tiles(img, cfg, noise, dyn, explained, floor=floor, box=box)
     if not tiles.any():
         return []
-    # the blobs of each connected group of tiles, in its own window (the components of the
-    # whole image's mask cost more than the rest of the pass)
+    # the blobs of each connected group of tiles, in its own window with a margin for the
+    # local mean (the whole image's mean, threshold and components cost more than the rest)
     T = _MISSED_TILE_PX
+    M = box // 2 + 1
     n, _, st, _ = cv2.connectedComponentsWithStats(tiles, connectivity=8, ltype=cv2.CV_32S)
     small = []
     for tx, ty, tw_, th_, _ in st[1:n]:
         x0, y0 = int(tx) * T, int(ty) * T
         x1, y1 = min(int(tx + tw_) * T, w), min(int(ty + th_) * T, h)
+        X0, Y0, X1, Y1 = max(x0 - M, 0), max(y0 - M, 0), min(x1 + M, w), min(y1 + M, h)
+        _, fgs = _local_mean_foreground(img[Y0:Y1, X0:X1], cfg, noise, dyn, box=box)
         small += _blobs(
-            fgs[y0:y1, x0:x1], cfg, a_max_px=_SMALL_DOT_PX, covered=fg[y0:y1, x0:x1], origin=(x0, y0)
+            np.ascontiguousarray(fgs[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0]),
+            cfg,
+            a_max_px=_SMALL_DOT_PX,
+            covered=fg[y0:y1, x0:x1],
+            origin=(x0, y0),
         )
     if not big:
         return small
@@ -472,33 +479,40 @@ _MISSED_TILE_PX = 32
 _MISSED_DOT_RATIO = 1.5
 
 
-def _missed_dot_tiles(img, mean, fg, explained, *, floor: float = 0.0) -> np.ndarray:
+def _missed_dot_tiles(
+    img, cfg: RingConfig, noise: float, dyn: float, explained, *, floor: float = 0.0, box: int = 27
+) -> np.ndarray:
     """(ceil(h / T), ceil(w / T)) uint8 mask of the tiles of ``T`` = :data:`_MISSED_TILE_PX`
     px where the second, small-window candidate pass can find a dot that the first missed
     (issue 14: over the whole image it cost 20 % of the detection): those holding a dot's
-    bright core (3 x 3 px) of this pass's foreground ``fg`` that is not ``explained`` (the
-    first pass's foreground and the squares of the targets it found) and stands out from the
-    small window's ``mean`` as a dot's white does (:data:`_MISSED_DOT_RATIO`, both above the
-    image's dark level ``floor``), and their neighbours (which a dot crossing a tile's border
-    reaches).  All zero where there is none (an evenly lit image): the pass then finds
-    nothing."""
+    bright core (2 x 2 px at half resolution) above the small window's mean (``box`` px) that
+    is not ``explained`` (the first pass's foreground and the squares of the targets it
+    found) and stands out from that mean as a dot's white does (:data:`_MISSED_DOT_RATIO`,
+    both above the image's dark level ``floor``), and their neighbours (which a dot crossing
+    a tile's border reaches).  Found at half resolution (a quarter of the pixels: the pass's
+    cost on an image where it finds nothing).  All zero where there is none (an evenly lit
+    image): the pass then finds nothing."""
     h, w = img.shape
     T = _MISSED_TILE_PX
     th, tw = -(-h // T), -(-w // T)
     tiles = np.zeros((th, tw), np.uint8)
+    f = 2 if min(h, w) >= 64 else 1
+    im2 = cv2.resize(img, (w // f, h // f), interpolation=cv2.INTER_AREA) if f > 1 else img
+    ex2 = explained[: (h // f) * f : f, : (w // f) * f : f] if f > 1 else explained
+    b2 = max(3, (box // f) | 1)
+    mean = cv2.boxFilter(im2, cv2.CV_32F, (b2, b2), normalize=True, borderType=cv2.BORDER_REFLECT)
+    offset = max(3.0 * noise / f, 0.25 * cfg.min_contrast * dyn)
     # OpenCV's saturating uint8 arithmetic and comparisons (numpy's temporaries of a large
     # image cost more than the rest of the pass)
-    seed = cv2.subtract(fg, explained)  # 1 where fg and not explained
-    if cv2.countNonZero(seed) == 0:
-        return tiles
+    seed = cv2.subtract(cv2.compare(im2, cv2.add(mean, float(offset)), cv2.CMP_GT) // 255, ex2)
     thr = cv2.addWeighted(mean, _MISSED_DOT_RATIO, mean, 0.0, (1.0 - _MISSED_DOT_RATIO) * floor)
-    seed = cv2.bitwise_and(seed, cv2.compare(img, thr, cv2.CMP_GT))  # 1 & 255 = 1
-    seed = cv2.erode(seed, np.ones((3, 3), np.uint8))  # a dot's core, not a pixel of noise
+    seed = cv2.bitwise_and(seed, cv2.compare(im2, thr, cv2.CMP_GT))  # 1 & 255 = 1
+    seed = cv2.erode(seed, np.ones((2, 2) if f > 1 else (3, 3), np.uint8))  # a core, not a noise pixel
     pts = cv2.findNonZero(seed)  # the cores are few: their tiles directly
     if pts is None:
         return tiles
-    pts = pts.reshape(-1, 2)  # (col, row)
-    tiles[pts[:, 1] // T, pts[:, 0] // T] = 1
+    pts = pts.reshape(-1, 2) * f  # (col, row) at full resolution
+    tiles[np.minimum(pts[:, 1] // T, th - 1), np.minimum(pts[:, 0] // T, tw - 1)] = 1
     return cv2.dilate(tiles, np.ones((3, 3), np.uint8))
 
 
