@@ -9,7 +9,7 @@ For each image size: a grid of ``--targets`` ring12 targets (dot radius 5-15 px,
 prints seconds per image and per megapixel, found / expected, the centre RMS against
 the exact truth (eccentricity-corrected from the known normals), and the **anchor**: the same
 detection without its second, small-window candidate pass (``RingConfig(small_dot_pass=False)``,
-timed in the same loop, best of ``--repeat``) and the ratio of the two, the cost of that pass
+timed in the same loop, alternately first, best of ``--repeat``) and the ratio of the two, the cost of that pass
 (issue 14), which holds better than the seconds on a loaded machine.  Timings are wall clock on
 whatever the machine gives one process (``OPENBLAS_NUM_THREADS=1``).
 
@@ -54,13 +54,16 @@ def run(width: int, height: int, n_targets: int, repeat: int = 3, seed: int = 0)
     img = sensor_noise(cv2.GaussianBlur(sc.image, (0, 0), 0.5), rng).astype(np.float32)
     best = anchor = float("inf")
     no_pass = RingConfig(small_dot_pass=False)
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        dets = detect_rings(img)
-        t1 = time.perf_counter()
-        detect_rings(img, config=no_pass)
-        best = min(best, t1 - t0)
-        anchor = min(anchor, time.perf_counter() - t1)
+    for k in range(repeat):
+        # alternate which runs first (a loaded machine favours neither)
+        for which in ("pass", "anchor") if k % 2 == 0 else ("anchor", "pass"):
+            t0 = time.perf_counter()
+            if which == "pass":
+                dets = detect_rings(img)
+                best = min(best, time.perf_counter() - t0)
+            else:
+                detect_rings(img, config=no_pass)
+                anchor = min(anchor, time.perf_counter() - t0)
     K = bias.pinhole_matrix(lens, sensor)
     cor = {d.target_id: d for d in detect_rings(img, K=K, normals=sc.normals())}
     truth = dict(zip(sc.ids(), sc.truth_px()))
