@@ -5,7 +5,8 @@
 
 1. **render** every scene of :data:`FIT_SCENES` (variants of the presets that vary the imaged
    dot radius, incidence, image noise (none at all in three), contrast, blur, spp (4-64) and
-   family; all Brown
+   family, and of the example site ``docs/examples/site.toml`` (issue 14: colour, the
+   sunsky's light, a parapet's shadow; 8-32 spp, two scales, two parapet depths); all Brown
    lenses; every scene its own seeds) into
    ``WORK/<name>`` (default ``out/sigma``; a rerun resumes);
 2. **extract**: detect every image (default options: no camera, no normals, as
