@@ -70,6 +70,7 @@ from .solver import SolverOptions, adjust
 
 __all__ = [
     "AdjustError",
+    "ap_by_body",
     "check_inputs",
     "read_camera",
     "input_hashes",
@@ -139,6 +140,103 @@ def read_camera(path: str | os.PathLike) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 # building the problem
 # --------------------------------------------------------------------------------------------
+
+
+def ap_by_body(
+    ap: str | Iterable[str] | Mapping[str, Any] | None,
+    bodies: Sequence[str],
+    *,
+    known: Sequence[str] | None = None,
+) -> dict[str, str | tuple[str, ...] | None]:
+    """The self-calibration choice of each camera body: ``{body id: choice}`` for ``bodies``
+    (the ids of the adjusted images' bodies, ``camera_nominal.json``).
+
+    ``ap``: one choice for every body (``"brown"``, ``"auto"``, ``"c,radial"``, a list of group
+    names, None), or per body: ``"cam0=brown,tele=none"`` — ``BODY=CHOICE`` items, where the
+    comma-separated items without ``=`` after one continue its group list
+    (``"cam0=c,principal_point,tele=none"``) and those before the first ``BODY=`` are the
+    choice of every body not named (``"brown,tele=none"``) — or a mapping ``{body: choice}``.
+    A per-body choice must name every body of ``bodies`` unless a choice for the others is
+    given first.  ``known``: every body id of the image set (default ``bodies``); a known body
+    without adjusted images may be named and is ignored.  :class:`AdjustError` (one line,
+    naming ``--ap``, the body and the fix) on an unknown or repeated body or a missing choice.
+    """
+    known = list(known if known is not None else bodies)
+    have = ", ".join(known)
+    default: Any = None
+    if isinstance(ap, Mapping):
+        per = {str(k): v for k, v in ap.items()}
+        default_given = False
+    elif isinstance(ap, str) and "=" in ap:
+        per, tokens, current = {}, [], None
+        for item in (t.strip() for t in ap.split(",")):
+            if not item:
+                continue
+            name, eq, value = item.partition("=")
+            if eq:
+                name, value = name.strip(), value.strip()
+                if name in per:
+                    raise AdjustError(
+                        f"--ap: body {name!r} is given twice; give each body once, e.g. {name}=none"
+                    )
+                if not value:
+                    raise AdjustError(f"--ap: body {name!r}: give a choice after '=', e.g. {name}=brown")
+                per[name], current = [value], name
+            elif current is None:
+                tokens.append(item)
+            else:
+                per[current].append(item)
+        per = {k: ",".join(v) for k, v in per.items()}
+        default_given = bool(tokens)
+        default = ",".join(tokens) if tokens else None
+    else:
+        one = ap if isinstance(ap, str) or ap is None else tuple(ap)  # an iterable read once
+        return dict.fromkeys(bodies, one)
+    for name in per:
+        if name not in known:
+            raise AdjustError(
+                f"--ap: body {name!r} is not a camera body of these images ({have}); "
+                f"name one of them, e.g. --ap {known[0]}=brown"
+            )
+    out: dict[str, str | tuple[str, ...] | None] = {}
+    for b in bodies:
+        if b in per:
+            v = per[b]
+            out[b] = v if isinstance(v, str) or v is None else tuple(v)
+        elif default_given:
+            out[b] = default
+        else:
+            raise AdjustError(
+                f"--ap: body {b!r} has no choice; add {b}=CHOICE or give the other bodies' choice first "
+                f"(e.g. --ap none,{next(iter(per), b)}=brown)"
+            )
+    return out
+
+
+def _per_body(ap: object) -> bool:
+    """Whether an ``ap`` choice is given per body (a mapping, or ``BODY=CHOICE`` items)."""
+    return isinstance(ap, Mapping) or (isinstance(ap, str) and "=" in ap)
+
+
+def _ap_prior_by_body(
+    ap_prior: Mapping[str, float] | None, bodies: Sequence[str], *, known: Sequence[str]
+) -> dict[str, dict[str, float]]:
+    """``--ap-sigma``'s ``{NAME: σ}`` for every body and ``{BODY:NAME: σ}`` for one body ->
+    ``{body id: {NAME: σ}}`` (the body's own entries after the common ones)."""
+    common = {k: v for k, v in (ap_prior or {}).items() if ":" not in k}
+    out = {b: dict(common) for b in bodies}
+    for key, v in (ap_prior or {}).items():
+        if ":" not in key:
+            continue
+        body, _, name = (t.strip() for t in key.partition(":"))
+        if body not in known:
+            raise AdjustError(
+                f"--ap-sigma: body {body!r} (in {key!r}) is not a camera body of these images "
+                f"({', '.join(known)}); use BODY:NAME=σ with one of them"
+            )
+        if body in out:
+            out[body][name] = v
+    return out
 
 
 def _split_names(images) -> list[str] | None:
@@ -264,8 +362,10 @@ def build_problem(
 ) -> tuple[Problem, dict[str, Any]]:
     """Read the inputs of ``directory`` and build the :class:`Problem` with initial values.
 
+    ``ap``: the self-calibration choice, for every body or per body (:func:`ap_by_body`);
     ``ap_prior``: ``{parameter or group: σ}`` a-priori σ on camera parameters, applied after the
-    camera file's ``sigma``.  ``camera``: a camera file to start from instead of
+    camera file's ``sigma`` (``{"BODY:NAME": σ}``: that body's only).  ``info["ap_by_camera"]``
+    is ``{body id: choice}`` of the problem's cameras, in their order.  ``camera``: a camera file to start from instead of
     ``directory/camera_nominal.json`` (e.g. another lens model's printed prior: the distortion
     study; the image set's own file is still checked).  Returns ``(problem, info)`` with ``info`` describing the inputs
     (files, control ids, initial-value log).  Raises :class:`AdjustError`; the inputs are first
@@ -343,10 +443,18 @@ def build_problem(
     cov_px2 = obs.covariance_px2()[sel]  # NaN rows: isotropic sigma_px
 
     # the cameras (one per body) and the self-calibration choice of each
-    try:
-        sigs = [ap_sigma(c.lens, ap, weighted={**c.sigma, **(ap_prior or {})}) for c in cams]
-    except ValueError as e:
-        raise AdjustError(f"ap: {e}") from None
+    known = list(cam_set.cameras)
+    choice = ap_by_body(ap, bodies, known=known)
+    prior = _ap_prior_by_body(ap_prior, bodies, known=known)
+    per_body = _per_body(ap)
+    sigs = []
+    for b, c in zip(bodies, cams):
+        try:
+            sigs.append(ap_sigma(c.lens, choice[b], weighted={**c.sigma, **prior[b]}))
+        except ValueError as e:
+            if per_body or len(bodies) > 1:
+                raise AdjustError(f"--ap: body {b!r} ({c.lens.name} lens): {e}") from None
+            raise AdjustError(f"ap: {e}") from None
     cameras = tuple(
         Camera(lens=c.lens, sensor=c.sensor, sigma=sig, name=c.name) for c, sig in zip(cams, sigs)
     )
@@ -405,7 +513,10 @@ def build_problem(
         "control_points": str(cp_path) if cp is not None else None,
         "sha256": input_hashes(d, control=control, control_points=cp_path if cp is not None else None),
         "control_ids": [int(i) for i in ids[np.isfinite(psig).any(axis=1)]] if cp is not None else [],
-        "ap": ap if isinstance(ap, str) or ap is None else list(ap),
+        "ap": ap
+        if isinstance(ap, str) or ap is None
+        else (dict(ap) if isinstance(ap, Mapping) else list(ap)),
+        "ap_by_camera": {b: v if isinstance(v, str) or v is None else list(v) for b, v in choice.items()},
         "ap_sigma": {k: float(v) for k, v in (ap_prior or {}).items()},
         "datum": datum,
         "initial_values": list(iv.log),
@@ -479,11 +590,15 @@ def _adjustment_json(res, info) -> str:
     d["inputs"] = {k: v for k, v in info.items() if k != "eccentricity"}
     d["eccentricity"] = info.get("eccentricity", {"applied": False})
     cams = []
+    choices = list((info.get("ap_by_camera") or {}).items())
     for c, cam in enumerate(pr.cameras):
         free = [k for k, t in enumerate(cam.treatment) if t != "fixed"]
         R = res.camera_correlation(c)
+        body, choice = choices[c] if c < len(choices) else (None, info.get("ap"))
         cams.append(
             {
+                "id": body,
+                "ap": choice,
                 "name": cam.name,
                 "model": cam.lens.name,
                 "sensor": {
@@ -533,13 +648,30 @@ def _adjustment_json(res, info) -> str:
     return json.dumps(_json_safe(d), indent=2, ensure_ascii=False) + "\n"
 
 
+def _ap_text(ap: object) -> object:
+    """The ``ap`` choice as given, a per-body mapping as its command-line form (``cam0=brown,tele=none``)."""
+    if isinstance(ap, Mapping):
+        return ",".join(f"{k}={v if isinstance(v, str) or v is None else ','.join(v)}" for k, v in ap.items())
+    return ap
+
+
+def _cameras_phrase(pr: Problem, info: Mapping[str, Any]) -> str:
+    """``camera *NAME*`` (one camera: as before), ``2 camera bodies: cam0 *NAME*, tele *NAME*``."""
+    if len(pr.cameras) == 1:
+        return f"camera *{info['camera']}*"
+    ids = list(info.get("ap_by_camera") or {})
+    return f"{len(pr.cameras)} camera bodies: " + ", ".join(
+        f"{cid} *{cam.name}*" for cid, cam in zip(ids, pr.cameras)
+    )
+
+
 def _report_md(res, info) -> str:
     pr = res.problem
     L = []
     L.append("# Bundle adjustment report\n")
     L.append(
         f"Folder `{info['directory']}`; images {', '.join(info['images'])}; datum **{pr.datum}**; "
-        f"self-calibration `{info['ap']}`; camera *{info['camera']}*.\n"
+        f"self-calibration `{_ap_text(info['ap'])}`; {_cameras_phrase(pr, info)}.\n"
     )
     ch = res.chi2
     L.append("## Summary\n")
@@ -568,8 +700,13 @@ def _report_md(res, info) -> str:
         )
     L.append(f"| flagged observations (\\|w\\| > {res.critical_w:g}) | {int(np.sum(res.flagged))} |")
     L.append(f"| time | {res.elapsed_s:.2f} s |\n")
+    choices = list((info.get("ap_by_camera") or {}).items())
     for c, cam in enumerate(pr.cameras):
         L.append(f"## Camera {cam.name} ({cam.lens.name})\n")
+        if len(pr.cameras) > 1 or _per_body(info.get("ap")):  # a one-body report is unchanged
+            body, choice = choices[c]
+            text = choice if isinstance(choice, str) or choice is None else ",".join(choice)
+            L.append(f"Body `{body}`; self-calibration `{text or 'none'}`.\n")
         L.append(
             "| parameter | treatment | nominal | estimate | σ | t | significant |\n|---|---|---|---|---|---|---|"
         )
@@ -620,9 +757,14 @@ def _report_md(res, info) -> str:
         L.append("")
     if res.ap_removals:
         L.append("## Self-calibration `auto`: parameters removed (one at a time, re-adjusted each time)\n")
-        L.append("| # | parameter | reason |\n|---|---|---|")
-        for k, r in enumerate(res.ap_removals, start=1):
-            L.append(f"| {k} | {r['parameter']} | {r['reason']} |")
+        if len(pr.cameras) > 1:  # several bodies: each removal's camera
+            L.append("| # | camera | parameter | reason |\n|---|---|---|---|")
+            for k, r in enumerate(res.ap_removals, start=1):
+                L.append(f"| {k} | {r['camera']} | {r['parameter']} | {r['reason']} |")
+        else:
+            L.append("| # | parameter | reason |\n|---|---|---|")
+            for k, r in enumerate(res.ap_removals, start=1):
+                L.append(f"| {k} | {r['parameter']} | {r['reason']} |")
         L.append("")
     if res.warnings:
         L.append("## Warnings\n")
@@ -696,9 +838,12 @@ def run_adjustment(
     (default ``directory/survey/control_points.csv``; all its points, or with ``control`` the
     case's points from it, e.g. another survey of the same targets).  ``ap``: ``none``,
     ``brown``, ``brown_full``, ``opencv``, ``all``, ``auto`` (the model's ``auto_groups``,
-    weak parameters removed one at a time: :func:`adjust.selfcal.adjust_auto`) or group names.
+    weak parameters removed one at a time: :func:`adjust.selfcal.adjust_auto`) or group names,
+    for every camera body; or per body, ``"cam0=brown,tele=none"`` or ``{body: choice}``
+    (:func:`ap_by_body`; ``BODY=auto`` searches only that body's parameters).
     ``ap_sigma``: ``{parameter or group: σ}``, weak a-priori σ on those parameters (weighted
-    observations of their nominal values; after the camera file's ``sigma``).  ``datum``: ``control`` or
+    observations of their nominal values; after the camera file's ``sigma``); a key
+    ``"BODY:NAME"`` applies to that body only.  ``datum``: ``control`` or
     ``free``.  ``out``: output folder (default ``directory/adjustment``).  ``progress``:
     called with one-line messages.  ``accept_changed``: use input files that differ from the
     image set's records (:func:`check_inputs`).  ``eccentricity``: after the adjustment, correct
@@ -730,11 +875,14 @@ def run_adjustment(
         opts = dataclasses.replace(
             opts, progress=lambda it, cost, lam: say(f"iteration {it}: vᵀPv = {2 * cost:.6g}, λ = {lam:.1e}")
         )
-    if ap == "auto":
+    auto = [c for c, v in enumerate(info["ap_by_camera"].values()) if v == "auto"]
+    if auto:  # --ap auto (for every body, or per body: only those bodies' parameters are searched)
         from .selfcal import adjust_auto
 
+        searched = None if len(auto) == len(problem.cameras) else auto
+
         def solve(p):
-            return adjust_auto(p, opts)
+            return adjust_auto(p, opts, cameras=searched)
     else:
 
         def solve(p):
@@ -743,7 +891,8 @@ def run_adjustment(
     dot_radius_m = _dot_radius_m(Path(directory)) if eccentricity else None
     res = solve(problem)
     for r in res.ap_removals:
-        say(f"ap auto: {r['parameter']} removed ({r['reason']})")
+        what = f"{r['parameter']} of camera {r['camera']!r}" if len(problem.cameras) > 1 else r["parameter"]
+        say(f"ap auto: {what} removed ({r['reason']})")
     out = Path(out) if out is not None else Path(directory) / "adjustment"
     if res.ok and eccentricity:
         from .eccentricity import adjust_with_eccentricity

@@ -34,6 +34,7 @@ from facadebench.scenes.scene import Camera, Scene, load_scene, parse_scene, sce
 
 if TYPE_CHECKING:
     from facadebench.camera import LensModel, Sensor
+    from facadebench.study.distortion_stats import GridTruth
     from facadebench.study.executor import Executor
 
 __all__ = [
@@ -57,6 +58,7 @@ __all__ = [
     "distortion_job",
     "fit_floor_rms_px",
     "judge_rows",
+    "NOT_CONVERGED",
     "run_distortion_study",
 ]
 
@@ -408,8 +410,10 @@ def covers(model: str, truth: LensModel, sensor: Sensor) -> bool:
 
 #: the version of the fit's evaluation, part of every job's key: a rerun after a change of the
 #: statistics or the verdict (2: the F test of the residual pattern, the measured noise, the
-#: removals of a singular system) redoes the fits instead of reusing their rows
-EVALUATION_VERSION = 2
+#: removals of a singular system; 3: a fit that does not converge is a row, inadequate; 4–6:
+#: proj_diff and the floor at the working distance, the non-central floor) redoes the fits
+#: instead of reusing their rows
+EVALUATION_VERSION = 6
 
 
 def _sha(path: Path) -> str | None:
@@ -477,11 +481,74 @@ def distortion_job(job: dict[str, Any]) -> dict[str, Any]:
 
     try:
         row = _evaluate_fit(job, out)
-    except (AdjustError, LensInverseError, EvaluateError, ValueError, np.linalg.LinAlgError) as e:
+    except AdjustError as e:
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        cause = _failure_cause(out / "adjustment")
+        if str(cause.get("stop_rule", "")).startswith("did not converge"):
+            # a model whose adjustment does not converge on these images is a result: a row of
+            # the matrix, inadequate with that reason (docs/distortion.md, "The verdict rule")
+            row = _not_converged_row(job, reason)
+        else:
+            row = _fail(job, reason)
+    except (LensInverseError, EvaluateError, ValueError, np.linalg.LinAlgError) as e:
         # an expected failure of one fit is a result with its reason (one line)
         row = _fail(job, str(e).splitlines()[0] if str(e) else type(e).__name__)
     atomic_write_json(out / "row.json", {"key": key, "row": row})
     return row
+
+
+#: the verdict of a fit whose adjustment does not converge (docs/distortion.md): its reason follows
+NOT_CONVERGED = "inadequate: no convergence"
+
+
+def _not_converged_row(job: dict, reason: str) -> dict:
+    """The row of a (truth, model) whose adjustment does not converge (the stop rule of
+    ``adjust``, its reason naming the most correlated pair): ``n_params`` the candidate's free
+    set, ``n_images`` and ``n_observations`` the image points given to the adjustment,
+    ``fit_floor_rms_px`` (noise-free, no adjustment needed), every other statistic NaN (none
+    of the last iterate's — σ0, ``pattern_p``, the projection difference — is a solution's:
+    not meaningful), the verdict :data:`NOT_CONVERGED` with the reason."""
+    from facadebench.formats.observations import read_observations
+
+    imageset = Path(job["imageset"])
+    scene = load_scene(str(imageset / "scene.toml"))
+    lens = model_prior(job["lens_model"], focal_mm=scene.camera.nominal_focal_mm, sensor=scene.camera.sensor)
+    names: list[str] = []
+    for g in job["groups"]:
+        names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+    obs = read_observations(imageset / "observations.csv")
+    why = reason.removeprefix("adjustment failed: ")
+    row: dict[str, Any] = {c: math.nan for c in RESULT_COLUMNS}
+    row.update(
+        truth_lens=job["truth_lens"],
+        model=job["model"],
+        ok=True,
+        converged=False,
+        reason=reason,
+        n_params=len(names),
+        n_images=len(set(obs.image)),
+        n_observations=len(obs.image),
+        insignificant_params="—",
+        # the noise-free floor needs no adjustment: whether the model could follow the truth at all
+        fit_floor_rms_px=_floor_on_sensor(job["lens_model"], tuple(names), scene),
+        verdict=f"{NOT_CONVERGED} ({why}; the last iterate's statistics are not a solution's)",
+        ap_removals=[],
+    )
+    return row
+
+
+def _floor_on_sensor(model: str, names: tuple[str, ...], scene: Scene) -> float:
+    """:func:`fit_floor_rms_px` of ``model`` with ``names`` free against the scene's lens on the
+    sensor grid of the projection difference (:func:`~.distortion_stats.sensor_grid`)."""
+    from facadebench.study.distortion_stats import sensor_grid
+
+    truth, sensor = scene.camera.lens, scene.camera.sensor
+    g = sensor_grid(sensor)
+    rays = truth.unproject(g, sensor=sensor, on_failure="nan")
+    ok = np.all(np.isfinite(rays), axis=1)
+    return fit_floor_rms_px(
+        model, names, pixels=g[ok], rays=rays[ok], sensor=sensor, focal_mm=scene.camera.nominal_focal_mm
+    )
 
 
 def _start_camera(job: dict, imageset: Path, truth_scene_: Scene, out: Path) -> Path:
@@ -541,21 +608,27 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     pix = obs.pixel[idx]
     sigma_px = float(np.median(obs.sigma_px))  # the detector's σ of the images: the noise level
 
-    # the lens against the truth: sensor, observed hull, predicted σ; the noise-free floor
-    pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov)
-    rays = truth.unproject(pd.pixels, sensor=sensor, on_failure="nan")
-    ok = np.all(np.isfinite(rays), axis=1)
+    # the lens against the truth at the network's working distance (a real lens is not
+    # central: the truth's image of each grid ray's point there, as truth/image_points.csv
+    # images it): sensor, observed hull, predicted σ; the noise-free floor on the same points
+    grid = working_grid(imageset, truth, sensor=sensor)
+    pd = ds.proj_diff(fitted, truth, sensor=sensor, observed_px=pix, cov=cov, grid=grid)
+    rays = grid.points_m if grid.rays is None else grid.rays  # each point's direction
+    ok = np.all(np.isfinite(rays), axis=1) & np.all(np.isfinite(grid.image_px), axis=1)
     # the noise-free floor: the continuation of `facadebench lens` (preset by preset, each from
     # the previous: a direct fit of rational / fisheye terms can stall), with the same freedom
     # as proj_diff (the implied rotation), on the same grid: floor ≤ proj_diff_rms_px
     floor = fit_floor_rms_px(
         job["lens_model"],
         tuple(free["ap"]),  # the free set as fitted (less a singular system's removals)
-        pixels=pd.pixels[ok],
+        pixels=grid.image_px[ok],
         rays=rays[ok],
         sensor=sensor,
         focal_mm=scene.camera.nominal_focal_mm,
     )
+    # the non-central floor: the same model and every orientation fitted to the network's own
+    # noise-free truth image points (what no central model can follow at several distances)
+    nc_floor, nc_sigma0 = noncentral_floor(res, imageset)
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy up to a
     # common factor, which judge_rows takes from the truth's best fit (σ0 of the fit of smallest
@@ -594,6 +667,9 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "proj_diff_hull_rms_px": pd.hull_rms_px,
         "proj_diff_hull_max_px": pd.hull_max_px,
         "fit_floor_rms_px": floor,
+        "noncentral_floor_rms_px": nc_floor,
+        # beside results.csv: the noise-free fit's σ0 (its share of this fit's σ0²)
+        "noncentral_sigma0": nc_sigma0,
         # judged per truth against the truth's measured noise (judge_rows): until then, this
         # fit's own F test
         "pattern_p": pt.p,
@@ -616,6 +692,7 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "proj_diff_sigma_px": pd.sigma_px,
         "proj_diff_hull_sigma_px": pd.hull_sigma_px,
         "implied_rotation_deg": float(np.degrees(np.linalg.norm(pd.implied_rotation_rad))),
+        "proj_diff_distance_m": pd.distance_m,
     }
     _write_detail(out, res, pd, fitted, truth, sensor)
     return row
@@ -623,20 +700,38 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
 
 def judge_rows(rows: list[dict]) -> list[dict]:
     """The rows with ``pattern_p``, the measured noise and the ``verdict`` of the study's rule
-    (docs/distortion.md, "The verdict rule"), judged per truth lens: the truth's noise is
-    measured by the σ0 of its best fit (the smallest σ0 among its fits: the residuals nearest
-    to pure noise; ``noise_model``, ``noise_scale`` = that σ0 with its redundancy as degrees
-    of freedom, ``noise_px`` = σ0 × the detector's median σ); each fit's pattern statistic is
-    tested against that scale (:func:`~facadebench.study.distortion_stats.pattern_p_against`),
-    and the verdict's noise σ is ``noise_px``.  Pure: the rows read from ``row.json`` are
+    (docs/distortion.md, "The verdict rule"), judged per truth lens.
+
+    The truth's **non-centrality** (``truth_noncentral_px``, ``truth_noncentral_model``,
+    ``truth_noncentral_sigma0``): the smallest ``noncentral_floor_rms_px`` among its fits (what
+    no central candidate escapes on the network's noise-free truth image points) and that
+    noise-free fit's σ0.  The truth's **noise** is measured by the σ0 of its best fit (the
+    smallest σ0 among its fits: the residuals nearest to pure noise; ``noise_model``,
+    ``noise_scale_fit``), ``noise_scale`` = that σ0, or where the truth is not central at that
+    noise (``truth_noncentral_px`` ≥ :data:`PROJ_DIFF_FRACTION` × σ0 × the best fit's
+    ``sigma_px``) √(σ0² − ``truth_noncentral_sigma0``²) (σ0² of a fit is about the noise's
+    share plus its noise-free misfit's: the part no central model escapes is not noise), with
+    the best fit's redundancy as degrees of freedom; ``noise_px`` = ``noise_scale`` × the detector's median σ.  Each fit's
+    pattern statistic is tested against that scale
+    (:func:`~facadebench.study.distortion_stats.pattern_p_against`), and the verdict's noise σ
+    is ``noise_px``, its non-centrality the truth's.  Pure: the rows read from ``row.json`` are
     judged again on every run."""
     from facadebench.study import distortion_stats as ds
+    from facadebench.study.distortion_stats import PROJ_DIFF_FRACTION
 
     best: dict[str, dict] = {}
+    central: dict[str, dict] = {}
     for r in rows:
         t = r["truth_lens"]
         if math.isfinite(r["sigma0"]) and (t not in best or r["sigma0"] < best[t]["sigma0"]):
             best[t] = r
+        nc = r.get("noncentral_floor_rms_px")
+        if (
+            nc is not None
+            and math.isfinite(nc)
+            and (t not in central or nc < central[t]["noncentral_floor_rms_px"])
+        ):
+            central[t] = r
     out = []
     for r in rows:
         ref = best.get(r["truth_lens"])
@@ -644,10 +739,24 @@ def judge_rows(rows: list[dict]) -> list[dict]:
         if ref is None or "pattern_statistic" not in r:
             out.append(r)
             continue
-        k, dof = float(ref["sigma0"]), float(ref.get("redundancy", math.inf))
+        nc_ref = central.get(r["truth_lens"])
+        nc_px = float(nc_ref["noncentral_floor_rms_px"]) if nc_ref else math.nan
+        nc_s0 = float(nc_ref.get("noncentral_sigma0", 0.0)) if nc_ref else 0.0
+        nc_s0 = nc_s0 if math.isfinite(nc_s0) else 0.0
+        k_fit, dof = float(ref["sigma0"]), float(ref.get("redundancy", math.inf))
+        # where the truth is not central at the best fit's noise (condition 4 of the rule), the
+        # part of σ0² no central model escapes is not noise: the noise is what remains
+        noncentral = math.isfinite(nc_px) and not (
+            nc_px < PROJ_DIFF_FRACTION * k_fit * float(ref["sigma_px"])
+        )
+        k = math.sqrt(k_fit**2 - nc_s0**2) if noncentral and k_fit > nc_s0 else k_fit
         r["noise_model"] = ref["model"]
+        r["noise_scale_fit"] = k_fit
         r["noise_scale"] = k
         r["noise_px"] = k * float(r["sigma_px"])
+        r["truth_noncentral_px"] = nc_px
+        r["truth_noncentral_model"] = nc_ref["model"] if nc_ref else None
+        r["truth_noncentral_sigma0"] = nc_s0
         r["pattern_p"] = ds.pattern_p_against(
             float(r["pattern_statistic"]), int(r["pattern_rank"]), noise_scale=k, noise_dof=dof
         )
@@ -657,6 +766,7 @@ def judge_rows(rows: list[dict]) -> list[dict]:
             proj_diff_sigma_px=r["proj_diff_sigma_px"],
             fit_floor_rms_px=r["fit_floor_rms_px"],
             sigma_px=r["noise_px"],
+            noncentral_floor_rms_px=nc_px,
         )
         out.append(r)
     return out
@@ -734,6 +844,126 @@ def fit_floor_rms_px(
     return float(np.sqrt(np.nanmean(np.sum(err**2, axis=1))))
 
 
+def working_distance_m(imageset: Path) -> float:
+    """The network's working distance (m): the median distance from the projection centre
+    (``range_m`` of ``truth/image_points.csv``) of the target centres ``observations.csv``
+    observes, every image of the set; inf for an image set without observations."""
+    from facadebench.formats.image_points import read_image_points
+    from facadebench.formats.observations import read_observations
+    from facadebench.study.evaluate import check_truth_file
+
+    check_truth_file(imageset, "image_points.csv")
+    ip = read_image_points(Path(imageset) / "truth" / "image_points.csv")
+    obs = read_observations(Path(imageset) / "observations.csv")
+    rng = {(im, int(t)): float(r) for im, t, r in zip(ip.image, ip.target_id, ip.range_m)}
+    d = [rng[k] for k in zip(obs.image, (int(t) for t in obs.target_id)) if k in rng]
+    return float(np.median(d)) if d else math.inf
+
+
+def working_grid(imageset: Path, truth: LensModel, *, sensor: Sensor) -> GridTruth:
+    """The truth's images of the proj_diff grid's points at :func:`working_distance_m`
+    (:func:`facadebench.study.distortion_stats.truth_grid`), kept beside the image set
+    (``<truth>/working_grid.npz``, keyed by the SHA-256 of its scene.toml, the distance and
+    the grid: the energy centroids of a traced truth's 2501 points take seconds, and every fit
+    of the truth compares with the same); written atomically, recomputed when the key differs."""
+    import io
+
+    from facadebench.scenes.io import atomic_write_bytes
+    from facadebench.study import distortion_stats as ds
+
+    imageset = Path(imageset)
+    dist = working_distance_m(imageset)
+    key = json.dumps(
+        {"scene": _sha(imageset / "scene.toml"), "distance_m": dist, "columns": 61, "version": 2}
+    )
+    path = imageset.parent / "working_grid.npz"
+    try:
+        with np.load(path) as z:
+            if str(z["key"]) == key:
+                return ds.GridTruth(
+                    grid_px=z["grid_px"],
+                    points_m=z["points_m"],
+                    image_px=z["image_px"],
+                    distance_m=dist,
+                    rays=z["rays"],
+                )
+    except (OSError, KeyError, ValueError):
+        pass
+    g = ds.truth_grid(truth, sensor=sensor, distance_m=dist, columns=61)
+    buf = io.BytesIO()
+    np.savez(buf, key=np.array(key), grid_px=g.grid_px, points_m=g.points_m, image_px=g.image_px, rays=g.rays)
+    atomic_write_bytes(path, buf.getvalue())
+    return g
+
+
+def noncentral_floor(res: Any, imageset: Path) -> tuple[float, float]:
+    """The non-central floor: ``(rms_px, sigma0)``, the adjustment ``res``'s problem (its model, free set,
+    a-priori σ, images and points) adjusted again, from ``res``'s solution, to the image set's
+    noise-free truth image points (``truth/image_points.csv``: each observed target centre's
+    image as the truth lens forms it, at its own distance) with the control points at their
+    true coordinates (``truth/targets.csv``): the RMS length of its reprojection residuals (px)
+    and its σ0 (the same weights and redundancy as ``res``: ``res``'s σ0² is about the noise's
+    share plus this σ0²).  The best the central model can do on the network's own object points without noise: 0
+    (to rounding) for a truth of the model, and for a truth that is not central the part of
+    its images that no single central camera follows at the network's several distances.
+    NaN where that adjustment fails."""
+    nan = (math.nan, math.nan)
+    from facadebench.adjust.solver import AdjustmentFailure, SolverOptions, adjust
+    from facadebench.study.evaluate import read_truth_image_points, read_truth_targets
+
+    prob = res.problem
+    truth_ip = read_truth_image_points(imageset)
+    names = prob.images.names
+    ids = prob.points.ids
+    o = prob.observations
+    pix = np.array(
+        [
+            truth_ip.get((names[i], int(ids[k])), (math.nan, math.nan, False))[:2]
+            for i, k in zip(o.image, o.point)
+        ],
+        float,
+    ).reshape(-1, 2)
+    keep = np.all(np.isfinite(pix), axis=1)
+    tt = read_truth_targets(imageset)
+    true_xyz = {int(t): x for t, x in zip(tt.ids, tt.xyz_m)}
+    pts = prob.points
+    observed = None
+    if pts.observed is not None:
+        observed = np.array(
+            [
+                true_xyz.get(int(t), np.full(3, np.nan)) if np.all(np.isfinite(c)) else c
+                for t, c in zip(ids, pts.observed)
+            ]
+        )
+    start_xyz = np.where(np.isfinite(res.xyz), res.xyz, pts.xyz)
+    cov = None if o.covariance_px2 is None else np.asarray(o.covariance_px2)[keep]
+    problem = dataclasses.replace(
+        prob,
+        observations=dataclasses.replace(
+            o,
+            image=o.image[keep],
+            point=o.point[keep],
+            pixel=pix[keep],
+            sigma_px=o.sigma_px[keep],
+            covariance_px2=cov,
+        ),
+        images=dataclasses.replace(prob.images, X0=res.eo[:, :3], opk=res.eo[:, 3:]),
+        cameras=tuple(dataclasses.replace(c, lens=lens) for c, lens in zip(prob.cameras, res.lenses)),
+        points=dataclasses.replace(pts, xyz=start_xyz, observed=observed),
+    )
+    try:
+        nf = adjust(problem, SolverOptions(weak="drop"))
+    except (AdjustmentFailure, ValueError, np.linalg.LinAlgError):
+        return nan
+    if not nf.ok or nf.reprojection_px is None or not len(nf.reprojection_px):
+        return nan
+    v = np.asarray(nf.reprojection_px, float)
+    v = v[np.all(np.isfinite(v), axis=1)]
+    if not len(v):
+        return nan
+    return float(np.sqrt(np.mean(np.sum(v**2, axis=1)))), float(nf.sigma0)
+
+
 def _cross_validate(job: dict, res, fit, out: Path, *, sensor) -> float:
     """Cross-validation by images (docs/distortion.md): for each fold, adjust without its
     images; resect each held-out image from its control points only, the fold's fitted lens
@@ -807,7 +1037,7 @@ def _write_detail(out: Path, res, pd, fitted, truth, sensor) -> None:
         image=obs.image[idx],
         pixel=obs.pixel[idx],
         residual=res.reprojection_px,
-        grid=pd.pixels,
+        grid=pd.grid_px,  # the regular grid (the map); the diff is at the truth's image of its points
         diff=pd.diff_px,
         theta_deg=np.degrees(theta),
         truth_distortion_px=rt - ideal,

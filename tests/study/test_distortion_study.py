@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 
 import pytest
 import scipy.stats
@@ -137,7 +138,10 @@ def test_k1k2_on_the_traced_wide_angle_is_judged_at_the_noise_of_the_images(wide
     noise σ of these images (0.022 px measured), and 180 image points cannot show a pattern of
     that size (a cell mean's standard error is ~0.008 px).  Before issue 12's pupil ellipse
     and F test it came out inadequate by pattern_p = 0.003 alone: the render's Monte Carlo
-    noise, 1.5-1.8 x the detector's σ, read as a pattern (docs/distortion.md)."""
+    noise, 1.5-1.8 x the detector's σ, read as a pattern (docs/distortion.md).  No --quick
+    setting within its budget makes the pattern see K1-K2's misfit (the design's full field,
+    64 spp, 9 x 6 targets: pattern_p 0.87; docs/distortion.md "K1-K2 on the traced
+    wide-angle: what --quick can show"): this test asserts what the physics gives."""
     out, res = wide
     assert not res.failures
     k1k2, full = (
@@ -163,6 +167,23 @@ def test_noise_only_adds_to_the_fit_floor(study):
     for r in _rows(out):
         # the noise-free fit on the same grid is the least-squares best of the model there
         assert float(r["fit_floor_rms_px"]) <= float(r["proj_diff_rms_px"]), r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("truth,model", [("brown", "brown-k1k3p1p2"), ("opencv", "opencv-8")])
+def test_a_central_truth_has_no_noncentral_floor_and_is_compared_at_the_working_distance(study, truth, model):
+    out, _ = study
+    r = _detail(out, truth, model)
+    # the model of a central truth fitted to the network's noise-free truth image points: the
+    # residuals vanish but for opencv-8's weak a-priori σ of 1 on k4–k6, which holds the
+    # rational terms 0.2–0.4 from 0 (measured 4e-5 px); far below the noise (0.01 px)
+    assert r["noncentral_floor_rms_px"] < 1e-4
+    assert r["truth_noncentral_px"] <= r["noncentral_floor_rms_px"]
+    # and the noise is the best fit's σ0 itself (the truth is central at this noise)
+    assert r["noise_scale"] == r["noise_scale_fit"]
+    # the working distance: the median of the observed targets' distances on the quick
+    # network (stations at ~6 m, the near ring at 0.6 × that)
+    assert 3.0 < r["proj_diff_distance_m"] < 7.0
 
 
 @pytest.mark.slow
@@ -239,3 +260,45 @@ def test_the_report_states_each_truth_lens(study):
     # the paper camera's Brown lens, as its image set's scene.toml holds it (c = 20.35 mm)
     assert "- `brown`: `brown` lens; [params] c_mm 20.35" in text
     assert "- `opencv`: `opencv` lens; [params]" in text and "k4 0.2" in text
+
+
+# the traced fisheye (fisheye-10mm as designed: 74.8° at the corners of the quick sensor, f/8,
+# focused on the network), a perspective model without and with the rational terms; --quick's
+# 16 spp, 2 folds
+FISHEYE = DistortionConfig(
+    scene="quick", truths=("fisheye-10mm",), models=("opencv-5", "opencv-8"), spp=16, folds=2
+)
+
+
+@pytest.fixture(scope="module")
+def fisheye(tmp_path_factory):
+    out = tmp_path_factory.mktemp("distortion_fisheye")
+    with LocalExecutor(2) as ex:
+        res = run_distortion_study(FISHEYE, out, progress=False, executor=ex)
+    return out, res
+
+
+@pytest.mark.slow
+def test_a_perspective_model_on_the_fisheye_is_inadequate_and_a_fit_that_does_not_converge_is_a_row(fisheye):
+    """Issue 12: "a perspective model on the fisheye is inadequate, and pattern_p says so".
+    opencv-5 converges and its residual pattern says so.  opencv-8 does not converge on these
+    images (k1 and k4 correlated +1.0000: the rational terms' valley; on synthetic observations
+    of this network 400 iterations do not end it either): that is a result, a row of the matrix inadequate with the reason, not a listed
+    failure; its last iterate is no solution, so it has no pattern_p (NaN, not a number that
+    would look like a test)."""
+    out, res = fisheye
+    assert not res.failures
+    rows = {r["model"]: r for r in _rows(out)}
+    assert set(rows) == set(FISHEYE.models)
+    o5 = _detail(out, "fisheye-10mm", "opencv-5")
+    assert o5["verdict"].startswith("inadequate") and "pattern" in o5["verdict"]
+    assert o5["pattern_p"] < 0.01
+    o8 = rows["opencv-8"]
+    assert o8["verdict"].startswith("inadequate: no convergence (did not converge")
+    assert "k4" in o8["verdict"]
+    assert math.isnan(o8["pattern_p"]) and math.isnan(o8["sigma0"]) and math.isnan(o8["proj_diff_rms_px"])
+    # the noise-free floor needs no adjustment: the rational model can follow the fisheye's
+    # projection over the sensor far better than opencv-5 (no rational terms) can
+    assert o8["fit_floor_rms_px"] < o5["fit_floor_rms_px"]
+    assert o8["n_params"] == 12 and o8["n_images"] == 9 and o8["n_observations"] > 0
+    assert "inadequate** (does not converge)" in (out / "report.md").read_text()
