@@ -673,7 +673,7 @@ def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None
     vals = sample_bilinear(img, px, py)
     if light is not None:
         lc, lg = light
-        vals = vals / (1.0 + (px - lc[0]) * lg[0] + (py - lc[1]) * lg[1])
+        vals = vals / np.clip(1.0 + (px - lc[0]) * lg[0] + (py - lc[1]) * lg[1], 0.2, 5.0)
     wl = np.broadcast_to(W(p)[:, None], px.shape)
     bl = np.broadcast_to(B(p)[:, None], px.shape)
     w_len = 0.0 if clear is None else min(_LOCAL_W_LEN_PX, sgrid[0] * -1.0 - clear)
