@@ -5,7 +5,8 @@
 
 1. **render** every scene of :data:`FIT_SCENES` (variants of the presets that vary the imaged
    dot radius, incidence, image noise (none at all in three), contrast, blur, spp (4-64) and
-   family; all Brown
+   family, and of the example site ``docs/examples/site.toml`` (issue 14: colour, the
+   sunsky's light, a parapet's shadow; 8-32 spp, two scales, two parapet depths); all Brown
    lenses; every scene its own seeds) into
    ``WORK/<name>`` (default ``out/sigma``; a rerun resumes);
 2. **extract**: detect every image (default options: no camera, no normals, as
@@ -14,10 +15,9 @@
    lens and plane normal (the raw minus that centre: the detection's true eccentricity and
    distortion bias, ``ecc_col_px``, ``ecc_row_px``), and write one row per detection, what
    the detector measured (:data:`CSV_COLUMNS`; ``noise`` is the detection's
-   ``image_noise`` and ``noise / contrast`` the model's level-noise feature;
-   ``edge_width_px`` and ``flat_noise`` are kept for other model forms and to show that the
-   render's noise does not reach the dot's flat inside; ``spp`` only labels the checks per
-   spp, a user's photo has none), the bias and the true error, to
+   ``image_noise``, ``flat_noise`` its ``dot_noise``, and the larger of the two over the
+   contrast the model's level-noise feature; ``edge_width_px`` is kept for other model
+   forms; ``spp`` only labels the checks per spp, a user's photo has none), the bias and the true error, to
    ``detect/data/sigma_fit.csv.gz`` (with
    ``--scenes``, the other scenes' rows of the table are kept);
 3. **fit** the model of :mod:`detect.sigma` by maximum likelihood (:func:`fit_ml`) and write
@@ -47,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "detect" / "data"
 CSV_PATH = DATA / "sigma_fit.csv.gz"
 MODEL_PATH = DATA / "sigma_model.json"
+SITE = str(ROOT / "docs" / "examples" / "site.toml")
 COMMAND = "OPENBLAS_NUM_THREADS=1 nice -n 10 .venv/bin/python benchmarks/fit_detector_sigma.py"
 
 #: Columns of sigma_fit.csv.gz: the detection's features, then its true error (px).
@@ -96,27 +97,11 @@ def edge_width_px(img: np.ndarray, det) -> float:
 
 
 def dot_noise(img: np.ndarray, det) -> float:
-    """Noise on the dot's flat inside (image units): 1.4826 x the MAD of the horizontal
-    neighbour differences of the pixels within 0.7 of the dot's ellipse, / sqrt(2); nan with
-    fewer than 8 pairs.  Kept to show that the render's Monte Carlo noise does not reach the
-    flat parts (the same at 4 and 64 spp: docs/conventions.md)."""
-    im = np.asarray(img, np.float32)
-    cx, cy, a, b, th = det.ellipse
-    x0, x1 = int(max(np.floor(cx - a), 0)), int(min(np.ceil(cx + a), im.shape[1] - 2))
-    y0, y1 = int(max(np.floor(cy - a), 0)), int(min(np.ceil(cy + a), im.shape[0] - 1))
-    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
-    c, s = np.cos(th), np.sin(th)
+    """Noise on the dot's flat inside (image units; :func:`detect.ring.dot_flat_noise`, the
+    detector's ``dot_noise``); nan with fewer than 8 pairs."""
+    from facadebench.detect.ring import dot_flat_noise
 
-    def inside(x):
-        u = (x + 0.5 - cx) * c + (yy + 0.5 - cy) * s
-        v = -(x + 0.5 - cx) * s + (yy + 0.5 - cy) * c
-        return (u / a) ** 2 + (v / b) ** 2 <= 0.49
-
-    m = inside(xx) & inside(xx + 1)
-    if m.sum() < 8:
-        return float("nan")
-    d = im[yy[m], xx[m] + 1] - im[yy[m], xx[m]]
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+    return dot_flat_noise(img, det.ellipse)
 
 
 def _scene(base: str, *, name: str, spp: int, scale: float, edit=None, replicate: int = 0):
@@ -151,6 +136,10 @@ def _steep_ring14(d):
 def _low_light(d):
     d["camera"]["imaging"].update(full_well_e=6000.0, read_noise_e=8.0, bit_depth=12, white_fraction=0.35)
     d["slope"]["texture_contrast"] = 0.4
+
+
+def _parapet_04(d):
+    d["site"]["caster"]["depth_m"] = 0.4  # the shadow's edge across the top row's code rings
 
 
 def _no_sensor_noise(d):
@@ -233,6 +222,16 @@ FIT_SCENES = [
     _scene("quick", name="quick_clean_s16_r21", spp=16, scale=1.0, edit=_no_sensor_noise, replicate=21),
     _scene("quick", name="quick_clean_half_s8_r22", spp=8, scale=0.6, edit=_no_sensor_noise, replicate=22),
     _scene("paper", name="paper_clean_half_s16_r6", spp=16, scale=0.5, edit=_no_sensor_noise, replicate=6),
+    # the example site (issue 14): colour, the sunsky's light, a parapet's shadow on the top row
+    # (wholly, and with the parapet 0.4 m deep its edge across the top row's code rings)
+    _scene(SITE, name="site_s16_r23", spp=16, scale=1.0, replicate=23),
+    _scene(SITE, name="site_s32_r24", spp=32, scale=1.0, replicate=24),
+    _scene(SITE, name="site_half_s16_r25", spp=16, scale=0.6, replicate=25),
+    _scene(SITE, name="site_deep04_s16_r26", spp=16, scale=1.0, edit=_parapet_04, replicate=26),
+    _scene(SITE, name="site_s16_r27", spp=16, scale=1.0, replicate=27),
+    _scene(SITE, name="site_s8_r28", spp=8, scale=1.0, replicate=28),
+    _scene(SITE, name="site_half_s32_r29", spp=32, scale=0.6, replicate=29),
+    _scene(SITE, name="site_deep04_s32_r30", spp=32, scale=1.0, edit=_parapet_04, replicate=30),
 ]
 
 
@@ -451,9 +450,12 @@ def _sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def relative_noise(t: dict[str, np.ndarray]) -> np.ndarray:
-    """(n,) each row's image noise over its dot's contrast (the model's level-noise feature)."""
+    """(n,) each row's noise over its dot's contrast (the model's level-noise feature): the
+    larger of the image's noise and the dot's flat noise (``flat_noise``, 0 where unknown), as
+    :func:`detect.sigma.relative_noise`."""
     c = np.abs(t["contrast"])
-    return np.where(c > 0, t["noise"] / np.where(c > 0, c, 1.0), 0.0)
+    n = np.maximum(t["noise"], np.nan_to_num(t["flat_noise"], nan=0.0))
+    return np.where(c > 0, n / np.where(c > 0, c, 1.0), 0.0)
 
 
 def _noise_sigma(model, t: dict[str, np.ndarray]) -> np.ndarray:

@@ -10,7 +10,9 @@ Pipeline for one grey image (float, any scale; :func:`detect_rings`):
    dark gap all round, a dark band outside the ring, both levels on the ring, the ring inside
    the image), drop most of the rest before anything costly is done.  A second pass with a
    window of 3.4 x 8 px finds the small dots whose large window the light changes across (a
-   dot in a shadow beside a sunlit wall is darker than that mean).
+   dot in a shadow beside a sunlit wall is darker than that mean); it runs after the first
+   pass's targets are measured, only in the tiles where a dot's bright core is left
+   unexplained (:func:`_missed_dot_tiles`).
 2. **Levels.**  The white level ``W`` of the dot from samples at least 2.5 px inside its
    edge (a plane where the dot is large enough and the fitted gradient is significant at
    4 sigma, else a constant: a gradient fitted to noise tilts the levels and moves the centre,
@@ -20,7 +22,8 @@ Pipeline for one grey image (float, any scale; :func:`detect_rings`):
    the edge profiles of dots with room for it and edges not too blurred (the ramp's width is
    measured from the profiles), ``W`` is taken locally instead: the mean of
    each profile's inner end, smoothed round the ellipse over +-1/16 turn, which follows
-   uneven light that a plane does not.
+   uneven light that a plane does not; and ``B`` too, just beyond the ramp (a running median
+   round the ellipse), the profile integrated no further (a shadow's edge across the gap).
 3. **Sub-pixel edge points.**  Profiles along the normals of the current ellipse, about 1.5
    per pixel of perimeter, sampled bilinearly every 0.2 px over up to 3 px each side of the
    edge.  The edge is located by the *area* of the normalised profile,
@@ -58,6 +61,9 @@ Pipeline for one grey image (float, any scale; :func:`detect_rings`):
    pencil of that ellipse and the dot's gives the image of the centre, its polar w.r.t. the
    dot's conic the vanishing line, and from the conic and the line a homography of the front
    view; the ring is read again through it.
+7. **Light gradient.**  After decoding, the light's gradient across the target from the
+   dot's and the code ring's white (:func:`_light_gradient`); where significant, the edges are
+   fitted again on the image divided by it (a shadow's sky light, issue 14).
 
 Centre: the **dot only**, the centre of the fitted ellipse (raw), or with the corrections of
 :mod:`detect.bias`: distortion (``lens`` + ``sensor``), eccentricity from the plane normal
@@ -95,10 +101,21 @@ from .conic import (
     fit_ellipse_geometric,
 )
 
-__all__ = ["RingConfig", "RingDetection", "detect_rings", "sample_bilinear", "SIGMA_FLOOR_PX"]
+__all__ = [
+    "RingConfig",
+    "RingDetection",
+    "detect_rings",
+    "dot_flat_noise",
+    "sample_bilinear",
+    "SIGMA_FLOOR_PX",
+]
 
 #: Length (px) of the inner end of an edge profile that gives the local white level.
 _LOCAL_W_LEN_PX = 1.4
+
+#: Length (px) of the gap just beyond an edge profile's ramp that gives the local black level;
+#: the profile is integrated no further (issue 14: a shadow's edge across the gap).
+_LOCAL_B_LEN_PX = 0.4
 
 #: Model-error floor (px) added in quadrature to every sigma estimate.
 SIGMA_FLOOR_PX = 0.002
@@ -120,6 +137,9 @@ class RingConfig:
         sample must stay below the ring's middle.
     edge_iterations : profile / fit rounds.
     max_rms_px : largest RMS of the edge points about the fitted ellipse.
+    small_dot_pass : run the second, small-window candidate pass (small dots in a shadow beside
+        a sunlit wall, where the first pass left a dot's bright core unexplained); False
+        only to time the detector without it (benchmarks/bench_detect.py's anchor).
     """
 
     min_minor_px: float = 1.8
@@ -131,6 +151,7 @@ class RingConfig:
     dark_max: float = 0.3
     edge_iterations: int = 2
     max_rms_px: float = 0.25
+    small_dot_pass: bool = True
 
 
 @dataclass
@@ -144,8 +165,11 @@ class RingDetection:
     uncertainty; ``contrast`` the dot-minus-gap level in the image's units; ``quality`` in
     [0, 1]: the smallest normalised decision margin of the reading (sectors, gap, outside);
     ``image_noise`` the image's robust noise sigma (the image's units: the MAD of horizontal
-    neighbour differences / sqrt 2, what the detector's thresholds use; ``image_noise /
-    contrast`` is the relative sensor noise the calibrated sigma model uses, detect.sigma).
+    neighbour differences / sqrt 2, what the detector's thresholds use); ``dot_noise`` the
+    same on the dot's flat inside (:func:`dot_flat_noise`; 0 where too small): the larger of
+    the two over ``contrast`` is the relative noise the calibrated sigma model uses
+    (detect.sigma; the render's noise of a site's sky and ground light reaches the dot's flat
+    inside where the image's own figure does not show it).
     """
 
     target_id: int
@@ -165,6 +189,7 @@ class RingDetection:
     corrections: tuple[str, ...] = ()
     ring_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
     image_noise: float = 0.0
+    dot_noise: float = 0.0
 
     @property
     def a_px(self) -> float:
@@ -205,6 +230,32 @@ def sample_bilinear(img: np.ndarray, x: ArrayLike, y: ArrayLike) -> np.ndarray:
     top = v00 + (v01 - v00) * fx
     out = top + (v10 + (v11 - v10) * fx - top) * fy
     return np.where(ok, out, np.nan)
+
+
+def dot_flat_noise(img: np.ndarray, ellipse: tuple[float, float, float, float, float]) -> float:
+    """Noise sigma (the image's units) on a dot's flat inside: 1.4826 x the MAD of the
+    horizontal neighbour differences of the pixels (both of a pair) within 0.7 of the dot's
+    ``ellipse`` ``(cx, cy, a, b, theta)`` (px, rad), / sqrt 2; NaN with fewer than 8 pairs.
+    ``img``: 2-D (H, W)."""
+    im = np.asarray(img, np.float32)
+    cx, cy, a, b, th = ellipse
+    x0, x1 = int(max(np.floor(cx - a), 0)), int(min(np.ceil(cx + a), im.shape[1] - 2))
+    y0, y1 = int(max(np.floor(cy - a), 0)), int(min(np.ceil(cy + a), im.shape[0] - 1))
+    if x1 < x0 or y1 < y0:
+        return float("nan")
+    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+    c, s = math.cos(th), math.sin(th)
+
+    def inside(x):
+        u = (x + 0.5 - cx) * c + (yy + 0.5 - cy) * s
+        v = -(x + 0.5 - cx) * s + (yy + 0.5 - cy) * c
+        return (u / a) ** 2 + (v / b) ** 2 <= 0.49
+
+    m = inside(xx) & inside(xx + 1)
+    if m.sum() < 8:
+        return float("nan")
+    d = im[yy[m], xx[m] + 1] - im[yy[m], xx[m]]
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
 
 
 def _ellipse_points(ell, rho, t):
@@ -363,25 +414,53 @@ _SMALL_DOT_PX = 8.0
 
 
 def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
-    """Initial ellipses ``(cx, cy, a, b, theta)`` of dot-like blobs.
+    """The first pass's initial ellipses ``(cx, cy, a, b, theta)`` of dot-like blobs and its
+    foreground mask: the local-mean threshold with a window of 3.4 x the largest dot radius
+    (every dot's window holds dark gap pixels)."""
+    return _candidates_at(img, cfg, noise, dyn, box=int(3.4 * cfg.max_major_px) | 1, a_max_px=None)
 
-    Two passes of the local-mean threshold: a window of 3.4 x the largest dot radius (every
-    dot's window holds dark gap pixels), then one of 3.4 x :data:`_SMALL_DOT_PX` for the small
-    dots only.  The large window's mean is no local level where the light changes within it: a
-    small dot in a shadow beside a sunlit wall is darker than that mean (the site's farthest
-    shadowed targets, a quarter of the lit contrast, were lost so); the small window's mean
-    follows the light at the target.  A small-pass blob of a large-pass blob's centre and size is
-    the same dot and is dropped (a fragment of a dot split by the large window is not)."""
-    big, fg = _candidates_at(img, cfg, noise, dyn, box=int(3.4 * cfg.max_major_px) | 1, a_max_px=None)
-    if cfg.max_major_px <= _SMALL_DOT_PX:
-        return big
-    small, _ = _candidates_at(
-        img, cfg, noise, dyn, box=int(3.4 * _SMALL_DOT_PX) | 1, a_max_px=_SMALL_DOT_PX, covered=fg
-    )
+
+def _small_candidates(img, cfg: RingConfig, noise: float, dyn: float, big, fg, explained, floor: float = 0.0):
+    """The second pass's initial ellipses: the local-mean threshold with a window of 3.4 x
+    :data:`_SMALL_DOT_PX` for the small dots only, where the first can have missed one.
+
+    The large window's mean is no local level where the light changes within it: a small dot
+    in a shadow beside a sunlit wall is darker than that mean (the site's farthest shadowed
+    targets, a quarter of the lit contrast, were lost so); the small window's mean follows the
+    light at the target.  It runs only in the tiles round a bright core that neither the first
+    pass's foreground ``fg`` nor a target found there (``explained``: their squares) accounts
+    for (:func:`_missed_dot_tiles`); none on an evenly lit image.  A blob of a first-pass
+    blob's centre and size (``big``) is the same dot and is dropped (a fragment of a dot split
+    by the large window is not)."""
+    if cfg.max_major_px <= _SMALL_DOT_PX or not cfg.small_dot_pass:
+        return []
+    h, w = img.shape
+    box = int(3.4 * _SMALL_DOT_PX) | 1
+    tiles = _missed_dot_tiles(img, cfg, noise, dyn, explained, floor=floor, box=box)
+    if not tiles.any():
+        return []
+    # the blobs of each connected group of tiles, in its own window with a margin for the
+    # local mean (the whole image's mean, threshold and components cost more than the rest)
+    T = _MISSED_TILE_PX
+    M = box // 2 + 1
+    n, _, st, _ = cv2.connectedComponentsWithStats(tiles, connectivity=8, ltype=cv2.CV_32S)
+    small = []
+    for tx, ty, tw_, th_, _ in st[1:n]:
+        x0, y0 = int(tx) * T, int(ty) * T
+        x1, y1 = min(int(tx + tw_) * T, w), min(int(ty + th_) * T, h)
+        X0, Y0, X1, Y1 = max(x0 - M, 0), max(y0 - M, 0), min(x1 + M, w), min(y1 + M, h)
+        _, fgs = _local_mean_foreground(img[Y0:Y1, X0:X1], cfg, noise, dyn, box=box)
+        small += _blobs(
+            np.ascontiguousarray(fgs[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0]),
+            cfg,
+            a_max_px=_SMALL_DOT_PX,
+            covered=fg[y0:y1, x0:x1],
+            origin=(x0, y0),
+        )
     if not big:
         return small
     eb = np.array(big)
-    out = list(big)
+    out = []
     for e in small:
         same = (np.hypot(eb[:, 0] - e[0], eb[:, 1] - e[1]) <= max(0.5, 0.25 * e[3])) & (
             np.abs(eb[:, 2] - e[2]) <= 0.25 * e[2]
@@ -391,21 +470,80 @@ def _candidates(img, cfg: RingConfig, noise: float, dyn: float):
     return out
 
 
-def _candidates_at(
-    img, cfg: RingConfig, noise: float, dyn: float, *, box: int, a_max_px: float | None, covered=None
-):
-    """The blobs of one local-mean window of ``box`` px (odd) and its foreground mask (h, w)
-    uint8; ``a_max_px``: largest semi-axis kept (None: the config's); ``covered``: an earlier
-    pass's foreground: blobs lying at least 80 % in it are that pass's (dropped before their
-    moments are taken; a fragment of a dot that pass split is kept)."""
+#: Tile (px) of the second candidate pass's search region, and the least ratio of a missed dot's
+#: pixel to the small window's mean (above the image's dark level): a dot of at most
+#: :data:`_SMALL_DOT_PX` covers at most a third of the 27 px window, the rest its black square
+#: and gap, so its centre is 2.6-4.8 x the window's mean on the example site's shadowed dots;
+#: an sRGB curve (png8, JPEG) takes 2.6 to 1.5.  Texture and light on a wall reach 1.2-1.3.
+_MISSED_TILE_PX = 32
+_MISSED_DOT_RATIO = 1.5
+
+
+def _missed_dot_tiles(
+    img, cfg: RingConfig, noise: float, dyn: float, explained, *, floor: float = 0.0, box: int = 27
+) -> np.ndarray:
+    """(ceil(h / T), ceil(w / T)) uint8 mask of the tiles of ``T`` = :data:`_MISSED_TILE_PX`
+    px where the second, small-window candidate pass can find a dot that the first missed
+    (issue 14: over the whole image it cost 20 % of the detection): those holding a dot's
+    bright core (2 x 2 px at half resolution) above the small window's mean (``box`` px) that
+    is not ``explained`` (the first pass's foreground and the squares of the targets it
+    found) and stands out from that mean as a dot's white does (:data:`_MISSED_DOT_RATIO`,
+    both above the image's dark level ``floor``), and their neighbours (which a dot crossing
+    a tile's border reaches).  Found at half resolution (a quarter of the pixels: the pass's
+    cost on an image where it finds nothing).  All zero where there is none (an evenly lit
+    image): the pass then finds nothing."""
+    h, w = img.shape
+    T = _MISSED_TILE_PX
+    th, tw = -(-h // T), -(-w // T)
+    tiles = np.zeros((th, tw), np.uint8)
+    f = 2 if min(h, w) >= 64 else 1
+    im2 = cv2.resize(img, (w // f, h // f), interpolation=cv2.INTER_AREA) if f > 1 else img
+    ex2 = explained[: (h // f) * f : f, : (w // f) * f : f] if f > 1 else explained
+    b2 = max(3, (box // f) | 1)
+    mean = cv2.boxFilter(im2, cv2.CV_32F, (b2, b2), normalize=True, borderType=cv2.BORDER_REFLECT)
+    offset = max(3.0 * noise / f, 0.25 * cfg.min_contrast * dyn)
+    # OpenCV's saturating uint8 arithmetic and comparisons (numpy's temporaries of a large
+    # image cost more than the rest of the pass)
+    seed = cv2.subtract(cv2.compare(im2, cv2.add(mean, float(offset)), cv2.CMP_GT) // 255, ex2)
+    thr = cv2.addWeighted(mean, _MISSED_DOT_RATIO, mean, 0.0, (1.0 - _MISSED_DOT_RATIO) * floor)
+    seed = cv2.bitwise_and(seed, cv2.compare(im2, thr, cv2.CMP_GT))  # 1 & 255 = 1
+    seed = cv2.erode(seed, np.ones((2, 2) if f > 1 else (3, 3), np.uint8))  # a core, not a noise pixel
+    pts = cv2.findNonZero(seed)  # the cores are few: their tiles directly
+    if pts is None:
+        return tiles
+    pts = pts.reshape(-1, 2) * f  # (col, row) at full resolution
+    tiles[np.minimum(pts[:, 1] // T, th - 1), np.minimum(pts[:, 0] // T, tw - 1)] = 1
+    return cv2.dilate(tiles, np.ones((3, 3), np.uint8))
+
+
+def _local_mean_foreground(img, cfg: RingConfig, noise: float, dyn: float, *, box: int):
+    """The local mean of a ``box`` px window (odd) and the foreground mask (h, w) uint8 of the
+    pixels above it by 3 noise sigma (at least a quarter of the contrast floor)."""
     h, w = img.shape
     box = max(15, min(box, (min(h, w) // 2) * 2 - 1)) if min(h, w) > 16 else 15
     mean = cv2.boxFilter(img, cv2.CV_32F, (box, box), normalize=True, borderType=cv2.BORDER_REFLECT)
     offset = max(3.0 * noise, 0.25 * cfg.min_contrast * dyn)
-    fg = (img > mean + offset).astype(np.uint8)
+    # 0 / 1 by OpenCV's comparison (numpy's temporaries of a large image cost more)
+    return mean, cv2.compare(img, cv2.add(mean, float(offset)), cv2.CMP_GT) // 255
+
+
+def _candidates_at(img, cfg: RingConfig, noise: float, dyn: float, *, box: int, a_max_px: float | None):
+    """The blobs of one local-mean window of ``box`` px (odd) and its foreground mask (h, w)
+    uint8; ``a_max_px``: largest semi-axis kept (None: the config's)."""
+    _, fg = _local_mean_foreground(img, cfg, noise, dyn, box=box)
+    return _blobs(fg, cfg, a_max_px=a_max_px), fg
+
+
+def _blobs(fg, cfg: RingConfig, *, a_max_px: float | None, covered=None, origin=(0, 0)):
+    """Moment ellipses ``(cx, cy, a, b, theta)`` of the dot-like 4-connected blobs of the
+    foreground ``fg`` (h, w) uint8, not touching its border, in the coordinates of an image
+    of which ``fg`` is the window at ``origin`` (col, row); ``covered``: an earlier pass's
+    foreground there: blobs lying at least 80 % in it are that pass's (dropped before their
+    moments are taken; a fragment of a dot that pass split is kept)."""
+    h, w = fg.shape
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4, ltype=cv2.CV_32S)
     if n <= 1:
-        return [], fg
+        return []
     max_major = cfg.max_major_px if a_max_px is None else min(a_max_px, cfg.max_major_px)
     st = stats[1:]
     x, y, bw, bh, area = st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
@@ -426,7 +564,9 @@ def _candidates_at(
         & (area >= 0.25 * bw * bh)
     )
     if covered is not None:
-        seen = np.bincount(labels.ravel(), weights=covered.ravel(), minlength=n)[1:]
+        # label counts over the covered pixels only (a float-weighted count over every pixel
+        # was most of the second pass's time)
+        seen = np.bincount(labels[covered.view(bool)], minlength=n)[1:]
         keep &= seen < 0.8 * area
     out = []
     for k in np.nonzero(keep)[0]:
@@ -436,8 +576,8 @@ def _candidates_at(
         m00 = m["m00"]
         if m00 <= 0:
             continue
-        cx = x0 + m["m10"] / m00 + 0.5
-        cy = y0 + m["m01"] / m00 + 0.5
+        cx = origin[0] + x0 + m["m10"] / m00 + 0.5
+        cy = origin[1] + y0 + m["m01"] / m00 + 0.5
         mu20, mu11, mu02 = m["mu20"] / m00, m["mu11"] / m00, m["mu02"] / m00
         tr = mu20 + mu02
         det = mu20 * mu02 - mu11 * mu11
@@ -454,7 +594,7 @@ def _candidates_at(
             continue
         th = 0.5 * math.atan2(2 * mu11, mu20 - mu02)
         out.append((cx, cy, a, b, th))
-    return out, fg
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -499,13 +639,16 @@ def _levels(img, ell, fam: RingFamily, noise: float = 0.0):
     return W, B
 
 
-def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None):
+def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None, light=None):
     """Sub-pixel edge points (M, 2) along the normals of ``ell`` (area method).
 
     Returns ``(points, number of profiles, edge spread)``: the spread is the median over
     the profiles of the RMS width of the edge's ramp (px; about 0.35 for a sharp,
     box-integrated edge, plus the optical blur).  With ``blur_px`` (the spread of an earlier
     round) the white level is taken locally, at the profiles' inner ends clear of the ramp.
+    ``light``: ``(centre (2,), g (2,))`` a relative light gradient (per px) across the target
+    (:func:`_light_gradient`): the samples are divided by ``1 + g . (q - centre)`` first, the
+    image normalised by the light, so that levels taken beside the edge hold at the edge.
     """
     cx, cy, a, b, th = ell
     perim = math.pi * (3 * (a + b) - math.sqrt((3 * a + b) * (a + 3 * b)))
@@ -528,8 +671,11 @@ def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None
     px = p[:, 0:1] + sgrid[None, :] * nx[:, None]
     py = p[:, 1:2] + sgrid[None, :] * ny[:, None]
     vals = sample_bilinear(img, px, py)
-    wl = W(p)
-    bl = B(p)
+    if light is not None:
+        lc, lg = light
+        vals = vals / np.clip(1.0 + (px - lc[0]) * lg[0] + (py - lc[1]) * lg[1], 0.2, 5.0)
+    wl = np.broadcast_to(W(p)[:, None], px.shape)
+    bl = np.broadcast_to(B(p)[:, None], px.shape)
     w_len = 0.0 if clear is None else min(_LOCAL_W_LEN_PX, sgrid[0] * -1.0 - clear)
     if w_len >= 0.6:
         # the white level near the edge: the profiles' inner ends (up to 1.4 px, clear of
@@ -543,8 +689,26 @@ def _edge_points(img, ell, W: _Levels, B: _Levels, fam: RingFamily, blur_px=None
         ker = np.ones(2 * h + 1) / (2 * h + 1)
         wpad = np.concatenate([wj[-h:], wj, wj[:h]])
         if np.all(np.isfinite(wpad)):
-            wl = np.convolve(wpad, ker, mode="valid")
-    z = (vals - bl[:, None]) / (wl - bl)[:, None]
+            wl = np.broadcast_to(np.convolve(wpad, ker, mode="valid")[:, None], px.shape)
+    outer = None
+    if clear is not None:
+        # the black next to the edge (issue 14, a shadow's edge across the gap): the samples
+        # just beyond the ramp's reach (_LOCAL_B_LEN_PX), a running median round the ellipse
+        # over +-1/16 turn (it keeps the shadow's edge sharp); and nothing beyond them is
+        # integrated: it is black (z = 0) whatever the light does there, where a lit part of
+        # the gap would add its step to the profile's area and pull the edge toward the light
+        j0 = int(np.searchsorted(sgrid, clear))
+        j1 = min(len(sgrid), int(np.searchsorted(sgrid, clear + _LOCAL_B_LEN_PX)) + 1)
+        if j1 - j0 >= 2:
+            bj = np.nanmean(vals[:, j0:j1], axis=1)
+            if np.all(np.isfinite(bj)):
+                h = max(1, m // 16)
+                idx = (np.arange(m)[:, None] + np.arange(-h, h + 1)[None, :]) % m
+                bl = np.broadcast_to(np.median(bj[idx], axis=1)[:, None], px.shape)
+            outer = j1
+    z = (vals - bl) / (wl - bl)
+    if outer is not None:
+        z[:, outer:] = 0.0
     # trapezoid integral from -L_in to L_out
     integ = step * (z[:, 1:-1].sum(axis=1) + 0.5 * (z[:, 0] + z[:, -1]))
     se = sgrid[0] + integ
@@ -641,6 +805,93 @@ def _arc_coverage_ok(pts, centre, max_gap_deg: float = 170.0) -> bool:
     ang = np.sort(np.arctan2(pts[:, 1] - centre[1], pts[:, 0] - centre[0]))
     gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
     return bool(np.degrees(gaps.max()) <= max_gap_deg)
+
+
+#: Significance (chi-square of the 2-D gradient) above which a light gradient across the target
+#: is taken (4 sigma; a gradient fitted to noise would move the centre by itself).
+_LIGHT_CHI2 = 16.0
+
+#: Largest edge spread (px) at which the code ring's white sectors give the light: a wider blur
+#: lowers a lone bright sector's plateau more than a run's, which would read as a gradient.
+_LIGHT_MAX_SPREAD_PX = 0.9
+
+
+def _light_gradient(img, smap, fam: RingFamily, W: _Levels, B: _Levels, reading, ell, noise: float):
+    """The light's relative gradient across a target, ``(centre (2,), g (2,))`` with ``g`` per
+    px (the light ``1 + g . (q - centre)``), or None where it is not significant.
+
+    Both prints are lit alike, so the white's level anywhere on the target measures the light:
+    samples inside the dot (2 px clear of its edge) and at the centres of the code ring's bright
+    sectors (the middle 40 % of the ring's width, the central half of each sector; under a
+    shadow's edge across the ring only those whose shading, :func:`_ring_shading`, is within
+    1.4 x of the dot's), each set with its own level (blur lowers a small ring's white) and
+    one common gradient, fitted with two rounds of outlier removal (3.5 MAD).  The ring's
+    radius (about 2.9 dot radii) gives the gradient about ten times the precision of the dot
+    alone, which is what a light gradient of a few per cent per dot radius needs (the sky's
+    light in a parapet's shadow on the example site: it moved centres by 0.02-0.04 px toward
+    the brighter side)."""
+    b = ell[3]
+    cen = np.array(ell[:2], float)
+    n = fam.n_bits
+    T = n * 16
+    # dot inside
+    rings = [r for r in (0.0, 0.3, 0.55, 0.75) if (1.0 - r) * b >= 2.0]
+    if len(rings) < 2:
+        return None  # too small a dot for a plane of its white
+    t16 = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    pd = np.concatenate(
+        [_ellipse_points(ell, r, t16 + 0.3 * i)[: 1 if r == 0 else None] for i, r in enumerate(rings)]
+    )
+    # bright sectors' centres
+    k = reading.kappa
+    rad = (fam.ring_inner + (fam.ring_outer - fam.ring_inner) * np.array([0.3, 0.5, 0.7])) * k
+    off = np.linspace(-0.25, 0.25, 5) * (2 * np.pi / n)
+    tk = reading.phi + (np.nonzero(reading.bits)[0][:, None] + 0.5) * (2 * np.pi / n) + off[None, :]
+    tk = tk.ravel()
+    shade = _ring_shading(img, smap, fam, B.v0, T)
+    if shade is not None:
+        kk = np.round(tk * (T / (2 * np.pi))).astype(int) % T
+        f = shade[1][kk]
+        tk = tk[(f >= 1 / 1.4) & (f <= 1.4)]
+    if tk.size < 10:
+        return None
+    pr = smap(rad[:, None], tk[None, :]).reshape(-1, 2)
+    pts = np.concatenate([pd, pr])
+    v = sample_bilinear(img, pts[:, 0], pts[:, 1])
+    grp = np.concatenate([np.zeros(len(pd)), np.ones(len(pr))])
+    ok = np.isfinite(v)
+    pts, v, grp = pts[ok], v[ok], grp[ok]
+    if np.count_nonzero(grp == 0) < 8 or np.count_nonzero(grp == 1) < 10:
+        return None
+    med = np.array([np.median(v[grp == 0]), np.median(v[grp == 1])])
+    if not np.all(med > 0):
+        return None
+    y = v / med[grp.astype(int)]
+    A = np.column_stack([grp == 0, grp == 1, pts - cen]).astype(float)
+    keep = np.ones(len(y), bool)
+    coef = None
+    for _ in range(3):
+        try:
+            coef = np.linalg.lstsq(A[keep], y[keep], rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return None
+        res = y - A @ coef
+        mad = 1.4826 * float(np.median(np.abs(res[keep]))) + 1e-12
+        new = np.abs(res) <= 3.5 * mad
+        if new.sum() < 16 or (new == keep).all():
+            break
+        keep = new
+    res = (y - A @ coef)[keep]
+    s2 = max(float(res @ res) / max(int(keep.sum()) - 4, 1), (noise / max(float(med.min()), 1e-12)) ** 2)
+    try:
+        cov = np.linalg.inv(A[keep].T @ A[keep])[2:, 2:] * s2
+        chi2 = float(coef[2:] @ np.linalg.solve(cov, coef[2:]))
+    except np.linalg.LinAlgError:
+        return None
+    if not chi2 > _LIGHT_CHI2:
+        return None
+    g = coef[2:] / (coef[0] if coef[0] > 0 else 1.0)
+    return cen, g
 
 
 class _Fail(str):
@@ -987,16 +1238,30 @@ def detect_rings(
     noise = _noise_sigma(im)
     img64 = im  # float32 is enough for sampling
     dets: dict[int, RingDetection] = {}
-    cands = _candidates(im, cfg, noise, dyn)
-    for ell, ok in zip(cands, _quick_checks(img64, cands, fam, cfg, noise, dyn)):
-        if not ok:
-            continue
-        det = _measure(img64, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil)
-        if det is None:
-            continue
-        old = dets.get(det.target_id)
-        if old is None or det.quality > old.quality:
-            dets[det.target_id] = det
+
+    def measure(cands):
+        for ell, ok in zip(cands, _quick_checks(img64, cands, fam, cfg, noise, dyn)):
+            if not ok:
+                continue
+            det = _measure(img64, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil)
+            if det is None:
+                continue
+            old = dets.get(det.target_id)
+            if old is None or det.quality > old.quality:
+                dets[det.target_id] = det
+
+    big, fg = _candidates(im, cfg, noise, dyn)
+    measure(big)
+    # the second, small-window pass only where the first left a dot's bright core unexplained
+    # (not its foreground, not the square of a target found)
+    explained = fg.copy()
+    h, w = im.shape
+    for d in dets.values():
+        half = (fam.background_radius + 2.5) * d.ellipse[2]
+        x0, x1 = int(max(d.ellipse[0] - half, 0)), int(min(d.ellipse[0] + half + 1, w))
+        y0, y1 = int(max(d.ellipse[1] - half, 0)), int(min(d.ellipse[1] + half + 1, h))
+        explained[y0:y1, x0:x1] = 1
+    measure(_small_candidates(im, cfg, noise, dyn, big, fg, explained, floor=lo))
     return [dets[k] for k in sorted(dets)]
 
 
@@ -1064,6 +1329,7 @@ def _measure(img, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil=Fa
     C1 = conic_from_ellipse(*params)
     smap = _SheetMap.affine(ell)
     rd = _decode(img, smap, fam, W, B, cfg)
+    rd_map = smap
     # perspective: the vanishing line from the pencil of the dot and the ring's inner edge,
     # then read again through that homography; the affine reading is the fall-back
     rd_aff = rd
@@ -1085,11 +1351,25 @@ def _measure(img, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil=Fa
                 rp2 = _ring_edge_fit(img, sm2, fam, W, B, rd2, ell)
                 if rp2 is not None:
                     ring_pts = rp2
-                rd = rd2
+                rd, rd_map = rd2, sm2
     if not rd:
         return None
     if rd_aff and rd.code != rd_aff.code and rd.quality <= rd_aff.quality:
-        rd = rd_aff
+        rd, rd_map = rd_aff, smap
+    # a light gradient across the target (a shadow's sky light, issue 14): the edges again, on
+    # the image normalised by it (the code read stays)
+    light = None
+    if spread is not None and spread <= _LIGHT_MAX_SPREAD_PX:
+        light = _light_gradient(img, rd_map, fam, W, B, rd, ell, noise)
+    if light is not None:
+        try:
+            pts_l, m_l, _ = _edge_points(img, ell, W, B, fam, blur_px=spread, light=light)
+            if len(pts_l) >= max(12, 0.6 * m_l):
+                p_l, cov_l, rms_l, pts_l = _fit(pts_l, params)
+                if rms_l <= max(cfg.max_rms_px, 0.0) and rms_l <= 0.1 * p_l[3] + 0.05:
+                    params, cov, rms, pts = p_l, cov_l, rms_l, pts_l
+        except (ConicFitError, np.linalg.LinAlgError, ValueError):
+            pass
     ring_pts = ring_pts[0] if ring_pts is not None else np.zeros((0, 2))
     code, mk, quality = rd.code, rd.sectors, rd.quality
     tid = fam.id_for_code(code)
@@ -1138,4 +1418,5 @@ def _measure(img, ell, fam, cfg, noise, dyn, lens, sensor, K, normals, pencil=Fa
         corrections=applied,
         ring_points=ring_pts,
         image_noise=float(noise),
+        dot_noise=float(np.nan_to_num(dot_flat_noise(img, tuple(params)), nan=0.0)),
     )
