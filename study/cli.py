@@ -1159,6 +1159,39 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"facadebench: warning: {message}", file=sys.stderr)
 
 
+def _subparsers_of(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    """``{mode: parser}`` of a parser's sub-commands (empty without any)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def _other_study_option(parser: argparse.ArgumentParser, argv: Sequence[str]) -> str | None:
+    """For ``study NAME ... --OPT``: the one-line refusal of an option that only another study
+    has (``--truth: an option of the distortion study only; ...``), else None (argparse reports
+    any other bad option)."""
+    if len(argv) < 2 or argv[0] != "study":
+        return None
+    studies = _subparsers_of(_subparsers_of(parser).get("study", parser))
+    if argv[1] not in studies:
+        return None
+    own = set(studies[argv[1]]._option_string_actions)
+    for token in argv[2:]:
+        if token == "--":
+            break
+        opt = token.split("=", 1)[0]
+        if not opt.startswith("--") or opt in own:
+            continue
+        others = [n for n, p in studies.items() if n != argv[1] and opt in p._option_string_actions]
+        if others:
+            return (
+                f"{opt}: an option of the {' and '.join(others)} stud{'y' if len(others) == 1 else 'ies'} "
+                f"only; drop it or run study {others[0]}"
+            )
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if len(argv) > 1 and argv[0] == "study" and not argv[1].startswith("-") and argv[1] not in STUDIES:
@@ -1168,7 +1201,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    wrong = _other_study_option(parser, argv)
+    if wrong is not None:
+        print(f"facadebench: {wrong}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     with _SigintSeen() as sigint, warnings.catch_warnings():
         warnings.showwarning = _show_warning
         try:

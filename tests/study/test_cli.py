@@ -89,3 +89,23 @@ def test_targets_sheet_for_a_scene(tmp_path, capsys):
     assert "dot radius 35 mm" in capsys.readouterr().out  # the scene's 0.035 m dots
     assert main(["targets", "-o", str(tmp_path / "x.svg"), "--ids", "1,999"]) == 2
     assert "target 999 is not in family ring12" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("study", "option", "owner"),
+    [
+        ("paper", "--truth", "distortion"),
+        ("paper", "--quick", "distortion"),
+        ("distortion", "--surveys", "paper"),
+    ],
+)
+def test_another_studys_option_is_one_line_naming_it_and_the_study(capsys, tmp_path, study, option, owner):
+    # each study has its own parser: an option of the other one is refused in one line that
+    # names the option and the study it belongs to (not argparse's usage text)
+    argv = ["study", study, "-o", str(tmp_path / "s"), option]
+    if option != "--quick":
+        argv.append("2" if option == "--surveys" else "brown")
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"facadebench: {option}: an option of the {owner} study only; drop it or run study {owner}"
+    assert not (tmp_path / "s").exists()  # refused before anything is made
