@@ -14,25 +14,16 @@ import scipy.stats
 from facadebench.adjust.io import AdjustError, run_adjustment
 from facadebench.adjust.synthetic import ring_stations, synthetic_network, write_image_set
 from facadebench.camera import BrownLens
-from facadebench.scenes.scene import load_scene, parse_scene, preset_path, scene_to_dict
+from facadebench.scenes.scene import preset_path
+from tests.bodies import quick_with_bodies, tele_body
 
 #: a second body: a 28 mm lens with its own distortion and principal point (the quick preset's
 #: first body is a 20 mm lens, c = 20.35 mm, K1 3.5e-4)
-TELE = {
-    "name": "second body, 28 mm",
-    "width_px": 1000,
-    "height_px": 800,
-    "pixel_pitch_mm": 0.0196,
-    "nominal_focal_mm": 28.0,
-    "lens": "brown",
-    "params": {"c_mm": 28.4, "xp_mm": -0.06, "yp_mm": 0.04, "k1_per_mm2": 1.5e-4, "k2_per_mm4": -2.0e-7},
-}
+TELE = tele_body({"c_mm": 28.4, "xp_mm": -0.06, "yp_mm": 0.04, "k1_per_mm2": 1.5e-4, "k2_per_mm4": -2.0e-7})
 
 
 def two_body_scene():
-    d = scene_to_dict(load_scene("quick"))
-    d["cameras"] = {"tele": TELE}
-    return parse_scene(d)
+    return quick_with_bodies({"tele": TELE})
 
 
 @pytest.fixture(scope="module")

@@ -7,20 +7,13 @@ import re
 
 import pytest
 
-from facadebench.scenes.scene import load_scene, parse_scene, scene_to_dict, scene_to_toml
+from facadebench.scenes.scene import load_scene, scene_to_toml
 from facadebench.scenes.truth import corner_distortion_px
 from facadebench.study.summary import summarize_scene
+from tests.bodies import quick_with_bodies, tele_body
 
 #: a 28 mm Brown body (1000 x 800 px of 19.6 µm) and a traced wide-angle design on 12 µm pixels
-TELE = {
-    "name": "second body, 28 mm",
-    "width_px": 1000,
-    "height_px": 800,
-    "pixel_pitch_mm": 0.0196,
-    "nominal_focal_mm": 28.0,
-    "lens": "brown",
-    "params": {"c_mm": 28.4, "k1_per_mm2": 1.5e-4},
-}
+TELE = tele_body({"c_mm": 28.4, "k1_per_mm2": 1.5e-4})
 TRACED = {
     "name": "traced wide body",
     "width_px": 900,
@@ -34,14 +27,14 @@ TRACED = {
 
 @pytest.fixture(scope="module")
 def three_bodies():
-    d = scene_to_dict(load_scene("quick"))
-    d["cameras"] = {"tele": TELE, "wide": TRACED}
-    d["stations"] += [
-        {"name": "T1", "azimuth_deg": 100.0, "distance_m": 7.7, "height_m": 2.5, "camera": "tele"},
-        {"name": "T2", "azimuth_deg": 70.0, "distance_m": 7.7, "height_m": 1.5, "camera": "tele"},
-        {"name": "W1", "azimuth_deg": 85.0, "distance_m": 5.0, "height_m": 2.0, "camera": "wide"},
-    ]
-    return parse_scene(d)
+    return quick_with_bodies(
+        {"tele": TELE, "wide": TRACED},
+        stations=[
+            {"name": "T1", "azimuth_deg": 100.0, "distance_m": 7.7, "height_m": 2.5, "camera": "tele"},
+            {"name": "T2", "azimuth_deg": 70.0, "distance_m": 7.7, "height_m": 1.5, "camera": "tele"},
+            {"name": "W1", "azimuth_deg": 85.0, "distance_m": 5.0, "height_m": 2.0, "camera": "wide"},
+        ],
+    )
 
 
 def test_describe_lists_every_body_and_its_stations(three_bodies):

@@ -19,17 +19,12 @@ from facadebench.study.evaluate import (
     read_points_csv,
     read_truth_targets,
 )
+from tests.bodies import tele_body
 
 #: a second body: a 28 mm lens with other distortion, principal point and decentering than
 #: the quick preset's 20 mm (K1 3.5e-4): its own calibration, not the first body's
-TELE = {
-    "name": "second body, 28 mm",
-    "width_px": 1000,
-    "height_px": 800,
-    "pixel_pitch_mm": 0.0196,
-    "nominal_focal_mm": 28.0,
-    "lens": "brown",
-    "params": {
+TELE = tele_body(
+    {
         "c_mm": 28.4,
         "xp_mm": -0.06,
         "yp_mm": 0.04,
@@ -38,8 +33,8 @@ TELE = {
         "p1_per_mm": -6.0e-6,
         "p2_per_mm": 1.0e-5,
     },
-    "imaging": {"full_well_e": 25000.0, "read_noise_e": 3.5},
-}
+    imaging={"full_well_e": 25000.0, "read_noise_e": 3.5},
+)
 
 
 def two_body_scene():

@@ -11,36 +11,28 @@ import pytest
 
 from facadebench.adjust.solver import adjust
 from facadebench.adjust.synthetic import synthetic_network
-from facadebench.scenes.scene import load_scene, parse_scene, scene_to_dict
 from facadebench.study import design as dz
+from tests.bodies import quick_with_bodies, tele_body
 
-TELE = {
-    "name": "second body, 28 mm",
-    "width_px": 1000,
-    "height_px": 800,
-    "pixel_pitch_mm": 0.0196,
-    "nominal_focal_mm": 28.0,
-    "lens": "brown",
-    "params": {"c_mm": 28.4, "xp_mm": -0.06, "yp_mm": 0.04, "k1_per_mm2": 1.5e-4, "k2_per_mm4": -2.0e-7},
-}
+TELE = tele_body({"c_mm": 28.4, "xp_mm": -0.06, "yp_mm": 0.04, "k1_per_mm2": 1.5e-4, "k2_per_mm4": -2.0e-7})
 
 
 @pytest.fixture(scope="module")
 def scene():
-    d = scene_to_dict(load_scene("quick"))
-    d["cameras"] = {"tele": TELE}
-    d["stations"] += [
-        {
-            "name": "T1",
-            "azimuth_deg": 105.0,
-            "distance_m": 10.0,
-            "height_m": 2.5,
-            "camera": "tele",
-            "roll_deg": 90.0,
-        },
-        {"name": "T2", "azimuth_deg": 65.0, "distance_m": 10.0, "height_m": 1.5, "camera": "tele"},
-    ]
-    return parse_scene(d)
+    return quick_with_bodies(
+        {"tele": TELE},
+        stations=[
+            {
+                "name": "T1",
+                "azimuth_deg": 105.0,
+                "distance_m": 10.0,
+                "height_m": 2.5,
+                "camera": "tele",
+                "roll_deg": 90.0,
+            },
+            {"name": "T2", "azimuth_deg": 65.0, "distance_m": 10.0, "height_m": 1.5, "camera": "tele"},
+        ],
+    )
 
 
 def _stations(scene, names):

@@ -5,22 +5,17 @@ from __future__ import annotations
 
 import math
 
-from facadebench.scenes.scene import load_scene, parse_scene, scene_to_dict
+from facadebench.scenes.scene import load_scene
 from facadebench.study.explain import why_errors_differ
 from facadebench.study.paper import StudyConfig, build_tables
 from facadebench.study.report import camera_text, write_report
+from tests.bodies import quick_with_bodies, tele_body
 
-TELE = {
-    "name": "second body, 28 mm",
-    "width_px": 1000,
-    "height_px": 800,
-    "pixel_pitch_mm": 0.0196,
-    "nominal_focal_mm": 28.0,
-    "lens": "brown",
-    "params": {"c_mm": 28.4, "k1_per_mm2": 1.5e-4},
-    "imaging": {"full_well_e": 40000.0, "read_noise_e": 2.0},
-    "prior": {"kind": "calibrated", "c_error_mm": 0.01},
-}
+TELE = tele_body(
+    {"c_mm": 28.4, "k1_per_mm2": 1.5e-4},
+    imaging={"full_well_e": 40000.0, "read_noise_e": 2.0},
+    prior={"kind": "calibrated", "c_error_mm": 0.01},
+)
 
 #: the one-body paragraph as the report wrote it before several bodies were named (quick preset,
 #: no Table 1 cells, resolution scale 0.5): it must stay byte for byte
@@ -42,12 +37,10 @@ PRINTED = "the focal length printed on the lens, principal point at the image ce
 
 
 def two_body_scene():
-    d = scene_to_dict(load_scene("quick"))
-    d["cameras"] = {"tele": TELE}
-    d["stations"].append(
-        {"name": "T1", "azimuth_deg": 100.0, "distance_m": 7.7, "height_m": 2.5, "camera": "tele"}
+    return quick_with_bodies(
+        {"tele": TELE},
+        stations=[{"name": "T1", "azimuth_deg": 100.0, "distance_m": 7.7, "height_m": 2.5, "camera": "tele"}],
     )
-    return parse_scene(d)
 
 
 def _report(tmp_path, scene) -> str:
@@ -97,13 +90,13 @@ def test_the_study_checks_its_ap_modes_against_every_body():
 
     from facadebench.study.paper import StudyConfigError, check_config
 
-    d = scene_to_dict(load_scene("quick"))
     # a second body with an OpenCV lens: the brown preset is not one of its choices
-    d["cameras"] = {
-        "cv": TELE
-        | {"lens": "opencv", "params": {"fx_px": 1430.0, "fy_px": 1430.0, "cx_px": 500.0, "cy_px": 400.0}}
-    }
-    scene = parse_scene(d)
+    scene = quick_with_bodies(
+        {
+            "cv": TELE
+            | {"lens": "opencv", "params": {"fx_px": 1430.0, "fy_px": 1430.0, "cx_px": 500.0, "cy_px": 400.0}}
+        }
+    )
     check_config(StudyConfig(ap_modes=("none", "auto")), scene)  # every model has these
     with pytest.raises(
         StudyConfigError, match=r"^ap mode 'brown' \(camera body 'cv'\): ap 'brown' needs the 'brown'"
