@@ -11,7 +11,7 @@ from facadebench.camera import LENS_MODELS
 from facadebench.scenes.scene import load_scene
 from facadebench.study.distortion import fit_floor_rms_px, truth_scene
 from facadebench.study.distortion_network import calibration_network
-from facadebench.study.distortion_stats import proj_diff, sensor_grid, truth_grid
+from facadebench.study.distortion_stats import proj_diff, sensor_grid, truth_grid, truth_point_pixels
 
 
 def _truth(spec):
@@ -78,6 +78,12 @@ def test_the_finite_distance_image_of_a_traced_truth_moves_and_of_a_central_lens
     for distance_m in (0.8, 3.5, 1e4):
         g = truth_grid(brown, sensor=sensor, distance_m=distance_m)
         assert np.max(np.hypot(*(g.image_px - g.grid_px).T)) < 1e-9
+        # truth_grid takes a central lens's image of each point to be its grid pixel: the lens's
+        # own projection of the points at that distance says the same (the unproject/project
+        # round trip of the Brown inverse: to 1e-6 px)
+        imaged = truth_point_pixels(brown, g.points_m, sensor=sensor)
+        assert np.max(np.hypot(*(imaged - g.grid_px).T)) < 1e-6
+        assert np.allclose(np.linalg.norm(g.points_m, axis=1), distance_m, rtol=1e-12)
 
 
 def test_proj_diff_at_the_working_distance_of_a_fit_at_that_distance_is_its_floor():
