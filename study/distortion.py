@@ -21,7 +21,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -513,9 +513,7 @@ def _not_converged_row(job: dict, reason: str) -> dict:
     imageset = Path(job["imageset"])
     scene = load_scene(str(imageset / "scene.toml"))
     lens = model_prior(job["lens_model"], focal_mm=scene.camera.nominal_focal_mm, sensor=scene.camera.sensor)
-    names: list[str] = []
-    for g in job["groups"]:
-        names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+    names = _free_names(lens, job["groups"])
     obs = read_observations(imageset / "observations.csv")
     why = reason.removeprefix("adjustment failed: ")
     row: dict[str, Any] = {c: math.nan for c in RESULT_COLUMNS}
@@ -535,6 +533,15 @@ def _not_converged_row(job: dict, reason: str) -> dict:
         ap_removals=[],
     )
     return row
+
+
+def _free_names(lens: LensModel, groups: Iterable[str]) -> list[str]:
+    """The parameter names of ``groups`` (group or parameter names of ``lens``'s model), each
+    once, in the order given."""
+    names: list[str] = []
+    for g in groups:
+        names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+    return names
 
 
 def _floor_on_sensor(model: str, names: tuple[str, ...], scene: Scene) -> float:
@@ -811,9 +818,7 @@ def _fit_removing_singular(
                     raise AdjustError(f"{str(e).splitlines()[0]} (after fixing {fixed}: singular)") from None
                 raise
             drop = {n for _, n in parameters_to_drop(named, [lens], every=bool(cause.get("every")))}
-            names = []
-            for g in free["ap"]:
-                names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+            names = _free_names(lens, free["ap"])
             if not drop & set(names):
                 raise
             free["ap"] = tuple(n for n in names if n not in drop)
