@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from facadebench.scenes import frames
 from facadebench.scenes.scene import load_scene
 from facadebench.scenes.truth import image_points
-from facadebench.study.distortion_network import CORNERS, calibration_network
+from facadebench.study.distortion_network import CORNERS, NEAR_RING_FACTOR, ROLL_DEG, calibration_network
 
 #: the offsets the K1-K2 search measured (docs/distortion.md): a quarter of the half width, half the half height
 OFFSET = (0.25, 0.5)
@@ -19,6 +21,19 @@ def test_no_offset_is_the_study_network_bit_for_bit():
     net = calibration_network(scene)
     assert net == calibration_network(scene, aim_offset_fraction=0.0, near_aim_offset_fraction=(0.0, 0.0))
     assert all(st.aim is None for st in net.stations)  # every image aimed at the slope centre
+    # the network as the study built it before the offsets: per station S, Sr90 (rolled by
+    # ROLL_DEG) and Sn (NEAR_RING_FACTOR of its distance), nothing else changed
+    expected = []
+    for st in scene.stations:
+        expected += [
+            st,
+            dataclasses.replace(
+                st, name=f"{st.name}r90", roll_deg=(st.roll_deg + ROLL_DEG + 180.0) % 360.0 - 180.0
+            ),
+            dataclasses.replace(st, name=f"{st.name}n", distance_m=NEAR_RING_FACTOR * st.distance_m),
+        ]
+    assert net.stations == tuple(expected)
+    assert net == scene.replace(stations=tuple(expected))
 
 
 def test_an_offset_turns_each_view_toward_its_corner_by_the_fraction_of_the_half_sensor():
