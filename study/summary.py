@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from facadebench.scenes.scene import Scene, convergence_angle_deg
+from facadebench.scenes.scene import DEFAULT_CAMERA, Scene, convergence_angle_deg
 from facadebench.scenes.truth import corner_distortion_px, image_points
 
 __all__ = ["CameraFigures", "StationFigures", "SceneSummary", "summarize_scene", "station_pairs"]
@@ -41,7 +41,7 @@ class StationFigures:
     n_visible: int
     dot_radius_px: tuple[float, float]  # min, max over the visible targets
     incidence_deg: tuple[float, float]
-    camera: str = "cam0"  # the id of the body it uses
+    camera: str = DEFAULT_CAMERA  # the id of the body it uses
 
 
 @dataclass(frozen=True)
