@@ -161,6 +161,14 @@ class CandidateStation:
     name: str = ""
     camera: str | None = None
 
+    @classmethod
+    def from_station(cls, st: Station) -> CandidateStation:
+        """The candidate that is the scene station ``st`` (its position, aim, roll, body and
+        name): what :meth:`station` gives back."""
+        return cls(
+            st.azimuth_deg, st.distance_m, st.height_m, st.roll_deg, st.aim, name=st.name, camera=st.camera
+        )
+
     def station(self, name: str) -> Station:
         """The scene format's station, named ``name``."""
         return Station(
@@ -1016,7 +1024,7 @@ def evaluate_scene_networks(
     case_list = [scene.control_case(c) for c in cases] if cases else list(scene.control_cases)
     rows = []
     for a, b in pairs:
-        sts = tuple(_candidate(scene.station(n)) for n in (a, b))
+        sts = tuple(CandidateStation.from_station(scene.station(n)) for n in (a, b))
         for case in case_list:
             p = model.predict(
                 Design(stations=sts, control_ids=tuple(case.target_ids), control_rule=case.name)
@@ -1025,12 +1033,6 @@ def evaluate_scene_networks(
             r["reason"] = p.reason
             rows.append({"pair": f"{a}-{b}", "case": case.name, **{k: r[k] for k in NETWORK_COLUMNS[2:]}})
     return rows
-
-
-def _candidate(st: Station) -> CandidateStation:
-    return CandidateStation(
-        st.azimuth_deg, st.distance_m, st.height_m, st.roll_deg, st.aim, name=st.name, camera=st.camera
-    )
 
 
 # -------------------------------------------------------------------------- output
@@ -1161,7 +1163,10 @@ def verify_design(
     )
     model = DesignModel(scaled, sigma_px=sigma_px, ap=ap, spp=spp)
     case = scene.control_case("design")
-    design = Design(stations=tuple(_candidate(s) for s in scene.stations), control_ids=tuple(case.target_ids))
+    design = Design(
+        stations=tuple(CandidateStation.from_station(s) for s in scene.stations),
+        control_ids=tuple(case.target_ids),
+    )
     pred = model.predict(design, reliability=False)
     if not pred.ok:
         raise DesignError(

@@ -36,7 +36,7 @@ def scene():
 
 
 def _stations(scene, names):
-    return tuple(dz._candidate(scene.station(n)) for n in names)
+    return tuple(dz.CandidateStation.from_station(scene.station(n)) for n in names)
 
 
 @pytest.mark.parametrize(
@@ -137,3 +137,12 @@ def test_the_designed_scene_says_which_body_its_stations_use(scene):
         "other bodies (tele) are kept in the file, unused"
     ]
     assert dz.design_scene(scene.body_scene("cam0"), design)[1] == []  # one body: no note, as before
+
+
+def test_a_scene_station_is_a_candidate_and_back(scene):
+    # the design scores a scene's own stations (--evaluate, --verify) as candidates: position,
+    # aim, roll, name and body survive the round trip exactly, the 28 mm body's included
+    for st in scene.stations:
+        cand = dz.CandidateStation.from_station(st)
+        assert cand.station(st.name) == st
+    assert dz.CandidateStation.from_station(scene.station("T1")).camera == "tele"
