@@ -812,7 +812,9 @@ def _fit_removing_singular(
             named = [(int(c), str(n)) for c, n in cause.get("singular") or []]
             if not named:
                 # no convergence (its reason names the most correlated pair: the valley), a
-                # datum defect, ...: a listed failure, after the removals made so far
+                # datum defect, ...: raised, after the removals made so far (distortion_job
+                # makes a non-convergence a row, inadequate: no convergence; anything else a
+                # listed failure)
                 if removals:
                     fixed = ", ".join(a["parameter"] for a in removals)
                     raise AdjustError(f"{str(e).splitlines()[0]} (after fixing {fixed}: singular)") from None
