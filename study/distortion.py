@@ -59,6 +59,8 @@ __all__ = [
     "fit_floor_rms_px",
     "judge_rows",
     "NOT_CONVERGED",
+    "NoncentralFloor",
+    "noncentral_floor",
     "run_distortion_study",
 ]
 
@@ -635,7 +637,8 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     )
     # the non-central floor: the same model and every orientation fitted to the network's own
     # noise-free truth image points (what no central model can follow at several distances)
-    nc_floor, nc_sigma0 = noncentral_floor(res, imageset)
+    nc = noncentral_floor(res, imageset)
+    nc_floor, nc_sigma0 = nc.rms_px, nc.sigma0
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy up to a
     # common factor, which judge_rows takes from the truth's best fit (σ0 of the fit of smallest
@@ -677,6 +680,8 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "noncentral_floor_rms_px": nc_floor,
         # beside results.csv: the noise-free fit's σ0 (its share of this fit's σ0²)
         "noncentral_sigma0": nc_sigma0,
+        # why the floor is NaN, where it is ("" when measured)
+        "noncentral_floor_reason": nc.reason,
         # judged per truth against the truth's measured noise (judge_rows): until then, this
         # fit's own F test
         "pattern_p": pt.p,
@@ -903,8 +908,18 @@ def working_grid(imageset: Path, truth: LensModel, *, sensor: Sensor) -> GridTru
     return g
 
 
-def noncentral_floor(res: Any, imageset: Path) -> tuple[float, float]:
-    """The non-central floor: ``(rms_px, sigma0)``, the adjustment ``res``'s problem (its model, free set,
+@dataclass(frozen=True)
+class NoncentralFloor:
+    """:func:`noncentral_floor`'s result: ``rms_px`` (px) and ``sigma0`` of the noise-free
+    adjustment, NaN with ``reason`` (one line) where it could not be made ("" when it was)."""
+
+    rms_px: float
+    sigma0: float
+    reason: str = ""
+
+
+def noncentral_floor(res: Any, imageset: Path) -> NoncentralFloor:
+    """The non-central floor (:class:`NoncentralFloor`: ``rms_px``, ``sigma0``, ``reason``): the adjustment ``res``'s problem (its model, free set,
     a-priori σ, images and points) adjusted again, from ``res``'s solution, to the image set's
     noise-free truth image points (``truth/image_points.csv``: each observed target centre's
     image as the truth lens forms it, at its own distance) with the control points at their
@@ -913,8 +928,12 @@ def noncentral_floor(res: Any, imageset: Path) -> tuple[float, float]:
     share plus this σ0²).  The best the central model can do on the network's own object points without noise: 0
     (to rounding) for a truth of the model, and for a truth that is not central the part of
     its images that no single central camera follows at the network's several distances.
-    NaN where that adjustment fails."""
-    nan = (math.nan, math.nan)
+    NaN, with the ``reason`` in one line, where that adjustment fails (a result: the verdict
+    then has no non-centrality condition, and ``row.json`` says why)."""
+
+    def nan(why: str) -> NoncentralFloor:
+        return NoncentralFloor(math.nan, math.nan, why)
+
     from facadebench.adjust.solver import AdjustmentFailure, SolverOptions, adjust
     from facadebench.study.evaluate import read_truth_image_points, read_truth_targets
 
@@ -958,17 +977,21 @@ def noncentral_floor(res: Any, imageset: Path) -> tuple[float, float]:
         cameras=tuple(dataclasses.replace(c, lens=lens) for c, lens in zip(prob.cameras, res.lenses)),
         points=dataclasses.replace(pts, xyz=start_xyz, observed=observed),
     )
+    if not keep.any():
+        return nan("no observation of the adjustment has a truth image point (truth/image_points.csv)")
     try:
         nf = adjust(problem, SolverOptions(weak="drop"))
-    except (AdjustmentFailure, ValueError, np.linalg.LinAlgError):
-        return nan
-    if not nf.ok or nf.reprojection_px is None or not len(nf.reprojection_px):
-        return nan
-    v = np.asarray(nf.reprojection_px, float)
+    except (AdjustmentFailure, ValueError, np.linalg.LinAlgError) as e:
+        return nan(
+            f"the noise-free adjustment failed: {str(e).splitlines()[0] if str(e) else type(e).__name__}"
+        )
+    if not nf.ok:
+        return nan(f"the noise-free adjustment failed: {(nf.reason or 'no reason').splitlines()[0]}")
+    v = np.asarray(nf.reprojection_px if nf.reprojection_px is not None else np.zeros((0, 2)), float)
     v = v[np.all(np.isfinite(v), axis=1)]
     if not len(v):
-        return nan
-    return float(np.sqrt(np.mean(np.sum(v**2, axis=1)))), float(nf.sigma0)
+        return nan("the noise-free adjustment left no finite residual")
+    return NoncentralFloor(float(np.sqrt(np.mean(np.sum(v**2, axis=1)))), float(nf.sigma0), "")
 
 
 def _cross_validate(job: dict, res, fit, out: Path, *, sensor) -> float:

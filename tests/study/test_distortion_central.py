@@ -185,3 +185,36 @@ def test_a_truth_no_central_model_follows_is_inadequate_with_its_size_and_a_cent
     assert judged[0]["noise_px"] == pytest.approx(0.024, rel=1e-12)
     assert all(r["truth_noncentral_px"] == 0.02 for r in judged)
     assert all("the truth is not central at this noise" in r["verdict"] for r in judged)
+
+
+def test_the_noncentral_floor_of_a_central_truth_is_zero_and_a_failed_one_says_why(tmp_path, monkeypatch):
+    from facadebench.adjust import solver
+    from facadebench.adjust.synthetic import synthetic_network
+    from facadebench.render.imageset import resolve_scene
+    from facadebench.render.truth_files import write_truth
+    from facadebench.study.distortion import noncentral_floor
+
+    # the quick preset's truth files (no render) and a noisy self-calibrating adjustment of its
+    # stations with the truth's own model (Brown): 0.05 px of image noise
+    scene = resolve_scene(load_scene("quick"))
+    write_truth(scene, scene.station_names, tmp_path)
+    problem, _ = synthetic_network(
+        scene, control="case1", ap="brown", sigma_px=0.05, rng=np.random.default_rng(3)
+    )
+    res = solver.adjust(problem)
+    assert res.ok
+    nc = noncentral_floor(res, tmp_path)
+    # a central truth: its image points are its projections, which its own model follows
+    # exactly from the noisy solution: a floor of rounding and the solver's stop rule (1e-6 σ
+    # steps of 0.05 px: far below 1e-5 px), against 0.04–0.2 px of a traced truth's
+    # near–far effect (docs/lenses.md)
+    assert nc.reason == "" and nc.rms_px < 1e-5 and nc.sigma0 < 1e-3
+
+    # an adjustment that cannot be made is a result with its reason, not a silent NaN
+    def singular(*args, **kwargs):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(solver, "adjust", singular)
+    nc = noncentral_floor(res, tmp_path)
+    assert math.isnan(nc.rms_px) and math.isnan(nc.sigma0)
+    assert nc.reason == "the noise-free adjustment failed: Singular matrix"
