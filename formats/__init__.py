@@ -20,6 +20,7 @@ Metashape marker CSV       :mod:`.metashape_markers`       :class:`ControlPoints
 ``settings.json``          :mod:`.manifest`                :class:`Settings`
 ``*.inputs.json``          :mod:`.manifest`                :class:`ObservationInputs`
 plots (``*.png``)          :mod:`.figures`                 a matplotlib figure
+named arrays (``*.npz``)   :mod:`.arrays`                  ``{name: array}``
 =========================  ==============================  ================================
 
 Readers are strict and raise :class:`FormatError` (a ``ValueError``) with one line naming

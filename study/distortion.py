@@ -28,6 +28,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from facadebench.formats import FormatError
+from facadebench.formats.arrays import read_arrays, write_arrays
 from facadebench.formats.distortion_results import DISTORTION_RESULT_COLUMNS
 from facadebench.scenes.io import atomic_write_json
 from facadebench.scenes.scene import Camera, Scene, load_scene, parse_scene, scene_to_dict
@@ -878,9 +880,6 @@ def working_grid(imageset: Path, truth: LensModel, *, sensor: Sensor) -> GridTru
     (``<truth>/working_grid.npz``, keyed by the SHA-256 of its scene.toml, the distance and
     the grid: the energy centroids of a traced truth's 2501 points take seconds, and every fit
     of the truth compares with the same); written atomically, recomputed when the key differs."""
-    import io
-
-    from facadebench.scenes.io import atomic_write_bytes
     from facadebench.study import distortion_stats as ds
 
     imageset = Path(imageset)
@@ -889,22 +888,15 @@ def working_grid(imageset: Path, truth: LensModel, *, sensor: Sensor) -> GridTru
         {"scene": _sha(imageset / "scene.toml"), "distance_m": dist, "columns": 61, "version": 2}
     )
     path = imageset.parent / "working_grid.npz"
+    fields = ("grid_px", "points_m", "image_px", "rays")
     try:
-        with np.load(path) as z:
-            if str(z["key"]) == key:
-                return ds.GridTruth(
-                    grid_px=z["grid_px"],
-                    points_m=z["points_m"],
-                    image_px=z["image_px"],
-                    distance_m=dist,
-                    rays=z["rays"],
-                )
-    except (OSError, KeyError, ValueError):
-        pass
+        z = read_arrays(path, names=("key", *fields))
+        if str(z["key"]) == key:
+            return ds.GridTruth(distance_m=dist, **{k: z[k] for k in fields})
+    except (OSError, FormatError):
+        pass  # no cache yet, or an unreadable one: computed and written again
     g = ds.truth_grid(truth, sensor=sensor, distance_m=dist, columns=61)
-    buf = io.BytesIO()
-    np.savez(buf, key=np.array(key), grid_px=g.grid_px, points_m=g.points_m, image_px=g.image_px, rays=g.rays)
-    atomic_write_bytes(path, buf.getvalue())
+    write_arrays(path, {"key": key, **{k: getattr(g, k) for k in fields}})
     return g
 
 
@@ -1061,19 +1053,22 @@ def _write_detail(out: Path, res, pd, fitted, truth, sensor) -> None:
     f_px = truth.focal_mm(sensor) / sensor.pixel_pitch_mm
     with np.errstate(all="ignore"):
         ideal = f_px * np.tan(theta)
-    np.savez_compressed(
+    write_arrays(
         out / "detail.npz",
-        names=np.array(res.problem.images.names),
-        image=obs.image[idx],
-        pixel=obs.pixel[idx],
-        residual=res.reprojection_px,
-        grid=pd.grid_px,  # the regular grid (the map); the diff is at the truth's image of its points
-        diff=pd.diff_px,
-        theta_deg=np.degrees(theta),
-        truth_distortion_px=rt - ideal,
-        fitted_distortion_px=rf - ideal,
-        width_px=sensor.width_px,
-        height_px=sensor.height_px,
+        compressed=True,
+        arrays=dict(
+            names=np.array(res.problem.images.names),
+            image=obs.image[idx],
+            pixel=obs.pixel[idx],
+            residual=res.reprojection_px,
+            grid=pd.grid_px,  # the regular grid (the map); the diff is at the truth's image of its points
+            diff=pd.diff_px,
+            theta_deg=np.degrees(theta),
+            truth_distortion_px=rt - ideal,
+            fitted_distortion_px=rf - ideal,
+            width_px=sensor.width_px,
+            height_px=sensor.height_px,
+        ),
     )
 
 

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from facadebench.formats import FormatError
+from facadebench.formats.arrays import read_arrays
 from facadebench.scenes.io import atomic_write_text
 from facadebench.study.distortion_stats import PATTERN_ALPHA, PROJ_DIFF_FRACTION
 from facadebench.study.markdown import md_table
@@ -61,8 +63,8 @@ def _figures(out: Path, truth: str, good: dict | None, bad: dict | None, rows: l
 
     def detail(model: str):
         try:
-            return np.load(base / _safe(model) / "detail.npz")
-        except OSError:
+            return read_arrays(base / _safe(model) / "detail.npz")
+        except (OSError, FormatError):  # none (a failed fit), or unreadable: no figure of it
             return None
 
     for kind, r in (("good", good), ("bad", bad)):
