@@ -21,13 +21,15 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from facadebench.formats import FormatError
+from facadebench.formats.arrays import read_arrays, write_arrays
 from facadebench.formats.distortion_results import DISTORTION_RESULT_COLUMNS
 from facadebench.scenes.io import atomic_write_json
 from facadebench.scenes.scene import Camera, Scene, load_scene, parse_scene, scene_to_dict
@@ -59,6 +61,8 @@ __all__ = [
     "fit_floor_rms_px",
     "judge_rows",
     "NOT_CONVERGED",
+    "NoncentralFloor",
+    "noncentral_floor",
     "run_distortion_study",
 ]
 
@@ -513,9 +517,7 @@ def _not_converged_row(job: dict, reason: str) -> dict:
     imageset = Path(job["imageset"])
     scene = load_scene(str(imageset / "scene.toml"))
     lens = model_prior(job["lens_model"], focal_mm=scene.camera.nominal_focal_mm, sensor=scene.camera.sensor)
-    names: list[str] = []
-    for g in job["groups"]:
-        names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+    names = _free_names(lens, job["groups"])
     obs = read_observations(imageset / "observations.csv")
     why = reason.removeprefix("adjustment failed: ")
     row: dict[str, Any] = {c: math.nan for c in RESULT_COLUMNS}
@@ -535,6 +537,15 @@ def _not_converged_row(job: dict, reason: str) -> dict:
         ap_removals=[],
     )
     return row
+
+
+def _free_names(lens: LensModel, groups: Iterable[str]) -> list[str]:
+    """The parameter names of ``groups`` (group or parameter names of ``lens``'s model), each
+    once, in the order given."""
+    names: list[str] = []
+    for g in groups:
+        names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+    return names
 
 
 def _floor_on_sensor(model: str, names: tuple[str, ...], scene: Scene) -> float:
@@ -628,7 +639,8 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
     )
     # the non-central floor: the same model and every orientation fitted to the network's own
     # noise-free truth image points (what no central model can follow at several distances)
-    nc_floor, nc_sigma0 = noncentral_floor(res, imageset)
+    nc = noncentral_floor(res, imageset)
+    nc_floor, nc_sigma0 = nc.rms_px, nc.sigma0
 
     # residual pattern: each residual's σ is the observation's a-priori σ × √redundancy up to a
     # common factor, which judge_rows takes from the truth's best fit (σ0 of the fit of smallest
@@ -670,6 +682,8 @@ def _evaluate_fit(job: dict, out: Path) -> dict:
         "noncentral_floor_rms_px": nc_floor,
         # beside results.csv: the noise-free fit's σ0 (its share of this fit's σ0²)
         "noncentral_sigma0": nc_sigma0,
+        # why the floor is NaN, where it is ("" when measured)
+        "noncentral_floor_reason": nc.reason,
         # judged per truth against the truth's measured noise (judge_rows): until then, this
         # fit's own F test
         "pattern_p": pt.p,
@@ -805,15 +819,15 @@ def _fit_removing_singular(
             named = [(int(c), str(n)) for c, n in cause.get("singular") or []]
             if not named:
                 # no convergence (its reason names the most correlated pair: the valley), a
-                # datum defect, ...: a listed failure, after the removals made so far
+                # datum defect, ...: raised, after the removals made so far (distortion_job
+                # makes a non-convergence a row, inadequate: no convergence; anything else a
+                # listed failure)
                 if removals:
                     fixed = ", ".join(a["parameter"] for a in removals)
                     raise AdjustError(f"{str(e).splitlines()[0]} (after fixing {fixed}: singular)") from None
                 raise
             drop = {n for _, n in parameters_to_drop(named, [lens], every=bool(cause.get("every")))}
-            names = []
-            for g in free["ap"]:
-                names += [n for n in (lens.groups[g] if g in lens.groups else (g,)) if n not in names]
+            names = _free_names(lens, free["ap"])
             if not drop & set(names):
                 raise
             free["ap"] = tuple(n for n in names if n not in drop)
@@ -866,9 +880,6 @@ def working_grid(imageset: Path, truth: LensModel, *, sensor: Sensor) -> GridTru
     (``<truth>/working_grid.npz``, keyed by the SHA-256 of its scene.toml, the distance and
     the grid: the energy centroids of a traced truth's 2501 points take seconds, and every fit
     of the truth compares with the same); written atomically, recomputed when the key differs."""
-    import io
-
-    from facadebench.scenes.io import atomic_write_bytes
     from facadebench.study import distortion_stats as ds
 
     imageset = Path(imageset)
@@ -877,27 +888,30 @@ def working_grid(imageset: Path, truth: LensModel, *, sensor: Sensor) -> GridTru
         {"scene": _sha(imageset / "scene.toml"), "distance_m": dist, "columns": 61, "version": 2}
     )
     path = imageset.parent / "working_grid.npz"
+    fields = ("grid_px", "points_m", "image_px", "rays")
     try:
-        with np.load(path) as z:
-            if str(z["key"]) == key:
-                return ds.GridTruth(
-                    grid_px=z["grid_px"],
-                    points_m=z["points_m"],
-                    image_px=z["image_px"],
-                    distance_m=dist,
-                    rays=z["rays"],
-                )
-    except (OSError, KeyError, ValueError):
-        pass
+        z = read_arrays(path, names=("key", *fields))
+        if str(z["key"]) == key:
+            return ds.GridTruth(distance_m=dist, **{k: z[k] for k in fields})
+    except (OSError, FormatError):
+        pass  # no cache yet, or an unreadable one: computed and written again
     g = ds.truth_grid(truth, sensor=sensor, distance_m=dist, columns=61)
-    buf = io.BytesIO()
-    np.savez(buf, key=np.array(key), grid_px=g.grid_px, points_m=g.points_m, image_px=g.image_px, rays=g.rays)
-    atomic_write_bytes(path, buf.getvalue())
+    write_arrays(path, {"key": key, **{k: getattr(g, k) for k in fields}})
     return g
 
 
-def noncentral_floor(res: Any, imageset: Path) -> tuple[float, float]:
-    """The non-central floor: ``(rms_px, sigma0)``, the adjustment ``res``'s problem (its model, free set,
+@dataclass(frozen=True)
+class NoncentralFloor:
+    """:func:`noncentral_floor`'s result: ``rms_px`` (px) and ``sigma0`` of the noise-free
+    adjustment, NaN with ``reason`` (one line) where it could not be made ("" when it was)."""
+
+    rms_px: float
+    sigma0: float
+    reason: str = ""
+
+
+def noncentral_floor(res: Any, imageset: Path) -> NoncentralFloor:
+    """The non-central floor (:class:`NoncentralFloor`: ``rms_px``, ``sigma0``, ``reason``): the adjustment ``res``'s problem (its model, free set,
     a-priori σ, images and points) adjusted again, from ``res``'s solution, to the image set's
     noise-free truth image points (``truth/image_points.csv``: each observed target centre's
     image as the truth lens forms it, at its own distance) with the control points at their
@@ -906,8 +920,12 @@ def noncentral_floor(res: Any, imageset: Path) -> tuple[float, float]:
     share plus this σ0²).  The best the central model can do on the network's own object points without noise: 0
     (to rounding) for a truth of the model, and for a truth that is not central the part of
     its images that no single central camera follows at the network's several distances.
-    NaN where that adjustment fails."""
-    nan = (math.nan, math.nan)
+    NaN, with the ``reason`` in one line, where that adjustment fails (a result: the verdict
+    then has no non-centrality condition, and ``row.json`` says why)."""
+
+    def nan(why: str) -> NoncentralFloor:
+        return NoncentralFloor(math.nan, math.nan, why)
+
     from facadebench.adjust.solver import AdjustmentFailure, SolverOptions, adjust
     from facadebench.study.evaluate import read_truth_image_points, read_truth_targets
 
@@ -951,17 +969,21 @@ def noncentral_floor(res: Any, imageset: Path) -> tuple[float, float]:
         cameras=tuple(dataclasses.replace(c, lens=lens) for c, lens in zip(prob.cameras, res.lenses)),
         points=dataclasses.replace(pts, xyz=start_xyz, observed=observed),
     )
+    if not keep.any():
+        return nan("no observation of the adjustment has a truth image point (truth/image_points.csv)")
     try:
         nf = adjust(problem, SolverOptions(weak="drop"))
-    except (AdjustmentFailure, ValueError, np.linalg.LinAlgError):
-        return nan
-    if not nf.ok or nf.reprojection_px is None or not len(nf.reprojection_px):
-        return nan
-    v = np.asarray(nf.reprojection_px, float)
+    except (AdjustmentFailure, ValueError, np.linalg.LinAlgError) as e:
+        return nan(
+            f"the noise-free adjustment failed: {str(e).splitlines()[0] if str(e) else type(e).__name__}"
+        )
+    if not nf.ok:
+        return nan(f"the noise-free adjustment failed: {(nf.reason or 'no reason').splitlines()[0]}")
+    v = np.asarray(nf.reprojection_px if nf.reprojection_px is not None else np.zeros((0, 2)), float)
     v = v[np.all(np.isfinite(v), axis=1)]
     if not len(v):
-        return nan
-    return float(np.sqrt(np.mean(np.sum(v**2, axis=1)))), float(nf.sigma0)
+        return nan("the noise-free adjustment left no finite residual")
+    return NoncentralFloor(float(np.sqrt(np.mean(np.sum(v**2, axis=1)))), float(nf.sigma0), "")
 
 
 def _cross_validate(job: dict, res, fit, out: Path, *, sensor) -> float:
@@ -1031,19 +1053,22 @@ def _write_detail(out: Path, res, pd, fitted, truth, sensor) -> None:
     f_px = truth.focal_mm(sensor) / sensor.pixel_pitch_mm
     with np.errstate(all="ignore"):
         ideal = f_px * np.tan(theta)
-    np.savez_compressed(
+    write_arrays(
         out / "detail.npz",
-        names=np.array(res.problem.images.names),
-        image=obs.image[idx],
-        pixel=obs.pixel[idx],
-        residual=res.reprojection_px,
-        grid=pd.grid_px,  # the regular grid (the map); the diff is at the truth's image of its points
-        diff=pd.diff_px,
-        theta_deg=np.degrees(theta),
-        truth_distortion_px=rt - ideal,
-        fitted_distortion_px=rf - ideal,
-        width_px=sensor.width_px,
-        height_px=sensor.height_px,
+        compressed=True,
+        arrays=dict(
+            names=np.array(res.problem.images.names),
+            image=obs.image[idx],
+            pixel=obs.pixel[idx],
+            residual=res.reprojection_px,
+            grid=pd.grid_px,  # the regular grid (the map); the diff is at the truth's image of its points
+            diff=pd.diff_px,
+            theta_deg=np.degrees(theta),
+            truth_distortion_px=rt - ideal,
+            fitted_distortion_px=rf - ideal,
+            width_px=sensor.width_px,
+            height_px=sensor.height_px,
+        ),
     )
 
 
