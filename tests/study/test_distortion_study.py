@@ -29,12 +29,17 @@ CONFIG = DistortionConfig(
 )
 
 
+def _run(tmp_path_factory, name: str, config: DistortionConfig):
+    """(output folder, result) of the study ``config`` run from nothing in a new folder."""
+    out = tmp_path_factory.mktemp(name)
+    with LocalExecutor(2) as ex:
+        res = run_distortion_study(config, out, progress=False, executor=ex)
+    return out, res
+
+
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    out = tmp_path_factory.mktemp("distortion")
-    with LocalExecutor(2) as ex:
-        res = run_distortion_study(CONFIG, out, progress=False, executor=ex)
-    return out, res
+    return _run(tmp_path_factory, "distortion", CONFIG)
 
 
 def _rows(out):
@@ -124,10 +129,7 @@ WIDE = DistortionConfig(
 
 @pytest.fixture(scope="module")
 def wide(tmp_path_factory):
-    out = tmp_path_factory.mktemp("distortion_wide")
-    with LocalExecutor(2) as ex:
-        res = run_distortion_study(WIDE, out, progress=False, executor=ex)
-    return out, res
+    return _run(tmp_path_factory, "distortion_wide", WIDE)
 
 
 @pytest.mark.slow
@@ -272,10 +274,7 @@ FISHEYE = DistortionConfig(
 
 @pytest.fixture(scope="module")
 def fisheye(tmp_path_factory):
-    out = tmp_path_factory.mktemp("distortion_fisheye")
-    with LocalExecutor(2) as ex:
-        res = run_distortion_study(FISHEYE, out, progress=False, executor=ex)
-    return out, res
+    return _run(tmp_path_factory, "distortion_fisheye", FISHEYE)
 
 
 @pytest.mark.slow
