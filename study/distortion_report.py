@@ -226,7 +226,13 @@ def write_distortion_report(
                     else ""
                 )
                 dist = r.get("proj_diff_distance_m")
-                dist_text = f"; working distance {float(dist):.3f} m" if dist is not None else ""
+                dist_text = (
+                    ""
+                    if dist is None
+                    else f"; working distance {float(dist):.3f} m"
+                    if math.isfinite(float(dist))
+                    else "; no working distance (no observed target)"
+                )
                 lines += [
                     f"- `{t}`: σ_px {float(r['sigma_px']):.4f} px, σ_noise {float(r['noise_px']):.4f} px "
                     f"(σ0 {float(r.get('noise_scale_fit', r['noise_scale'])):.2f} of `{r['noise_model']}`)"
