@@ -663,10 +663,12 @@ def cmd_study_distortion(args: argparse.Namespace) -> int:
 
     check_output(args.output, option="-o", folder=True)
     base = dict(QUICK) if args.quick else {}
-    if args.scene:
+    if args.scene:  # a scene of one's own keeps its targets (--quick: its stations, spp, folds, views)
         base["scene"] = args.scene
-    if args.spp is not None:
+        base.pop("target_grid", None)
+    if args.spp is not None:  # one sample count for every truth
         base["spp"] = args.spp
+        base.pop("traced_spp", None)
     if args.folds is not None:
         base["folds"] = args.folds
     if args.truth:
@@ -1027,12 +1029,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sd.add_argument(
         "--truth",
-        help="truth lenses, comma-separated (default brown,opencv,wide-22mm@scene,"
+        help="truth lenses, comma-separated (default brown,opencv,wide-22mm@13.6,"
         "dgauss-50mm@scene,fisheye-10mm); a traced design is set to f/8 focused on the network, "
         "NAME[@F|@scene][:fN][:focus=D|inf] overrides",
     )
     sd.add_argument("--models", help="candidate models, comma-separated (default: every named candidate)")
-    sd.add_argument("--quick", action="store_true", help="the quick scene, 16 spp, 3 folds (a few minutes)")
+    sd.add_argument(
+        "--quick",
+        action="store_true",
+        help="the quick scene with 9 x 6 targets and views turned toward the sensor's corners, 16 spp "
+        "(a traced truth 64), 3 folds (about 3 minutes)",
+    )
     sd.add_argument("--folds", type=int, help="folds of the cross-validation by images (default 4)")
     _add_study_render(st, cases_help="comma-separated control cases (default: all of the scene)")
     _add_study_render(sd, cases_help="the one control case (default: the scene's first)")

@@ -70,9 +70,10 @@ __all__ = [
 RESULT_COLUMNS = tuple(c.name for c in DISTORTION_RESULT_COLUMNS)
 
 #: the default truth lenses: the paper camera's Brown lens, an OpenCV rational lens, the
-#: traced wide-angle and double-Gauss designs scaled to the scene's focal length (``@``), the
-#: traced fisheye at its own
-DEFAULT_TRUTHS = ("brown", "opencv", "wide-22mm@scene", "dgauss-50mm@scene", "fisheye-10mm")
+#: traced wide-angle scaled to 13.6 mm (its whole field on an APS-C sensor: the image circle
+#: about 4 % beyond the corners) and double-Gauss scaled to the scene's focal length (``@scene``),
+#: the traced fisheye at its own
+DEFAULT_TRUTHS = ("brown", "opencv", "wide-22mm@13.6", "dgauss-50mm@scene", "fisheye-10mm")
 
 #: the ``opencv`` truth: a rational lens (k4–k6) in normalised units, 168 px of distortion in
 #: the corner of the quick sensor (1200 × 800 px behind 20 mm); fx, fy, cx, cy follow the
@@ -180,10 +181,23 @@ class DistortionConfig:
     eccentricity: bool = True
     workers: int | None = None
     scheduler: str | None = None
+    aim_offset_fraction: tuple[float, float] = (0.0, 0.0)
+    target_grid: tuple[int, int] | None = None
+    traced_spp: int | None = None
 
 
-#: ``--quick``: the quick scene (three stations: nine images), 16 spp, three folds
-QUICK = {"scene": "quick", "spp": 16, "folds": 3}
+#: ``--quick``: the quick scene (three stations: nine images) with a 9 x 6 target grid, each
+#: view turned toward a corner of the sensor (a quarter of its half width, half of its half
+#: height: study.distortion_network), 16 spp (64 for a traced truth), three folds
+#: (docs/distortion.md, "K1–K2 on the traced wide-angle")
+QUICK = {
+    "scene": "quick",
+    "spp": 16,
+    "folds": 3,
+    "target_grid": (9, 6),
+    "aim_offset_fraction": (0.25, 0.5),
+    "traced_spp": 64,
+}
 
 
 @dataclass(frozen=True)
@@ -210,6 +224,19 @@ def _with_lens_entries(scene: Scene, camera_entries: dict, *, nominal_focal_mm: 
     cam.update(camera_entries)
     if nominal_focal_mm is not None:
         cam["nominal_focal_mm"] = float(nominal_focal_mm)
+    return parse_scene(d, file=scene.source or scene.name)
+
+
+def with_target_grid(scene: Scene, grid: tuple[int, int]) -> Scene:
+    """``scene`` with its ``[targets.grid]`` of ``grid`` = (columns, rows) targets (margins and
+    ids as the scene gives them); a scene of listed target points is refused
+    (:class:`DistortionConfigError`)."""
+    d = scene_to_dict(scene)
+    if "grid" not in d["targets"]:
+        raise DistortionConfigError(
+            f"target_grid: scene {scene.name!r} lists its targets; give a scene with a [targets.grid] or no target_grid"
+        )
+    d["targets"]["grid"]["columns"], d["targets"]["grid"]["rows"] = int(grid[0]), int(grid[1])
     return parse_scene(d, file=scene.source or scene.name)
 
 
@@ -1110,8 +1137,10 @@ def run_distortion_study(
 
     out = Path(out_dir).absolute()
     base = load_scene(config.scene)
+    if config.target_grid is not None:
+        base = with_target_grid(base, config.target_grid)
     models, case = _check(config, base)
-    network = calibration_network(base)
+    network = calibration_network(base, aim_offset_fraction=config.aim_offset_fraction)
     truths = [(t, truth_scene(network, t)) for t in config.truths]  # every name checked before any render
     own = executor is None
     ex = executor or make_executor(scheduler=config.scheduler, workers=config.workers)
@@ -1130,7 +1159,11 @@ def run_distortion_study(
             render_image_set(
                 scene,
                 imageset,
-                spp=config.spp,
+                spp=(
+                    config.traced_spp
+                    if config.traced_spp is not None and not type(scene.camera.lens).adjustable
+                    else config.spp
+                ),
                 resolution_scale=config.resolution_scale,
                 progress=progress,
                 executor=render_ex,

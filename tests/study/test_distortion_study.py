@@ -9,7 +9,7 @@ import scipy.stats
 
 from facadebench.formats.distortion_results import read_distortion_results
 from facadebench.study.cli import main
-from facadebench.study.distortion import RESULT_COLUMNS, DistortionConfig, run_distortion_study
+from facadebench.study.distortion import QUICK, RESULT_COLUMNS, DistortionConfig, run_distortion_study
 from facadebench.study.executor import LocalExecutor
 
 # two parametric truths (brown: the paper camera's lens; opencv: the rational lens), the
@@ -120,10 +120,13 @@ def test_a_singular_candidate_set_becomes_a_reduced_fit_with_its_removals(study)
     assert "p3_per_mm2 fixed" in (out / "report.md").read_text()
 
 
-# the traced wide-angle (wide-22mm scaled to the quick scene's 20 mm, f/8, focused on the
-# network), K1-K2 and the model that follows it; --quick's 16 spp, 2 folds
+# the traced wide-angle at its whole field (wide-22mm scaled to 13.6 mm, f/8, focused on the
+# network) on --quick's network (9 x 6 targets, views turned toward the sensor's corners, the
+# traced truth at 64 spp), K1-K2 and a model that follows the lens; 2 folds
 WIDE = DistortionConfig(
-    scene="quick", truths=("wide-22mm@scene",), models=("brown-k1k2", "brown-k1k3p1p2"), spp=16, folds=2
+    **{**QUICK, "folds": 2},
+    truths=("wide-22mm@13.6",),
+    models=("brown-k1k2", "opencv-8"),
 )
 
 
@@ -133,33 +136,24 @@ def wide(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_k1k2_on_the_traced_wide_angle_is_judged_at_the_noise_of_the_images(wide):
-    """The issue's "K1-K2 only on the traced wide-angle is inadequate" does not hold at --quick's
-    noise, and the verdict says why: K1-K2 follows wide-22mm at 20 mm on the 1200 x 800 px
-    sensor to 0.004 px RMS noise-free (its floor; 0.0004 px with K3, P1, P2), a fifth of the
-    noise σ of these images (0.022 px measured), and 180 image points cannot show a pattern of
-    that size (a cell mean's standard error is ~0.008 px).  Before issue 12's pupil ellipse
-    and F test it came out inadequate by pattern_p = 0.003 alone: the render's Monte Carlo
-    noise, 1.5-1.8 x the detector's σ, read as a pattern (docs/distortion.md).  No --quick
-    setting within its budget makes the pattern see K1-K2's misfit (the design's full field,
-    64 spp, 9 x 6 targets: pattern_p 0.87; docs/distortion.md "K1-K2 on the traced
-    wide-angle: what --quick can show"): this test asserts what the physics gives."""
+def test_k1k2_on_the_traced_wide_angle_is_inadequate_and_pattern_p_says_so(wide):
+    """Issue 12: "K1-K2 only on the traced wide-angle is inadequate, and pattern_p says so".
+    K1-K2's misfit of the design over its whole field is 0.008 px RMS noise-free (its floor),
+    most of it toward the sensor's corners: the pattern test sees it only where the images put
+    targets there (the turned views), with enough points (9 x 6 targets) and little enough
+    noise (64 spp: σ_noise about 0.013 px; at 16 spp 0.022-0.028 px and pattern_p 0.03-0.9,
+    docs/distortion.md "K1-K2 on the traced wide-angle").  opencv-8 follows the lens
+    (floor 0.002 px) and its residuals show no pattern on the same images."""
     out, res = wide
     assert not res.failures
-    k1k2, full = (
-        _detail(out, "wide-22mm@scene", "brown-k1k2"),
-        _detail(out, "wide-22mm@scene", "brown-k1k3p1p2"),
-    )
-    # the noise of the traced images is measured, not the σ model's: σ0 of the best fit
-    # (1.14-1.16 at 16 spp with the pupil ellipse; 1.7 before)
-    assert 1.0 <= k1k2["noise_scale"] < 1.4
-    # K1-K2 has a misfit, but below half the noise: it can follow the lens at this noise
-    assert k1k2["fit_floor_rms_px"] > 5 * full["fit_floor_rms_px"]
-    assert k1k2["fit_floor_rms_px"] < 0.5 * k1k2["noise_px"]
-    # and the residuals show no pattern (F test against the measured noise); both adequate
-    for r in (k1k2, full):
-        assert r["pattern_p"] >= 0.01
-        assert r["verdict"] == "adequate", r["verdict"]
+    k1k2, o8 = _detail(out, "wide-22mm@13.6", "brown-k1k2"), _detail(out, "wide-22mm@13.6", "opencv-8")
+    # the noise is the measured one (σ0 of the best fit, here opencv-8's)
+    assert o8["noise_model"] == "opencv-8" and 0.9 <= o8["noise_scale"] < 1.5
+    assert k1k2["fit_floor_rms_px"] > 2 * o8["fit_floor_rms_px"]
+    assert k1k2["verdict"].startswith("inadequate") and "pattern" in k1k2["verdict"], k1k2["verdict"]
+    assert k1k2["pattern_p"] < 0.01
+    assert o8["pattern_p"] >= 0.01
+    for r in (k1k2, o8):
         assert r["fit_floor_rms_px"] <= r["proj_diff_rms_px"]
 
 
