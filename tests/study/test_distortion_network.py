@@ -79,3 +79,20 @@ def test_the_offsets_put_image_points_into_the_corners_of_the_sensor():
     # turned toward the corners they reach beyond 0.9 and twice as many lie beyond 0.7
     assert r0.max() < 0.85 < 0.9 < r1.max()
     assert np.mean(r1 > 0.7) > 1.5 * np.mean(r0 > 0.7)
+
+
+def test_quick_target_grid_replaces_the_scenes_grid_and_a_listed_scene_is_refused():
+    # --quick's denser wall: the same slope, margins and first id, 9 x 6 targets on the grid
+    # the loader lays out (so the control rules pick from them as from any grid)
+    from facadebench.study.distortion import QUICK, DistortionConfigError, with_target_grid
+
+    base = load_scene("quick")
+    dense = with_target_grid(base, QUICK["target_grid"])
+    assert len(base.targets.items) == 20 and len(dense.targets.items) == 54
+    assert dense.targets.grid_shape == (9, 6) and dense.targets.grid_margins_m == base.targets.grid_margins_m
+    assert dense.slope == base.slope and dense.stations == base.stations
+    xs = sorted({t.x_m for t in dense.targets.items})
+    assert len(xs) == 9 and xs[0] == min(t.x_m for t in base.targets.items)
+    listed = dense.replace(targets=dataclasses.replace(dense.targets, grid_shape=None))
+    with pytest.raises(DistortionConfigError, match="lists its targets"):
+        with_target_grid(listed, (3, 3))
