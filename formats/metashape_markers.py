@@ -27,7 +27,7 @@ import numpy as np
 from facadebench.scenes.io import atomic_write_text
 
 from .control_points import ControlPoints
-from .table import FormatError
+from .table import FormatError, read_text
 
 __all__ = ["COLUMNS", "LABEL_PREFIX", "write_marker_reference", "read_marker_reference"]
 
@@ -58,12 +58,7 @@ def read_marker_reference(path: str | os.PathLike) -> ControlPoints:
     """Read a marker reference CSV written by :func:`write_marker_reference`;
     :class:`FormatError` naming the file, line and column."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FormatError(f"{path}: no such file") from None
-    except (IsADirectoryError, UnicodeDecodeError):
-        raise FormatError(f"{path}: not a UTF-8 text file") from None
+    text = read_text(path)
     rows = [
         (i, r) for i, r in enumerate(csv.reader(text.splitlines()), start=1) if r and not r[0].startswith("#")
     ]

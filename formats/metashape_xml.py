@@ -36,7 +36,7 @@ from facadebench.camera import LENS_MODELS, LensModel, Sensor, lens_from_dict
 from facadebench.scenes.io import atomic_write_text
 
 from .opencv_yaml import OpenCVCameraFile
-from .table import FormatError
+from .table import FormatError, read_text
 
 __all__ = [
     "MODEL",
@@ -182,12 +182,7 @@ def read_metashape_xml(path: str | os.PathLike) -> MetashapeCalibration:
     """Read a Metashape calibration XML strictly (module docstring); :class:`FormatError`
     naming the file and the element."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FormatError(f"{path}: no such file") from None
-    except (IsADirectoryError, UnicodeDecodeError):
-        raise FormatError(f"{path}: not a UTF-8 text file") from None
+    text = read_text(path)
     try:
         root = ET.fromstring(text)
     except ET.ParseError as e:

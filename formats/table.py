@@ -27,6 +27,7 @@ __all__ = [
     "Column",
     "Table",
     "read_table",
+    "read_text",
     "write_table",
     "format_repr",
     "format_g10",
@@ -114,6 +115,20 @@ def _parse(path: Path, line: int, col: Column, text: str):
     if col.check == "nonneg" and not v >= 0:
         raise FormatError(f"{path}: line {line}: {col.name}: must be >= 0, got {text!r}")
     return v
+
+
+def read_text(path: str | os.PathLike, *, encoding: str = "utf-8") -> str:
+    """The whole text of ``path``; :class:`FormatError` in one line where it is missing, a
+    folder or not UTF-8 text."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding=encoding)
+    except FileNotFoundError:
+        raise FormatError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise FormatError(f"{path}: is a folder, not a file") from None
+    except UnicodeDecodeError:
+        raise FormatError(f"{path}: not a UTF-8 text file") from None
 
 
 def read_table(
