@@ -117,12 +117,13 @@ def _parse(path: Path, line: int, col: Column, text: str):
     return v
 
 
-def read_text(path: str | os.PathLike, *, encoding: str = "utf-8") -> str:
-    """The whole text of ``path``; :class:`FormatError` in one line where it is missing, a
-    folder or not UTF-8 text."""
+def read_text(path: str | os.PathLike, *, encoding: str = "utf-8", newline: str | None = None) -> str:
+    """The whole text of ``path`` (``encoding``, ``newline`` as :func:`open` takes them);
+    :class:`FormatError` in one line where it is missing, a folder or not UTF-8 text."""
     path = Path(path)
     try:
-        return path.read_text(encoding=encoding)
+        with open(path, encoding=encoding, newline=newline) as f:
+            return f.read()
     except FileNotFoundError:
         raise FormatError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -142,22 +143,15 @@ def read_table(
     """
     path = Path(path)
     required = ",".join(c.name for c in columns if c.required)
+    text = read_text(path, encoding="utf-8-sig", newline="")  # -sig: a spreadsheet's BOM
+    lines_of_text = text.splitlines(keepends=True)
+    n_comments = 0
+    if comments:
+        while n_comments < len(lines_of_text) and lines_of_text[n_comments].startswith("#"):
+            n_comments += 1
+    comment_text = tuple(ln[1:].strip() for ln in lines_of_text[:n_comments])
     try:
-        with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: a spreadsheet's BOM
-            text = f.read()
-        lines_of_text = text.splitlines(keepends=True)
-        n_comments = 0
-        if comments:
-            while n_comments < len(lines_of_text) and lines_of_text[n_comments].startswith("#"):
-                n_comments += 1
-        comment_text = tuple(ln[1:].strip() for ln in lines_of_text[:n_comments])
         rows = list(csv.reader(io.StringIO("".join(lines_of_text[n_comments:]), newline="")))
-    except FileNotFoundError:
-        raise FormatError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise FormatError(f"{path}: is a folder, not a file") from None
-    except UnicodeDecodeError:
-        raise FormatError(f"{path}: not a UTF-8 text file") from None
     except csv.Error as e:
         raise FormatError(f"{path}: not a CSV file: {e}") from None
     if not rows:
